@@ -1,0 +1,1 @@
+"""Device interfaces, the address registry, the error tree and the real backends."""

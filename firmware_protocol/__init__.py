@@ -1,0 +1,1 @@
+"""The CPV wire protocol (issue 3); nothing here yet but the package."""

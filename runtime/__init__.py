@@ -1,0 +1,1 @@
+"""The runtime: scheduler and clocks, tracking pipeline, configuration, CLI."""

@@ -1,0 +1,1 @@
+"""The tracking pipeline as pure functions: moments -> ellipse -> 3D -> gaze."""

@@ -1,0 +1,1 @@
+"""Everything that pretends to be hardware: scene, renderer, CPV emulator, simulated heads."""
