@@ -1,0 +1,133 @@
+"""Rig geometry shared by the estimator (runtime) and the simulator (sim_backends).
+
+It lives in ``drivers`` because both of those import ``drivers`` and neither
+may import the other.  Conventions (also in ``docs/architecture.md``):
+
+* Camera frame: OpenCV's, x right, y down, z along the optical axis.
+* Rig frame: the same axes as a camera with both head axes at zero, origin
+  where the rig file puts it (the mock rig: midway between the heads).
+* Poses map child to parent coordinates: ``X_parent = R @ X_child + t``.
+* Head: ``T_rig<-cam(pan, tilt) = T_rig<-base . Ry(pan) . Rx(-tilt) . T_head<-cam``,
+  so positive pan turns the optical axis towards +x (right in the image)
+  and positive tilt towards +y (down in the image): the gaze errors of
+  ``tracking-math.md`` section 7 map onto (pan, tilt) with no sign flips.
+* Euler angles in the rig file: ``R = Rz(rz) . Ry(ry) . Rx(rx)`` (the seed's order).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+Matrix = NDArray[np.float64]
+
+
+def rot_x(angle: float) -> Matrix:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(angle: float) -> Matrix:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(angle: float) -> Matrix:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_zyx(rx: float, ry: float, rz: float) -> Matrix:
+    """``Rz(rz) @ Ry(ry) @ Rx(rx)``, angles in radians."""
+    return rot_z(rz) @ rot_y(ry) @ rot_x(rx)
+
+
+class Pose(NamedTuple):
+    """A rigid transform child -> parent: ``X_parent = rotation @ X_child + translation``."""
+
+    rotation: Matrix
+    translation: Matrix
+
+    @classmethod
+    def identity(cls) -> Pose:
+        return cls(np.eye(3), np.zeros(3))
+
+    @classmethod
+    def from_euler(cls, position: tuple[float, float, float], rxyz: tuple[float, float, float]) -> Pose:
+        return cls(rotation_zyx(*rxyz), np.asarray(position, dtype=float))
+
+    def compose(self, child: Pose) -> Pose:
+        """``self . child``: first ``child``, then ``self``."""
+        return Pose(self.rotation @ child.rotation, self.rotation @ child.translation + self.translation)
+
+    def inverse(self) -> Pose:
+        rt = self.rotation.T
+        return Pose(rt, -(rt @ self.translation))
+
+    def apply(self, points: Matrix) -> Matrix:
+        """Map points (shape (3,) or (N, 3)) from child to parent coordinates."""
+        return points @ self.rotation.T + self.translation
+
+
+class CameraIntrinsics(NamedTuple):
+    """Pinhole intrinsics ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` and sensor size."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float = 0.0
+    width: int = 128
+    height: int = 128
+
+    def matrix(self) -> Matrix:
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def inverse_matrix(self) -> Matrix:
+        return np.linalg.inv(self.matrix())
+
+
+class HeadMount(NamedTuple):
+    """Where a head stands on the rig and where its camera sits on the head."""
+
+    base: Pose  # T_rig<-base
+    hand_eye: Pose  # T_head<-cam
+
+
+def head_rotation(pan: float, tilt: float) -> Matrix:
+    """``Ry(pan) @ Rx(-tilt)``: the head's moving part relative to its base."""
+    cp, sp = math.cos(pan), math.sin(pan)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    # Ry(pan) @ Rx(-tilt) written out: one allocation instead of three.
+    return np.array([[cp, -sp * st, sp * ct], [0.0, ct, st], [-sp, -cp * st, cp * ct]])
+
+
+def camera_pose(mount: HeadMount, pan: float, tilt: float) -> Pose:
+    """``T_rig<-cam`` for the given head angles: ``base . head(pan, tilt) . hand_eye``."""
+    # Written out rather than as two Pose.compose calls: this runs several
+    # times per 1 ms cycle, and each avoided numpy temporary is ~1 us.
+    head = head_rotation(pan, tilt)
+    base_rotation = mount.base.rotation
+    rotation = base_rotation @ head @ mount.hand_eye.rotation
+    translation = base_rotation @ (head @ mount.hand_eye.translation) + mount.base.translation
+    return Pose(rotation, translation)
+
+
+def relative_pose(cam1: Pose, cam2: Pose) -> Pose:
+    """``(R_b, T_b)`` with ``X2 = R_b X1 + T_b`` from two ``T_rig<-cam`` poses."""
+    return cam2.inverse().compose(cam1)
+
+
+def look_at_angles(mount: HeadMount, target_rig: Matrix) -> tuple[float, float]:
+    """Head angles that put ``target_rig`` on the optical axis (hand-eye rotation ignored).
+
+    Used to start a simulated run with the target in view and by tests; the
+    closed loop itself steers by image error.
+    """
+    d = mount.base.inverse().apply(np.asarray(target_rig, dtype=float)) - mount.hand_eye.translation
+    pan = math.atan2(d[0], d[2])
+    tilt = math.atan2(d[1], math.hypot(d[0], d[2]))
+    return pan, tilt

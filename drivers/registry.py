@@ -1,0 +1,108 @@
+"""Device addresses and the registry that turns them into backends.
+
+An address is URL-like, ``scheme://rest?key=value&...``:
+
+* ``sim://board/left``, ``sim://head/left``: the simulated devices of the mock rig
+* ``serial:///dev/ttyACM0?baud=...`` (any pyserial URL after ``serial://``)
+* ``usb://VID:PID[/SERIAL]``, ``can://slcan//dev/ttyACM1?bitrate=1000000``
+
+The registry maps a scheme to ``("module", "factory")`` strings and imports
+the module only when an address with that scheme is opened (as python-can
+does for its interfaces), so a missing optional library fails only for the
+user who asked for that backend, with one ``BackendUnavailableError``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+from urllib.parse import parse_qsl
+
+from drivers.errors import BackendUnavailableError, ConfigurationError
+from drivers.geometry import CameraIntrinsics, HeadMount
+from drivers.interfaces import PanTiltHead, VisionBoard
+from drivers.types import AxisLimits
+
+# scheme -> (module, factory).  A factory takes (DeviceAddress, DeviceContext).
+BOARD_BACKENDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim_backends.devices", "open_sim_board"),
+}
+HEAD_BACKENDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim_backends.devices", "open_sim_head"),
+}
+
+
+class DeviceAddress(NamedTuple):
+    """A parsed device address; ``text`` is what the user wrote."""
+
+    scheme: str
+    target: str
+    options: dict[str, str]
+    text: str
+
+
+def parse_address(text: str) -> DeviceAddress:
+    """Split ``scheme://target?k=v&...``; raise ``ConfigurationError`` if it is not one."""
+    scheme, sep, rest = text.partition("://")
+    if not sep or not scheme or not scheme.replace("+", "").isalnum():
+        raise ConfigurationError(f"device address {text!r} is not of the form scheme://target")
+    target, _, query = rest.partition("?")
+    try:
+        options = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+    except ValueError:
+        raise ConfigurationError(f"device address {text!r} has a malformed ?key=value part") from None
+    return DeviceAddress(scheme.lower(), target, options, text)
+
+
+@dataclass
+class DeviceContext:
+    """What a backend factory gets besides its address.
+
+    ``name`` is the view the device serves ("left", "right"); the geometry is
+    the rig file's for that view.  ``settings`` holds backend-specific
+    configuration already validated by the runtime (for ``sim://``, the rig
+    file's ``[sim]`` table as ``sim_backends.settings.SimSettings``).
+    ``shared`` is one dict per run, for backends whose devices share state
+    (the simulated world, one CAN bus for several heads).
+    """
+
+    name: str
+    intrinsics: CameraIntrinsics
+    mount: HeadMount
+    limits: tuple[AxisLimits, AxisLimits]
+    period: float
+    seed: int
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    shared: dict[str, Any] = field(default_factory=dict)
+
+
+def _load(table: Mapping[str, tuple[str, str]], kind: str, address: DeviceAddress) -> Any:
+    try:
+        module_name, factory_name = table[address.scheme]
+    except KeyError:
+        known = ", ".join(f"{s}://" for s in sorted(table))
+        raise BackendUnavailableError(
+            f"no {kind} backend for {address.text!r}: unknown scheme {address.scheme!r} (known: {known})"
+        ) from None
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise BackendUnavailableError(
+            f"the {address.scheme}:// {kind} backend needs {err.name or module_name!r},"
+            " which is not installed"
+        ) from None
+    return getattr(module, factory_name)
+
+
+def open_board(address: str | DeviceAddress, context: DeviceContext) -> VisionBoard:
+    """Construct (not yet configure) the vision board at ``address``."""
+    parsed = parse_address(address) if isinstance(address, str) else address
+    return _load(BOARD_BACKENDS, "vision board", parsed)(parsed, context)
+
+
+def open_head(address: str | DeviceAddress, context: DeviceContext) -> PanTiltHead:
+    """Construct (not yet configure) the pan-tilt head at ``address``."""
+    parsed = parse_address(address) if isinstance(address, str) else address
+    return _load(HEAD_BACKENDS, "pan-tilt head", parsed)(parsed, context)

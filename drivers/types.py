@@ -1,0 +1,103 @@
+"""Value types that flow between devices and the runtime in one cycle.
+
+They are immutable ``NamedTuple``s: cheap to build in the 1 ms hot path,
+hashable, and safe to keep in histories.  Times are seconds on the run's
+clock (the time the scheduler passed to ``read``), angles radians, image
+coordinates pixels with ``u`` = column, ``v`` = row, origin at the top-left
+pixel's centre.
+"""
+
+from __future__ import annotations
+
+from enum import IntFlag
+from typing import NamedTuple
+
+
+class WindowFlags(IntFlag):
+    """Per-window status bits a vision board reports with each window's moments."""
+
+    NONE = 0
+    SATURATED = 1  # a moment accumulator overflowed; the moments are not trustworthy
+    LOST = 2  # the window holds no target pixel (m00 == 0)
+    MASKED = 4  # a mask other than the 2D self-window was applied (3D self-windowing)
+    REACQUIRING = 8  # the window was reset to the full frame this frame
+
+
+class Moments(NamedTuple):
+    """Raw image moments of order 0 to 2, ``m_ij = sum u^i v^j I(u, v)``.
+
+    Integers for a binary image, exactly as a vision chip accumulates them.
+    """
+
+    m00: int
+    m10: int
+    m01: int
+    m20: int
+    m11: int
+    m02: int
+
+
+class WindowFeatures(NamedTuple):
+    """The features of one tracking window in one frame."""
+
+    moments: Moments
+    flags: WindowFlags = WindowFlags.NONE
+
+
+class FeatureFrame(NamedTuple):
+    """One frame of features from a vision board.
+
+    ``frame_id`` increases by one per frame the board produced (gaps mean
+    frames were lost on the way); ``exposure_time`` is the middle of the
+    exposure on the run's clock.
+    """
+
+    frame_id: int
+    exposure_time: float
+    windows: tuple[WindowFeatures, ...]
+
+
+class BoardRequest(NamedTuple):
+    """What the host asks of a vision board for the next frame."""
+
+    reacquire: bool = False  # reset the self-window to the full frame
+
+
+class AxisState(NamedTuple):
+    """Measured state of one servo axis."""
+
+    position: float  # rad
+    velocity: float  # rad/s
+
+
+class HeadState(NamedTuple):
+    """Measured state of a pan-tilt head, sampled at ``stamp``."""
+
+    stamp: float
+    pan: AxisState
+    tilt: AxisState
+    fault: str | None = None  # None when healthy, else what the drive reports
+
+
+class HeadSetpoint(NamedTuple):
+    """Position setpoints for the next cycle (cyclic synchronous position)."""
+
+    pan: float  # rad
+    tilt: float  # rad
+
+
+class AxisLimits(NamedTuple):
+    """Limits of one axis; setpoints never leave them (see ``runtime.safety``)."""
+
+    min_position: float  # rad
+    max_position: float  # rad
+    max_velocity: float  # rad/s
+    max_acceleration: float  # rad/s^2
+
+
+class TargetTruth(NamedTuple):
+    """The true state of a simulated target, in the rig frame."""
+
+    position: tuple[float, float, float]  # centre, m
+    axis: tuple[float, float, float]  # unit vector along the symmetry axis (sign meaningless)
+    semi_axes: tuple[float, float]  # (a_s, b_s), m, a_s along the axis
