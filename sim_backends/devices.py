@@ -1,0 +1,375 @@
+"""The simulated vision boards and pan-tilt heads of the ``sim://`` scheme.
+
+Addresses (no ``?options`` are accepted)::
+
+    sim://board/<view>      a CPV board watching the scene from <view>'s head
+    sim://head/<view>       the pan-tilt head of <view>
+
+``<view>`` must be the name of the view the device serves
+(``DeviceContext.name``).  All the devices of a run share one ``SimWorld``
+kept in ``context.shared["sim.world"]``: the scene, and per view the camera
+and the two servo axes, so a board sees through the pose its head is in.
+
+Time.  Nothing here reads a clock: the world advances to the time passed to
+``read``/``write``.  Everything is a pure function of (settings, seed, the
+sequence of calls and their times); two worlds built alike and called alike
+give bit-identical frames.
+
+Board timing.  Streaming starts at the first ``read`` after ``activate``:
+frame ``k`` is exposed at ``k / frame_rate_hz`` plus jitter, for the first
+``k`` whose nominal time is at or after that read, and can be read from
+``exposure + latency_s`` on.  ``frame_id`` is ``k``, so a restart shows as a
+gap.  The chip processes every frame (its self-window evolves even when the
+host reads nothing); a frame lost on the link is counted ``dropped``, one
+overtaken by a newer frame before the host read it ``superseded``.  A
+re-acquire request written at ``t`` acts on the first frame exposed after ``t``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.errors import ConfigurationError
+from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, look_at_angles
+from drivers.interfaces import PanTiltHead, VisionBoard
+from drivers.registry import DeviceAddress, DeviceContext
+from drivers.types import (
+    AxisLimits,
+    AxisState,
+    BoardRequest,
+    FeatureFrame,
+    HeadSetpoint,
+    HeadState,
+    TargetTruth,
+)
+from sim_backends.cpv import CpvEmulator
+from sim_backends.head_model import SimAxis
+from sim_backends.noise import BoardNoise
+from sim_backends.render import FrameRenderer, Matrix, ray_basis, sphere_shape
+from sim_backends.scene import Scene
+from sim_backends.settings import SimSettings
+
+WORLD_KEY = "sim.world"
+
+
+class SimView:
+    """One view of the simulated rig: a camera on a head with two simulated axes."""
+
+    def __init__(
+        self,
+        name: str,
+        intrinsics: CameraIntrinsics,
+        mount: HeadMount,
+        limits: tuple[AxisLimits, AxisLimits],
+        period: float,
+        settings: SimSettings,
+        initial_angles: tuple[float, float],
+    ) -> None:
+        self.name = name
+        self.intrinsics = intrinsics
+        self.mount = mount
+        self.limits = limits
+        h = settings.heads
+        self.pan, self.tilt = (
+            SimAxis(
+                lim,
+                natural_freq_hz=h.natural_freq_hz,
+                damping=h.damping,
+                period=period,
+                substeps=h.substeps,
+                initial_position=angle,
+                history_s=h.history_s,
+            )
+            for lim, angle in zip(limits, initial_angles, strict=True)
+        )
+
+        self._k_inv = intrinsics.inverse_matrix()
+
+    def camera_pose_at(self, time: float) -> Pose:
+        """``T_rig<-cam`` at ``time`` from the axis angles interpolated at that time."""
+        return camera_pose(self.mount, self.pan.state_at(time).position, self.tilt.state_at(time).position)
+
+    def ray_basis_at(self, time: float) -> Matrix:
+        """``[R K^-1 | t]`` of ``T_rig<-cam`` at ``time`` (see ``render.ray_basis``), 3 x 4."""
+        return ray_basis(self._k_inv, self.camera_pose_at(time))
+
+
+class SimWorld:
+    """The scene plus every view's head physics; shared by all sim devices of a run."""
+
+    def __init__(self, settings: SimSettings, seed: int) -> None:
+        self.settings = settings.validate()
+        self.seed = seed
+        self.scene = Scene(settings, seed)
+        self.views: dict[str, SimView] = {}
+        self._time = -math.inf
+
+    @property
+    def time(self) -> float:
+        """The latest time the world was advanced to, s (-inf before the first advance)."""
+        return self._time
+
+    def view(self, context: DeviceContext) -> SimView:
+        """The view ``context.name``, created on first use with the head looking at the target."""
+        view = self.views.get(context.name)
+        if view is None:
+            angles = look_at_angles(context.mount, self.scene.target_centre(0.0))
+            view = SimView(
+                context.name,
+                context.intrinsics,
+                context.mount,
+                context.limits,
+                context.period,
+                self.settings,
+                angles,
+            )
+            self.views[context.name] = view
+        return view
+
+    def advance_to(self, time: float) -> None:
+        """Integrate every head up to ``time`` (never backwards)."""
+        if time <= self._time:
+            return
+        self._time = time
+        for view in self.views.values():
+            view.pan.advance_to(time)
+            view.tilt.advance_to(time)
+
+    def objects_at(self, time: float) -> list[tuple[Matrix, Matrix]]:
+        """``(centre, Q)`` of every object in the scene at ``time`` (target first)."""
+        objects = [self.scene.target_shape(time)]
+        obstacle = self.scene.obstacle_at(time)
+        if obstacle is not None:
+            objects.append((obstacle[0], sphere_shape(obstacle[1])))
+        return objects
+
+
+class _Lifecycle:
+    """The state machine of ``drivers.interfaces``: constructed/closed -> configured <-> active."""
+
+    _state = "constructed"
+    name: str
+
+    def configure(self) -> None:
+        if self._state not in ("constructed", "closed"):
+            raise RuntimeError(f"{self.name}: configure() in state {self._state!r}")
+        self._state = "configured"
+
+    def activate(self) -> None:
+        if self._state != "configured":
+            raise RuntimeError(f"{self.name}: activate() needs a configured device, state is {self._state!r}")
+        self._state = "active"
+        self._on_activate()
+
+    def deactivate(self) -> None:
+        if self._state == "active":
+            self._state = "configured"
+
+    def close(self) -> None:
+        self._state = "closed"
+
+    @property
+    def state(self) -> str:
+        """The lifecycle state: constructed, configured, active or closed."""
+        return self._state
+
+    def _require_active(self, call: str) -> None:
+        if self._state != "active":
+            raise RuntimeError(f"{self.name}: {call}() before activate() (state: {self._state})")
+
+    def _on_activate(self) -> None:
+        pass
+
+
+class SimBoard(_Lifecycle, VisionBoard):
+    """A simulated CPV board: renders, adds noise and runs the chip emulator for each frame."""
+
+    def __init__(self, name: str, world: SimWorld, view: SimView) -> None:
+        VisionBoard.__init__(self, name)
+        self.world = world
+        self.view = view
+        board = world.settings.board
+        self._frame_period = 1.0 / board.frame_rate_hz
+        self._latency = board.latency_s
+        # Older frames cannot be rendered (the head history is finite); they are skipped.
+        self._skip_horizon = 0.5 * world.settings.heads.history_s
+        self.renderer = FrameRenderer(view.intrinsics, board.target_level, board.background_level)
+        self.emulator = CpvEmulator(
+            view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px
+        )
+        self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name)
+        self.last_image: NDArray[np.uint8] | None = None  # the grey frame the chip saw last, for tests
+        self._next_index = 0
+        self._next_exposure: float | None = None
+        self._in_flight: deque[tuple[float, FeatureFrame, bool]] = deque()
+        self._restart = True
+        self._counts = dict.fromkeys(
+            ("frames", "delivered", "dropped", "superseded", "skipped", "lost", "reacquire_requests"), 0
+        )
+
+    def _on_activate(self) -> None:
+        self._restart = True
+
+    def counters(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def target_truth(self, time: float) -> TargetTruth:
+        """The target's true state at ``time`` (``GroundTruthSource``)."""
+        return self.world.scene.target_truth(time)
+
+    def read(self, time: float, period: float) -> FeatureFrame | None:
+        self._require_active("read")
+        if self._restart:
+            # Streaming (re)starts now: the first frame is the first exposed at or after this time.
+            self._restart = False
+            self._next_index = max(self._next_index, math.ceil(time / self._frame_period - 1e-9))
+            self._next_exposure = None
+            self._in_flight.clear()
+            self.emulator.reacquire()
+        self._produce_until(time)
+        newest: FeatureFrame | None = None
+        while self._in_flight and self._in_flight[0][0] <= time:
+            _, frame, dropped = self._in_flight.popleft()
+            if dropped:
+                self._counts["dropped"] += 1
+                continue
+            if newest is not None:
+                self._counts["superseded"] += 1
+            newest = frame
+        if newest is not None:
+            self._counts["delivered"] += 1
+        return newest
+
+    def write(self, time: float, period: float, request: BoardRequest) -> None:
+        self._require_active("write")
+        if not self._restart:
+            self._produce_until(time)  # frames exposed up to now ran with the old window
+        if request.reacquire:
+            self._counts["reacquire_requests"] += 1
+            self.emulator.reacquire()
+
+    def _produce_until(self, time: float) -> None:
+        """Run the chip on every frame exposed at or before ``time``."""
+        while True:
+            if self._next_exposure is None:
+                self._next_exposure = self._next_index * self._frame_period + self.noise.exposure_offset()
+            exposure = self._next_exposure
+            if exposure > time:
+                break
+            frame_id = self._next_index
+            self._next_index += 1
+            self._next_exposure = None
+            self._counts["frames"] += 1
+            if time - exposure > self._skip_horizon:
+                # Not read for longer than the head history: nothing to render it from.
+                self._counts["skipped"] += 1
+                self.emulator.reacquire()
+                continue
+            self.world.advance_to(exposure)
+            image = self.renderer.render_rays(
+                self.view.ray_basis_at(exposure), self.world.objects_at(exposure)
+            )
+            self.noise.flip_pixels(image)
+            features = self.emulator.process(image)
+            self.last_image = image
+            if features.moments.m00 == 0:
+                self._counts["lost"] += 1
+            dropped = self.noise.dropped()
+            frame = FeatureFrame(frame_id, exposure, (features,))
+            self._in_flight.append((exposure + self._latency, frame, dropped))
+        self.world.advance_to(time)
+
+
+class SimHead(_Lifecycle, PanTiltHead):
+    """A simulated pan-tilt head: two CSP servo axes with second-order dynamics."""
+
+    def __init__(self, name: str, world: SimWorld, view: SimView) -> None:
+        PanTiltHead.__init__(self, name)
+        self.world = world
+        self.view = view
+        self._counts = {"setpoints": 0, "clamped_setpoints": 0}
+
+    @property
+    def limits(self) -> tuple[AxisLimits, AxisLimits]:
+        return self.view.limits
+
+    def counters(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def target_truth(self, time: float) -> TargetTruth:
+        """The target's true state at ``time`` (``GroundTruthSource``)."""
+        return self.world.scene.target_truth(time)
+
+    def read(self, time: float, period: float) -> HeadState:
+        self._require_active("read")
+        self.world.advance_to(time)
+        pan, tilt = self.view.pan.state_at(time), self.view.tilt.state_at(time)
+        return HeadState(time, AxisState(*pan), AxisState(*tilt))
+
+    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
+        self._require_active("write")
+        self.world.advance_to(time)
+        self._counts["setpoints"] += 1
+        pan = self.view.pan.set_target(time, setpoint.pan)
+        tilt = self.view.tilt.set_target(time, setpoint.tilt)
+        if pan != setpoint.pan or tilt != setpoint.tilt:
+            self._counts["clamped_setpoints"] += 1
+
+
+def _settings_of(context: DeviceContext) -> SimSettings:
+    settings: Any = context.settings
+    if isinstance(settings, SimSettings):
+        return settings
+    if isinstance(settings, Mapping) and not settings:
+        return SimSettings()
+    raise ConfigurationError(
+        f"{context.name}: sim:// devices need a SimSettings, got {type(settings).__name__}"
+    )
+
+
+def _world_of(context: DeviceContext) -> SimWorld:
+    settings = _settings_of(context)
+    world = context.shared.get(WORLD_KEY)
+    if world is None:
+        world = SimWorld(settings, context.seed)
+        context.shared[WORLD_KEY] = world
+    elif world.seed != context.seed or world.settings != settings:
+        raise ConfigurationError(
+            f"{context.name}: the shared sim world was built with other settings or another seed"
+        )
+    return world
+
+
+def _view_name(address: DeviceAddress, kind: str, context: DeviceContext) -> str:
+    what, sep, view = address.target.partition("/")
+    if address.scheme != "sim" or what != kind or not sep or not view or "/" in view:
+        raise ConfigurationError(
+            f"{address.text!r} is not a sim {kind} address: expected sim://{kind}/<view>"
+        )
+    if address.options:
+        raise ConfigurationError(f"{address.text!r}: sim:// addresses take no options")
+    if view != context.name:
+        raise ConfigurationError(
+            f"{address.text!r} names view {view!r} but is configured for {context.name!r}"
+        )
+    return view
+
+
+def open_sim_board(address: DeviceAddress, context: DeviceContext) -> SimBoard:
+    """The registry factory for ``sim://board/<view>``."""
+    _view_name(address, "board", context)
+    world = _world_of(context)
+    return SimBoard(f"sim board {context.name}", world, world.view(context))
+
+
+def open_sim_head(address: DeviceAddress, context: DeviceContext) -> SimHead:
+    """The registry factory for ``sim://head/<view>``."""
+    _view_name(address, "head", context)
+    world = _world_of(context)
+    return SimHead(f"sim head {context.name}", world, world.view(context))

@@ -1,0 +1,168 @@
+"""A simulated servo axis in cyclic synchronous position (CSP) mode.
+
+Reference.  A setpoint received at time ``t_w`` is interpolated linearly
+from the reference value at ``t_w`` to the new setpoint over
+``[t_w, t_w + period]`` and held afterwards (what a CSP drive does between
+sync events).  Setpoints are clamped to the position limits.
+
+Dynamics.  ``theta'' = wn^2 (theta_ref - theta) - 2 zeta wn theta'``, with the
+acceleration clamped to ``+-max_acceleration``, the velocity to
+``+-max_velocity`` and the position to ``[min_position, max_position]`` (at
+an end stop the velocity into the stop is zeroed).  Integration is
+semi-implicit (symplectic) Euler with a fixed substep ``h = period /
+substeps`` on the grid ``start_time + n h``, the reference taken at each
+substep's midpoint: ``v += a h; x += v h``.  With the default 40 Hz,
+``wn h = 0.13`` per 0.5 ms substep (two per 1 ms period), well inside its
+stability bound of 2.
+
+States between grid samples are interpolated linearly (a frame's exposure
+lies between cycle boundaries).  The grid advances only over whole substeps
+that end at or before the requested time, so a setpoint written at ``t`` never
+acts on the past.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from drivers.types import AxisLimits, AxisState
+
+# Times within this of a grid point count as on it (cycle times are sums of
+# floating-point periods and must not lose a substep to rounding).
+_GRID_EPS = 1e-9
+
+
+class SimAxis:
+    """One position-controlled axis; angles in rad, times in s on the run's clock."""
+
+    def __init__(
+        self,
+        limits: AxisLimits,
+        *,
+        natural_freq_hz: float,
+        damping: float,
+        period: float,
+        substeps: int = 2,
+        initial_position: float = 0.0,
+        start_time: float = 0.0,
+        history_s: float = 0.1,
+    ) -> None:
+        if period <= 0.0 or substeps < 1:
+            raise ValueError(f"period must be > 0 and substeps >= 1, got {period}, {substeps}")
+        self.limits = limits
+        self.period = period
+        self.step = period / substeps
+        self._wn2 = (2.0 * math.pi * natural_freq_hz) ** 2
+        self._two_zeta_wn = 2.0 * damping * 2.0 * math.pi * natural_freq_hz
+        x = self._clamp_position(initial_position)
+        self.start_time = start_time
+        # The reference schedule: ramp from _ref_from at _ref_time to _ref_to.
+        self._ref_time = start_time
+        self._ref_from = x
+        self._ref_to = x
+        # Grid samples n = _first .. _first + len - 1 at start_time + n * step.
+        maxlen = max(4, math.ceil(history_s / self.step) + 2)
+        self._positions: deque[float] = deque([x], maxlen=maxlen)
+        self._velocities: deque[float] = deque([0.0], maxlen=maxlen)
+        self._last = 0  # grid index of the newest sample
+
+    @property
+    def time(self) -> float:
+        """Time of the newest integrated sample, s."""
+        return self.start_time + self._last * self.step
+
+    @property
+    def setpoint(self) -> float:
+        """The last setpoint received (after clamping), rad."""
+        return self._ref_to
+
+    def set_target(self, time: float, position: float) -> float:
+        """Receive a CSP setpoint at ``time``; return it as clamped to the position limits."""
+        if time < self.time - _GRID_EPS:
+            raise ValueError(f"setpoint at t={time} s is older than the simulated axis time {self.time} s")
+        target = self._clamp_position(position)
+        self._ref_from = self._reference(time)
+        self._ref_time = time
+        self._ref_to = target
+        return target
+
+    def advance_to(self, time: float) -> None:
+        """Integrate over every whole substep that ends at or before ``time``."""
+        n = math.floor((time - self.start_time) / self.step + _GRID_EPS)
+        x, v = self._positions[-1], self._velocities[-1]
+        while self._last < n:
+            x, v = self._substep(self._last, x, v)
+            self._positions.append(x)
+            self._velocities.append(v)
+            self._last += 1
+
+    def state_at(self, time: float) -> AxisState:
+        """Position and velocity at ``time``, interpolated between grid samples.
+
+        Before ``start_time`` the axis is at rest at its initial position.  Up to
+        one substep beyond ``self.time`` the next step is computed (not stored)
+        from the setpoints received so far.  Raises ``ValueError`` for a time
+        further ahead (call ``advance_to`` first) or older than the history.
+        """
+        s = (time - self.start_time) / self.step
+        if s <= 0.0:
+            first = self._last - len(self._positions) + 1
+            if first == 0:
+                return AxisState(self._positions[0], self._velocities[0])
+        n = math.floor(s + _GRID_EPS)
+        frac = max(0.0, s - n)
+        if n > self._last or (n == self._last and frac > _GRID_EPS):
+            if n > self._last:
+                raise ValueError(f"t={time} s is beyond the simulated axis time {self.time} s: advance first")
+            x1, v1 = self._substep(self._last, self._positions[-1], self._velocities[-1])
+            x0, v0 = self._positions[-1], self._velocities[-1]
+            return AxisState(x0 + frac * (x1 - x0), v0 + frac * (v1 - v0))
+        back = self._last - n
+        if back >= len(self._positions):
+            raise ValueError(f"t={time} s is older than the axis history kept")
+        i = len(self._positions) - 1 - back
+        x0, v0 = self._positions[i], self._velocities[i]
+        if frac <= _GRID_EPS or i + 1 >= len(self._positions):
+            return AxisState(x0, v0)
+        x1, v1 = self._positions[i + 1], self._velocities[i + 1]
+        return AxisState(x0 + frac * (x1 - x0), v0 + frac * (v1 - v0))
+
+    def _reference(self, time: float) -> float:
+        ramp = (time - self._ref_time) / self.period
+        if ramp >= 1.0:
+            return self._ref_to
+        if ramp <= 0.0:
+            return self._ref_from
+        return self._ref_from + ramp * (self._ref_to - self._ref_from)
+
+    def _substep(self, n: int, x: float, v: float) -> tuple[float, float]:
+        """One semi-implicit Euler step from grid point ``n``; returns (position, velocity)."""
+        # Comparisons rather than min()/max(): this runs for every axis several
+        # times per 1 ms cycle, and each builtin call costs as much as the maths.
+        h = self.step
+        lim = self.limits
+        ref = self._reference(self.start_time + (n + 0.5) * h)
+        a = self._wn2 * (ref - x) - self._two_zeta_wn * v
+        if a > lim.max_acceleration:
+            a = lim.max_acceleration
+        elif a < -lim.max_acceleration:
+            a = -lim.max_acceleration
+        v += a * h
+        if v > lim.max_velocity:
+            v = lim.max_velocity
+        elif v < -lim.max_velocity:
+            v = -lim.max_velocity
+        x += v * h
+        if x > lim.max_position:
+            x = lim.max_position
+            if v > 0.0:
+                v = 0.0
+        elif x < lim.min_position:
+            x = lim.min_position
+            if v < 0.0:
+                v = 0.0
+        return x, v
+
+    def _clamp_position(self, x: float) -> float:
+        return min(self.limits.max_position, max(self.limits.min_position, x))

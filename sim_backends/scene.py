@@ -1,0 +1,144 @@
+"""The simulated scene: a prolate spheroid on an analytic trajectory, and an optional obstacle.
+
+Everything is a pure function of ``(settings, seed, t)``: there is no
+stepping, so a frame exposed at any time (jittered, out of cycle phase) sees
+exactly the scene at that time, and two scenes built alike agree bit for bit.
+
+Trajectories of the target centre, ``c(t) = centre_m + offset(t)`` with
+``A = motion.amplitude_m`` (per axis), ``w = 2 pi frequency_hz``:
+
+* ``static``:      offset = 0
+* ``linear``:      offset = A * tri(f t), tri the unit triangle wave (0 at t = 0,
+                   rising); back and forth along the direction of A
+* ``circular``:    offset = (Ax cos wt, Ay sin wt, Az sin wt): an ellipse through
+                   centre + (Ax, 0, 0) at t = 0
+* ``lissajous``:   offset_i = A_i sin(r_i w t + phi_i), r = lissajous_ratios,
+                   phi = (pi/2, 0, 0)
+* ``random_walk``: offset_i = A_i sum_k a_ik sin(2 pi f_ik t + phi_ik), K seeded
+                   components per axis with f_ik in [0.3, 1.5] * frequency_hz,
+                   phases uniform and weights a_ik > 0 summing to 1: band
+                   limited, smooth, and bounded by A_i
+
+In every scenario ``|offset_i| <= A_i``.  The body frame has the symmetry axis
+along x; its rotation is ``R(t) = Rot(about, rate * t) . R0`` with
+``R0 = Rz . Ry . Rx(orientation_deg)``.  The obstacle is a sphere whose centre
+is ``obstacle.centre_m + obstacle.amplitude_m * sin(w_o t + phase)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.errors import ConfigurationError
+from drivers.geometry import rotation_zyx
+from drivers.types import TargetTruth
+from sim_backends.noise import rng_stream
+from sim_backends.settings import SCENARIO_NAMES, SimSettings
+
+SCENARIOS: tuple[str, ...] = SCENARIO_NAMES
+
+Vector = NDArray[np.float64]
+
+
+def _axis_angle(direction: tuple[float, float, float], angle: float) -> Vector:
+    """Rodrigues' rotation by ``angle`` (rad) about ``direction`` (normalised here)."""
+    k = np.asarray(direction, dtype=float)
+    k = k / np.linalg.norm(k)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+class Scene:
+    """The target and the obstacle as functions of time (seconds on the run's clock)."""
+
+    def __init__(self, settings: SimSettings, seed: int) -> None:
+        if settings.scenario not in SCENARIOS:
+            raise ConfigurationError(
+                f"sim.scenario: unknown scenario {settings.scenario!r} (valid: {', '.join(SCENARIOS)})"
+            )
+        self.settings = settings
+        self.seed = seed
+        target, motion = settings.target, settings.motion
+        self._scenario = settings.scenario
+        self._centre = np.asarray(target.centre_m, dtype=float)
+        self._amplitude = np.asarray(motion.amplitude_m, dtype=float)
+        self._omega = 2.0 * math.pi * motion.frequency_hz
+        self._ratios = np.asarray(motion.lissajous_ratios, dtype=float)
+        self._rotation0 = rotation_zyx(*(math.radians(a) for a in target.orientation_deg))
+        self._spin_rate = math.radians(target.axis_rotation_rate_deg_s)
+        self._spin_about = target.axis_rotation_about
+        a_s, b_s = target.semi_axes_m
+        self._semi_axes = (float(a_s), float(b_s))
+        self._body_shape = np.diag([1.0 / a_s**2, 1.0 / b_s**2, 1.0 / b_s**2])
+        self._shape0 = self._rotation0 @ self._body_shape @ self._rotation0.T
+        self._shape0.flags.writeable = False
+        if self._scenario == "random_walk":
+            rng = rng_stream(seed, "scene", "random_walk")
+            k = motion.random_walk_components
+            self._rw_freq = 2.0 * math.pi * motion.frequency_hz * rng.uniform(0.3, 1.5, size=(3, k))
+            self._rw_phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, k))
+            weights = rng.uniform(0.5, 1.0, size=(3, k))
+            self._rw_weight = weights / weights.sum(axis=1, keepdims=True)
+        obstacle = settings.obstacle
+        self._obstacle_enabled = obstacle.enabled
+        self._obstacle_centre = np.asarray(obstacle.centre_m, dtype=float)
+        self._obstacle_amplitude = np.asarray(obstacle.amplitude_m, dtype=float)
+        self._obstacle_omega = 2.0 * math.pi * obstacle.frequency_hz
+        self._obstacle_phase = math.radians(obstacle.phase_deg)
+        self._obstacle_radius = float(obstacle.radius_m)
+
+    def target_centre(self, t: float) -> Vector:
+        """Centre of the target in the rig frame at time ``t``, m (a new array)."""
+        a, w = self._amplitude, self._omega
+        s = self._scenario
+        if s == "static":
+            offset = np.zeros(3)
+        elif s == "linear":
+            # (2/pi) asin(sin x): the unit triangle wave, exact, with period 2 pi.
+            offset = a * ((2.0 / math.pi) * math.asin(math.sin(w * t)))
+        elif s == "circular":
+            c, sn = math.cos(w * t), math.sin(w * t)
+            offset = a * np.array([c, sn, sn])
+        elif s == "lissajous":
+            phase = self._ratios * (w * t)
+            phase[0] += 0.5 * math.pi
+            offset = a * np.sin(phase)
+        else:  # random_walk
+            offset = a * (self._rw_weight * np.sin(self._rw_freq * t + self._rw_phase)).sum(axis=1)
+        return self._centre + offset
+
+    def target_rotation(self, t: float) -> Vector:
+        """Rotation body -> rig of the target at ``t``; the body x axis is the symmetry axis."""
+        if self._spin_rate == 0.0:
+            return self._rotation0
+        return _axis_angle(self._spin_about, self._spin_rate * t) @ self._rotation0
+
+    def target_shape(self, t: float) -> tuple[Vector, Vector]:
+        """``(centre, Q)`` with the target = ``{X : (X - centre)^T Q (X - centre) <= 1}``, rig frame, m.
+
+        ``Q`` may be a shared read-only array.
+        """
+        if self._spin_rate == 0.0:
+            return self.target_centre(t), self._shape0  # constant: computed once (hot path)
+        r = self.target_rotation(t)
+        return self.target_centre(t), r @ self._body_shape @ r.T
+
+    def target_truth(self, t: float) -> TargetTruth:
+        """The target's true state at ``t`` (``drivers.interfaces.GroundTruthSource``)."""
+        centre = self.target_centre(t)
+        axis = self.target_rotation(t)[:, 0]
+        return TargetTruth(
+            position=(float(centre[0]), float(centre[1]), float(centre[2])),
+            axis=(float(axis[0]), float(axis[1]), float(axis[2])),
+            semi_axes=self._semi_axes,
+        )
+
+    def obstacle_at(self, t: float) -> tuple[Vector, float] | None:
+        """``(centre, radius)`` of the obstacle sphere at ``t`` (rig frame, m), or None if disabled."""
+        if not self._obstacle_enabled:
+            return None
+        s = math.sin(self._obstacle_omega * t + self._obstacle_phase)
+        return self._obstacle_centre + self._obstacle_amplitude * s, self._obstacle_radius
