@@ -1,0 +1,115 @@
+"""Process settings that make a real-time loop keep its deadlines.
+
+Each setting is tried where the OS allows it and, when it fails (not root,
+not Linux, no such syscall), falls back with one warning on the
+``gazeloop.realtime`` logger, never an exception: a loop that runs a little
+less tightly is better than one that does not start.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+log = logging.getLogger("gazeloop.realtime")
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True)
+class RealtimeOptions:
+    """What to ask of the OS for a real-time run (0 / -1 / False switch a setting off)."""
+
+    priority: int = 80  # SCHED_FIFO priority 1..99; 0 keeps the normal scheduler
+    cpu: int = -1  # pin the process to this CPU; -1 leaves affinity alone
+    lock_memory: bool = True  # mlockall: no page faults in the loop
+    disable_gc: bool = True  # no garbage-collector pauses in the loop (collected after the run)
+
+
+@contextlib.contextmanager
+def realtime_process(options: RealtimeOptions) -> Iterator[list[str]]:
+    """Apply ``options`` for the duration of the block; yield the list of what took effect."""
+    applied: list[str] = []
+    with contextlib.ExitStack() as stack:
+        if options.priority > 0:
+            stack.enter_context(_fifo(options.priority, applied))
+        if options.cpu >= 0:
+            stack.enter_context(_affinity(options.cpu, applied))
+        if options.lock_memory:
+            stack.enter_context(_mlockall(applied))
+        if options.disable_gc:
+            stack.enter_context(_no_gc(applied))
+        yield applied
+
+
+@contextlib.contextmanager
+def _fifo(priority: int, applied: list[str]) -> Iterator[None]:
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as err:
+        log.warning("SCHED_FIFO priority %d not available (%s); running at normal priority", priority, err)
+        yield
+        return
+    applied.append(f"SCHED_FIFO {priority}")
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, before[0], before[1])
+
+
+@contextlib.contextmanager
+def _affinity(cpu: int, applied: list[str]) -> Iterator[None]:
+    try:
+        before = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {cpu})
+    except (AttributeError, OSError, ValueError) as err:
+        log.warning("cannot pin to CPU %d (%s); affinity unchanged", cpu, err)
+        yield
+        return
+    applied.append(f"CPU {cpu}")
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, before)
+
+
+@contextlib.contextmanager
+def _mlockall(applied: list[str]) -> Iterator[None]:
+    name = ctypes.util.find_library("c")
+    libc = ctypes.CDLL(name, use_errno=True) if name else None
+    if libc is None or not hasattr(libc, "mlockall") or libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+        errno = ctypes.get_errno()
+        log.warning(
+            "mlockall not available (%s); pages may fault in the loop", os.strerror(errno) or "no libc"
+        )
+        yield
+        return
+    applied.append("mlockall")
+    try:
+        yield
+    finally:
+        libc.munlockall()
+
+
+@contextlib.contextmanager
+def _no_gc(applied: list[str]) -> Iterator[None]:
+    was_enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()  # objects alive now are never scanned again
+    gc.disable()
+    applied.append("gc off")
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
