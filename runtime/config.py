@@ -1,0 +1,252 @@
+"""The rig file: one TOML file parsed once into validated, frozen dataclasses.
+
+``load_rig(path)`` reads a rig file; ``mock_rig()`` is the embedded mock rig
+(every device ``sim://``), which ``gazeloop config --mock`` prints as a
+commented rig file to start a real rig from.  Each field's ``doc`` is the
+comment that file carries.  Angles in the file are radians, lengths metres.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+from drivers.errors import ConfigurationError
+from drivers.geometry import CameraIntrinsics, HeadMount, Pose
+from drivers.types import AxisLimits
+from runtime.config_schema import doc, dump, load
+from sim_backends.settings import SimSettings
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = field(
+        default=1000.0, metadata=doc("base rate of the cycle, Hz (1000 = the seed's 1 ms)")
+    )
+    overrun: Literal["skip", "catch_up"] = field(
+        default="skip", metadata=doc("late cycles: 'skip' missed slots, or 'catch_up' running them late")
+    )
+    clock: Literal["virtual", "realtime"] = field(
+        default="realtime", metadata=doc("'realtime' for hardware; 'virtual' runs as fast as it can")
+    )
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 20_000.0:
+            raise ConfigurationError(f"loop.rate_hz = {self.rate_hz}: must lie in 1 .. 20000")
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    priority: int = field(default=80, metadata=doc("SCHED_FIFO priority 1..99 for realtime runs; 0 = off"))
+    cpu: int = field(default=-1, metadata=doc("pin the loop to this CPU; -1 = leave affinity alone"))
+    lock_memory: bool = field(default=True, metadata=doc("mlockall, so no page faults in the loop"))
+    disable_gc: bool = field(default=True, metadata=doc("no garbage-collector pauses during the run"))
+    spin_us: float = field(default=300.0, metadata=doc("busy-wait this long before each deadline, us"))
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.priority <= 99:
+            raise ConfigurationError(f"realtime.priority = {self.priority}: must lie in 0 .. 99")
+        if self.spin_us < 0:
+            raise ConfigurationError(f"realtime.spin_us = {self.spin_us}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class TrackingSettings:
+    reacquire_after_frames: int = field(
+        default=5, metadata=doc("frames without the target before the board searches the full frame")
+    )
+    max_ray_gap_m: float = field(
+        default=0.01, metadata=doc("reject a 3D estimate whose two centroid rays miss by more, m")
+    )
+    vision_timeout_s: float = field(
+        default=0.05, metadata=doc("no fresh features for this long: the heads hold position, s")
+    )
+
+    def __post_init__(self) -> None:
+        if self.reacquire_after_frames < 1:
+            raise ConfigurationError("tracking.reacquire_after_frames must be >= 1")
+        if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0:
+            raise ConfigurationError("tracking.max_ray_gap_m and tracking.vision_timeout_s must be > 0")
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    kp: float = field(default=40.0, metadata=doc("gaze PD proportional gain, 1/s (rad/s per rad of error)"))
+    kd: float = field(default=0.0, metadata=doc("gaze PD derivative gain (rad/s per rad/s of error rate)"))
+    feedforward: bool = field(
+        default=True, metadata=doc("add the target's estimated angular velocity to the command")
+    )
+    derivative_tau_s: float = field(
+        default=0.01, metadata=doc("low-pass time constant of the error rate (quantised centroids), s")
+    )
+
+    def __post_init__(self) -> None:
+        if self.kp < 0 or self.kd < 0 or self.derivative_tau_s < 0:
+            raise ConfigurationError("control.kp, control.kd and control.derivative_tau_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    fx: float = field(default=200.0, metadata=doc("focal length along u, px"))
+    fy: float = field(default=200.0, metadata=doc("focal length along v, px"))
+    cx: float = field(default=63.5, metadata=doc("principal point u, px (pixel centres at integers)"))
+    cy: float = field(default=63.5, metadata=doc("principal point v, px"))
+    skew: float = field(default=0.0, metadata=doc("skew, px"))
+    width: int = field(default=128, metadata=doc("sensor width, px"))
+    height: int = field(default=128, metadata=doc("sensor height, px"))
+
+    def __post_init__(self) -> None:
+        if self.fx <= 0 or self.fy <= 0 or self.width <= 0 or self.height <= 0:
+            raise ConfigurationError("camera fx, fy, width and height must be > 0")
+
+    def intrinsics(self) -> CameraIntrinsics:
+        return CameraIntrinsics(self.fx, self.fy, self.cx, self.cy, self.skew, self.width, self.height)
+
+
+@dataclass(frozen=True)
+class MountSettings:
+    base_position_m: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("head base origin in the rig frame, m")
+    )
+    base_rotation_rad: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("head base orientation (rx, ry, rz), R = Rz Ry Rx, rad")
+    )
+    camera_position_m: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("camera origin on the head (hand-eye offset), m")
+    )
+    camera_rotation_rad: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("camera orientation on the head (rx, ry, rz), rad")
+    )
+
+    def mount(self) -> HeadMount:
+        return HeadMount(
+            Pose.from_euler(self.base_position_m, self.base_rotation_rad),
+            Pose.from_euler(self.camera_position_m, self.camera_rotation_rad),
+        )
+
+
+@dataclass(frozen=True)
+class AxisSettings:
+    min_rad: float = field(default=-0.5, metadata=doc("lowest position, rad"))
+    max_rad: float = field(default=0.5, metadata=doc("highest position, rad"))
+    max_velocity_rad_s: float = field(default=6.0, metadata=doc("speed limit, rad/s"))
+    max_acceleration_rad_s2: float = field(default=300.0, metadata=doc("acceleration limit, rad/s^2"))
+
+    def __post_init__(self) -> None:
+        if not self.min_rad < self.max_rad:
+            raise ConfigurationError(f"axis min_rad {self.min_rad} must be below max_rad {self.max_rad}")
+        if self.max_velocity_rad_s <= 0 or self.max_acceleration_rad_s2 <= 0:
+            raise ConfigurationError("axis max_velocity_rad_s and max_acceleration_rad_s2 must be > 0")
+
+    def limits(self) -> AxisLimits:
+        return AxisLimits(self.min_rad, self.max_rad, self.max_velocity_rad_s, self.max_acceleration_rad_s2)
+
+
+@dataclass(frozen=True)
+class ViewSettings:
+    """One camera on one pan-tilt head."""
+
+    name: str = field(metadata=doc("name of this view, used in logs and addresses"))
+    board: str = field(metadata=doc("vision board address: sim://board/NAME, serial://..., usb://VID:PID"))
+    head: str = field(metadata=doc("pan-tilt head address: sim://head/NAME, can://..."))
+    camera: CameraSettings = field(default_factory=CameraSettings, metadata=doc("camera intrinsics"))
+    mount: MountSettings = field(default_factory=MountSettings, metadata=doc("where head and camera sit"))
+    pan: AxisSettings = field(default_factory=AxisSettings, metadata=doc("pan axis limits"))
+    tilt: AxisSettings = field(default_factory=AxisSettings, metadata=doc("tilt axis limits"))
+
+    def limits(self) -> tuple[AxisLimits, AxisLimits]:
+        return self.pan.limits(), self.tilt.limits()
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A whole rig: the loop, tracking and control settings, two views, and the simulator."""
+
+    view: tuple[ViewSettings, ...] = field(metadata=doc("the two views, first = camera 1 of the 3D math"))
+    loop: LoopSettings = field(default_factory=LoopSettings, metadata=doc("the cyclic loop"))
+    realtime: RealtimeSettings = field(default_factory=RealtimeSettings, metadata=doc("real-time runs"))
+    tracking: TrackingSettings = field(default_factory=TrackingSettings, metadata=doc("the pipeline"))
+    control: ControlSettings = field(default_factory=ControlSettings, metadata=doc("gaze control"))
+    sim: SimSettings = field(
+        default_factory=SimSettings, metadata=doc("the simulated world behind sim:// devices")
+    )
+
+    def __post_init__(self) -> None:
+        if len(self.view) != 2:
+            raise ConfigurationError(f"a rig has exactly two [[view]] tables, this one has {len(self.view)}")
+        if self.view[0].name == self.view[1].name:
+            raise ConfigurationError(f"the two views share the name {self.view[0].name!r}")
+
+    def uses_sim(self) -> bool:
+        return any(a.startswith("sim://") for v in self.view for a in (v.board, v.head))
+
+
+def load_rig(path: str | Path) -> RigConfig:
+    """Read and validate a rig file; every problem is a one-line ``ConfigurationError``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigurationError(f"{path}: no such rig file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigurationError(f"{path}: cannot read rig file ({err})") from None
+    return parse_rig(text, str(path))
+
+
+def parse_rig(text: str, source_name: str = "<rig>") -> RigConfig:
+    """Validate rig-file ``text``; ``source_name`` names it in errors."""
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigurationError(f"{source_name}: not valid TOML: {err}") from None
+    rig = load(RigConfig, table, source_name=source_name, text=text)
+    if rig.uses_sim():
+        try:
+            rig.sim.validate()
+        except ConfigurationError as err:
+            raise ConfigurationError(f"{source_name}: sim: {err}") from None
+    return rig
+
+
+def mock_rig() -> RigConfig:
+    """The embedded mock rig: the seed's geometry, two converging heads 10 cm apart.
+
+    Both heads stand 5 cm either side of the rig origin looking along +z;
+    the target starts 0.8 m ahead.  The virtual clock is its default.
+    """
+    half_baseline = 0.05
+    views = tuple(
+        ViewSettings(
+            name=name,
+            board=f"sim://board/{name}",
+            head=f"sim://head/{name}",
+            mount=MountSettings(base_position_m=(x, 0.0, 0.0)),
+        )
+        for name, x in (("left", -half_baseline), ("right", half_baseline))
+    )
+    return RigConfig(view=views, loop=LoopSettings(clock="virtual"))
+
+
+def dump_rig(rig: RigConfig) -> str:
+    """The rig as a commented TOML file that ``parse_rig`` reads back to an equal rig."""
+    header = (
+        "# gazeloop rig file (TOML).  Angles in radians, lengths in metres.\n"
+        "# Generated by `gazeloop config --mock`; edit the device addresses for a real rig.\n\n"
+    )
+    return header + dump(rig)
+
+
+def with_overrides(rig: RigConfig, *, scenario: str | None = None, clock: str | None = None) -> RigConfig:
+    """A copy of ``rig`` with the command line's overrides applied and checked."""
+    if scenario is not None:
+        rig = replace(rig, sim=replace(rig.sim, scenario=scenario))
+        rig.sim.validate()
+    if clock is not None:
+        rig = replace(rig, loop=replace(rig.loop, clock=clock))
+    return rig

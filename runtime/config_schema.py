@@ -1,0 +1,183 @@
+"""Frozen dataclasses <-> TOML tables, with errors a user can act on.
+
+``load(cls, table, source=...)`` builds a dataclass tree from a parsed TOML
+table, checking every value's type against the field's annotation and
+rejecting unknown keys with the file, the line (when it can be found) and
+the nearest valid name.  ``dump(obj)`` writes the tree back as TOML, each
+field preceded by the one-line ``doc`` from its metadata, so a dumped file
+is a commented template.  Supported field types: ``bool``, ``int``,
+``float`` (ints accepted), ``str``, ``Literal[...]`` of strings, fixed-length
+``tuple[float, ...]``-style tuples, nested dataclasses, and
+``tuple[Dataclass, ...]`` (a TOML array of tables).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import re
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+from drivers.errors import ConfigurationError
+
+T = TypeVar("T")
+
+
+def doc(text: str) -> dict[str, str]:
+    """Field metadata carrying the one-line description ``dump`` writes as a comment."""
+    return {"doc": text}
+
+
+class _Source:
+    """Where a table came from, for error messages: the file name and its text."""
+
+    def __init__(self, name: str, text: str) -> None:
+        self.name = name
+        self.lines = text.splitlines()
+
+    def locate(self, key: str) -> str:
+        pattern = re.compile(rf"^\s*(\[+\s*)?([\w.\"-]*\.)?{re.escape(key)}\s*(=|\]|\.)")
+        for number, line in enumerate(self.lines, start=1):
+            if pattern.match(line):
+                return f"{self.name}:{number}"
+        return self.name
+
+
+def load(cls: type[T], table: Mapping[str, Any], *, source_name: str = "<config>", text: str = "") -> T:
+    """Build ``cls`` from ``table``; raise ``ConfigurationError`` naming the first problem."""
+    return _build(cls, table, "", _Source(source_name, text))
+
+
+def _build(cls: type[T], table: Any, path: str, src: _Source) -> T:
+    if not isinstance(table, Mapping):
+        raise ConfigurationError(
+            f"{src.locate(path.rsplit('.', 1)[-1])}: {path or 'top level'} must be a table"
+        )
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    hints = typing.get_type_hints(cls)
+    for key in table:
+        if key not in fields:
+            close = difflib.get_close_matches(key, fields, n=1)
+            hint = f" (did you mean {_join(path, close[0])!r}?)" if close else ""
+            valid = ", ".join(fields)
+            raise ConfigurationError(
+                f"{src.locate(key)}: unknown key {_join(path, key)!r}{hint}; valid here: {valid}"
+            )
+    values = {}
+    for name, f in fields.items():
+        if name in table:
+            values[name] = _convert(hints[name], table[name], _join(path, name), src)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigurationError(f"{src.name}: missing key {_join(path, name)!r}")
+    try:
+        return cls(**values)
+    except ConfigurationError as err:
+        raise ConfigurationError(f"{src.name}: {path or 'top level'}: {err}") from None
+
+
+def _convert(hint: Any, value: Any, path: str, src: _Source) -> Any:
+    origin = typing.get_origin(hint)
+    where = src.locate(path.rsplit(".", 1)[-1].split("[")[0])
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, path, src)  # type: ignore[arg-type]
+    if origin is typing.Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            raise ConfigurationError(
+                f"{where}: {path} = {value!r}; choose one of {', '.join(map(repr, choices))}"
+            )
+        return value
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise ConfigurationError(f"{where}: {path} must be an array, got {_tname(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{path}[{i}]", src) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigurationError(f"{where}: {path} must have {len(args)} elements, got {len(value)}")
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_convert(a, v, f"{path}[{i}]", src) for i, (a, v) in pairs)
+    if origin in (typing.Union, types.UnionType):
+        raise TypeError(f"config field {path}: union types are not supported")  # a schema bug, not user input
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigurationError(f"{where}: {path} must be true or false, got {_tname(value)}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigurationError(f"{where}: {path} must be an integer, got {_tname(value)}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigurationError(f"{where}: {path} must be a number, got {_tname(value)}")
+        if not math.isfinite(value):
+            raise ConfigurationError(f"{where}: {path} must be finite, got {value}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigurationError(f"{where}: {path} must be a string, got {_tname(value)}")
+        return value
+    raise TypeError(f"config field {path}: unsupported type {hint!r}")
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _tname(value: Any) -> str:
+    return {list: "an array", dict: "a table", str: "a string", bool: "a boolean"}.get(
+        type(value), f"{type(value).__name__} {value!r}"
+    )
+
+
+def dump(obj: Any) -> str:
+    """The TOML text of a dataclass tree, with each field's doc as a comment above it."""
+    out: list[str] = []
+    _dump_table(obj, "", out, array=False)
+    return "\n".join(out).strip() + "\n"
+
+
+def _dump_table(obj: Any, path: str, out: list[str], *, array: bool) -> None:
+    if path:
+        out.append("")
+        out.append(f"[[{path}]]" if array else f"[{path}]")
+    nested: list[tuple[dataclasses.Field[Any], Any]] = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value) or _is_table_array(value):
+            nested.append((f, value))
+            continue
+        if "doc" in f.metadata:
+            out.append(f"# {f.metadata['doc']}")
+        out.append(f"{f.name} = {_scalar(value)}")
+    for f, value in nested:
+        child = _join(path, f.name)
+        if "doc" in f.metadata:
+            out.append("")
+            out.append(f"# {f.metadata['doc']}")
+        if dataclasses.is_dataclass(value):
+            _dump_table(value, child, out, array=False)
+        else:
+            for item in value:
+                _dump_table(item, child, out, array=True)
+
+
+def _is_table_array(value: Any) -> bool:
+    return isinstance(value, tuple) and bool(value) and all(dataclasses.is_dataclass(v) for v in value)
+
+
+def _scalar(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_scalar(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} to TOML")
