@@ -1,0 +1,127 @@
+"""The ``gazeloop`` command line.
+
+    gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
+                                    [--seed N] [--scenario NAME] [--json]
+    gazeloop config --mock | RIG.toml
+
+Exit status: 0 success; 1 the run failed (a device missing or faulting, or
+no 3D estimate: the summary says why); 2 bad input (rig file, device
+address, arguments); 130 interrupted.  Errors are one line on
+stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
+from runtime.config import RigConfig, dump_rig, load_rig, mock_rig, with_overrides
+from runtime.session import RunOptions, progress_stream, run_rig
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gazeloop", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run a rig (or the mock rig) and print a summary")
+    source = run.add_mutually_exclusive_group(required=True)
+    source.add_argument("rig", nargs="?", help="rig file (TOML)")
+    source.add_argument("--mock", action="store_true", help="the embedded mock rig (simulated devices)")
+    run.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="seconds (10)")
+    run.add_argument("--clock", choices=("virtual", "realtime"), help="override the rig file's clock")
+    run.add_argument("--seed", type=int, default=0, help="seed of every simulated noise source (0)")
+    run.add_argument("--scenario", help="simulated target motion (mock and sim:// devices)")
+    run.add_argument("--json", action="store_true", help="print exactly one JSON object")
+
+    config = sub.add_parser("config", help="print the mock rig as a rig file, or check a rig file")
+    what = config.add_mutually_exclusive_group(required=True)
+    what.add_argument("rig", nargs="?", help="rig file to check")
+    what.add_argument("--mock", action="store_true", help="print the embedded mock rig")
+    return parser
+
+
+def _load(args: argparse.Namespace) -> RigConfig:
+    return mock_rig() if args.mock else load_rig(args.rig)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    rig = with_overrides(_load(args), scenario=args.scenario, clock=args.clock)
+    options = RunOptions(args.duration, args.seed, progress_stream(not args.json))
+    result = run_rig(rig, options)
+    if args.json:
+        print(json.dumps(result.summary, sort_keys=False))
+    else:
+        _print_summary(result.summary)
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    if s.get("cycles") is None:
+        print(f"run failed: {s.get('error')}")
+        return
+
+    def fmt(value: Any, unit: str = "") -> str:
+        return "n/a" if value is None else f"{value:.4g}{unit}"
+
+    lines = [
+        f"cycles            {s['cycles']} at {s['rate_hz']:g} Hz ({s['clock']} clock), seed {s['seed']}",
+        f"missed deadlines  {s['missed_deadlines']} (skipped cycles {s['skipped_cycles']})",
+        "lateness          p50 {p50} us  p99 {p99} us  max {max} us".format(**s["lateness_us"]),
+        "compute           p50 {p50} us  p99 {p99} us  max {max} us".format(**s["compute_us"]),
+        f"realtime factor   {s['realtime_factor']}",
+        f"position error    {fmt(s['position_rms_error_m'], ' m')} RMS"
+        f" ({fmt(s['position_rms_error_pct'], ' %')} of range)",
+        f"gaze error        {fmt(s['gaze_rms_error_px'], ' px')} RMS",
+        f"digest            {s['digest']}",
+    ]
+    if s.get("error"):
+        lines.append(f"run failed: {s['error']}")
+    print("\n".join(lines))
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    rig = _load(args)
+    if args.mock:
+        sys.stdout.write(dump_rig(rig))
+    else:
+        print(f"{args.rig}: ok ({', '.join(v.name for v in rig.view)})")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": _cmd_run, "config": _cmd_config}[args.command](args)
+    except (ConfigurationError, BackendUnavailableError) as err:
+        print(f"gazeloop: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except GazeloopError as err:  # a device missing, timing out or faulting
+        print(f"gazeloop: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print("gazeloop: interrupted; devices stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

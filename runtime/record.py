@@ -1,0 +1,142 @@
+"""Recorders: what the record phase does with each finished cycle.
+
+``DigestRecorder`` hashes every cycle's inputs and outputs into one sha256,
+the run's fingerprint: two virtual-clock runs of the same rig and seed give
+the same digest, on any machine with IEEE-754 doubles.  Canonical form, per
+cycle, little-endian, views in rig-file order::
+
+    cycle      int64 index, float64 nominal time
+    per view   uint8 has_frame; if 1: int64 frame_id, float64 exposure_time,
+                   uint16 window count, per window 6 x int64 moments (m00 m10
+                   m01 m20 m11 m02) + uint32 flags
+               5 x float64 head state (stamp, pan pos, pan vel, tilt pos, tilt vel)
+               2 x float64 setpoint (pan, tilt)
+               uint8 reacquire request
+    estimate   uint8 has_estimate; if 1: 4 x float64 (time, x, y, z in the rig frame)
+
+``TruthMetrics`` compares against a simulator's ground truth, when there is one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+
+import numpy as np
+
+from drivers.geometry import CameraIntrinsics
+from drivers.interfaces import GroundTruthSource
+from runtime.pipeline import TrackingTask
+from runtime.scheduler import Cycle
+
+_CYCLE = struct.Struct("<qd")
+_FRAME = struct.Struct("<BqdH")
+_WINDOW = struct.Struct("<6qI")
+_VIEW_OUT = struct.Struct("<5d2dB")
+_NO_FRAME = b"\x00"
+_ESTIMATE = struct.Struct("<B4d")
+_NO_ESTIMATE = b"\x00"
+
+
+class DigestRecorder:
+    """sha256 over every cycle in the canonical form of the module docstring."""
+
+    def __init__(self, view_names: tuple[str, ...]) -> None:
+        self.view_names = view_names
+        self._hash = hashlib.sha256()
+
+    def record(self, cycle: Cycle) -> None:
+        update = self._hash.update
+        update(_CYCLE.pack(cycle.index, cycle.time))
+        for name in self.view_names:
+            frame = cycle.frames[name]
+            if frame is None:
+                update(_NO_FRAME)
+            else:
+                update(_FRAME.pack(1, frame.frame_id, frame.exposure_time, len(frame.windows)))
+                for window in frame.windows:
+                    update(_WINDOW.pack(*window.moments, int(window.flags)))
+            s = cycle.head_states[name]
+            sp = cycle.setpoints[name]
+            update(
+                _VIEW_OUT.pack(
+                    s.stamp,
+                    s.pan.position,
+                    s.pan.velocity,
+                    s.tilt.position,
+                    s.tilt.velocity,
+                    sp.pan,
+                    sp.tilt,
+                    cycle.requests[name].reacquire,
+                )
+            )
+        estimate = cycle.estimate
+        if estimate is None:
+            update(_NO_ESTIMATE)
+        else:
+            update(_ESTIMATE.pack(1, estimate.time, *estimate.position))
+
+    def hexdigest(self) -> str:
+        return self._hash.hexdigest()
+
+
+class TruthMetrics:
+    """Position and gaze errors against the simulator's ground truth, at every 3D estimate.
+
+    * position error: ``|estimate - truth|`` at the estimate's exposure time;
+      as a percentage of the target's range, measured from the midpoint of
+      the head bases.
+    * gaze error: distance in pixels from the principal point to the true
+      target centre projected through each camera, at the pose the estimate
+      used (the heads' encoders at the frames' exposure time).  Cycles
+      without an estimate add no sample; ``estimates_compared`` says how many.
+    """
+
+    def __init__(self, truth: GroundTruthSource, task: TrackingTask) -> None:
+        self.truth = truth
+        self.intrinsics = tuple(v.intrinsics for v in task.views)
+        self.origin = np.mean([v.mount.base.translation for v in task.views], axis=0)
+        self.position_sq = 0.0
+        self.position_pct_sq = 0.0
+        self.gaze_sq = 0.0
+        self.compared = 0
+        self.target_behind_camera = 0
+
+    def record(self, cycle: Cycle) -> None:
+        estimate = cycle.estimate
+        if estimate is None:
+            return
+        truth = np.asarray(self.truth.target_truth(estimate.time).position)
+        ex, ey, ez = (a - b for a, b in zip(estimate.position, truth.tolist(), strict=True))
+        rx, ry, rz = (truth - self.origin).tolist()
+        error_sq = ex * ex + ey * ey + ez * ez
+        self.position_sq += error_sq
+        self.position_pct_sq += error_sq / (rx * rx + ry * ry + rz * rz)
+        self.compared += 1
+        for pose, intrinsics in zip(estimate.cameras, self.intrinsics, strict=True):
+            gaze = _pixel_offset((truth - pose.translation) @ pose.rotation, intrinsics)  # R^T (c - t)
+            if gaze is None:
+                self.target_behind_camera += 1
+            else:
+                self.gaze_sq += gaze
+
+    def summary(self) -> dict[str, float | int | None]:
+        n = self.compared
+        return {
+            "position_rms_error_m": math.sqrt(self.position_sq / n) if n else None,
+            "position_rms_error_pct": 100.0 * math.sqrt(self.position_pct_sq / n) if n else None,
+            "gaze_rms_error_px": math.sqrt(self.gaze_sq / (2 * n)) if n else None,
+            "estimates_compared": n,
+            "target_behind_camera": self.target_behind_camera,
+        }
+
+
+def _pixel_offset(point_cam: np.ndarray, k: CameraIntrinsics) -> float | None:
+    """Squared pixel distance of ``point_cam``'s image from the principal point; None if behind."""
+    x, y, z = point_cam
+    if z <= 0.0:
+        return None
+    du = k.fx * x / z + k.skew * y / z
+    dv = k.fy * y / z
+    return du * du + dv * dv

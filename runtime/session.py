@@ -1,0 +1,206 @@
+"""One run of a rig: open the devices, walk their lifecycle, run the loop, summarise.
+
+``run_rig`` is what ``gazeloop run`` calls.  Devices are opened from their
+addresses through ``drivers.registry``, configured and activated in rig
+order, and deactivated and closed in reverse order however the run ends
+(normally, Ctrl-C, or an exception): a run never leaves a device active.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+import numpy as np
+
+from drivers.errors import GazeloopError
+from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
+from drivers.registry import DeviceContext, open_board, open_head
+from runtime.clock import Clock, RealTimeClock, VirtualClock
+from runtime.config import RigConfig
+from runtime.pipeline import TrackingTask
+from runtime.realtime import RealtimeOptions, realtime_process
+from runtime.record import DigestRecorder, TruthMetrics
+from runtime.scheduler import OverrunPolicy, RunTimings, Scheduler, Task
+
+log = logging.getLogger("gazeloop.session")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    duration_s: float = 10.0
+    seed: int = 0
+    progress: TextIO | None = None  # where to draw a progress line, or None
+
+
+@dataclass
+class RunResult:
+    """The outcome of a run; ``summary`` is what ``--json`` prints."""
+
+    ok: bool
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
+    """Run ``rig`` for ``options.duration_s``; raise ``GazeloopError`` if it cannot start."""
+    period = rig.loop.period_ns * 1e-9
+    n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
+    shared: dict[str, Any] = {}
+    boards: dict[str, VisionBoard] = {}
+    heads: dict[str, PanTiltHead] = {}
+    with _devices_lifecycle(boards, heads):
+        for view in rig.view:
+            context = DeviceContext(
+                name=view.name,
+                intrinsics=view.camera.intrinsics(),
+                mount=view.mount.mount(),
+                limits=view.limits(),
+                period=period,
+                seed=options.seed,
+                settings=rig.sim if rig.uses_sim() else {},
+                shared=shared,
+            )
+            boards[view.name] = open_board(view.board, context)
+            heads[view.name] = open_head(view.head, context)
+        for device in _in_order(boards, heads):
+            device.configure()
+        for device in _in_order(boards, heads):
+            device.activate()
+        tracking = TrackingTask(rig, period)
+        digest = DigestRecorder(tuple(v.name for v in rig.view))
+        truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
+        metrics = TruthMetrics(truth, tracking) if truth is not None else None
+        tasks = [Task("tracking", tracking.step)]
+        if options.progress is not None:
+            tasks.append(_progress_task(options.progress, rig.loop.rate_hz, n_cycles))
+        clock = _make_clock(rig)
+        scheduler = Scheduler(
+            clock,
+            rig.loop.period_ns,
+            boards,
+            heads,
+            tasks,
+            [digest] + ([metrics] if metrics else []),
+            OverrunPolicy(rig.loop.overrun),
+        )
+        error = None
+        with _realtime_if(clock, rig) as applied:
+            try:
+                timings = scheduler.run(n_cycles)
+            except GazeloopError as err:
+                error = str(err)
+                timings = None
+        if options.progress is not None:
+            options.progress.write("\n")
+    if timings is None:
+        return RunResult(False, {"ok": False, "error": error})
+    summary = _summary(rig, options, timings, digest, metrics, tracking, boards, heads, applied)
+    return RunResult(bool(summary["ok"]), summary)
+
+
+def _in_order(boards: dict[str, VisionBoard], heads: dict[str, PanTiltHead]) -> list[Device]:
+    return [d for name in boards for d in (boards[name], heads[name])]
+
+
+@contextlib.contextmanager
+def _devices_lifecycle(boards: dict[str, VisionBoard], heads: dict[str, PanTiltHead]) -> Iterator[None]:
+    """Deactivate and close every device opened inside the block, however it ends."""
+    try:
+        yield
+    finally:
+        devices = list(boards.values()) + list(heads.values())
+        for device in reversed(devices):
+            try:
+                device.deactivate()
+            except Exception as err:  # a broken link must not keep the others active
+                log.warning("%s: deactivate failed: %s", device.name, err)
+        for device in reversed(devices):
+            device.close()
+
+
+def _make_clock(rig: RigConfig) -> Clock:
+    if rig.loop.clock == "virtual":
+        return VirtualClock()
+    return RealTimeClock(spin_ns=round(rig.realtime.spin_us * 1000))
+
+
+@contextlib.contextmanager
+def _realtime_if(clock: Clock, rig: RigConfig) -> Iterator[list[str]]:
+    if not clock.realtime:
+        yield []
+        return
+    rt = rig.realtime
+    with realtime_process(RealtimeOptions(rt.priority, rt.cpu, rt.lock_memory, rt.disable_gc)) as applied:
+        yield applied
+
+
+def _progress_task(stream: TextIO, rate_hz: float, n_cycles: int) -> Task:
+    every = max(1, round(rate_hz))  # once per simulated second
+    total = n_cycles / rate_hz
+
+    def show(cycle: Any) -> None:
+        stream.write(f"\r[gazeloop] {cycle.time:7.1f} / {total:.1f} s")
+        stream.flush()
+
+    return Task("progress", show, divisor=every)
+
+
+def _percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
+    if len(values_ns) == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    p50, p99 = np.percentile(values_ns, [50, 99])
+    return {"p50": round(p50 / 1e3, 2), "p99": round(p99 / 1e3, 2), "max": round(values_ns.max() / 1e3, 2)}
+
+
+def _summary(
+    rig: RigConfig,
+    options: RunOptions,
+    timings: RunTimings,
+    digest: DigestRecorder,
+    metrics: TruthMetrics | None,
+    tracking: TrackingTask,
+    boards: dict[str, VisionBoard],
+    heads: dict[str, PanTiltHead],
+    applied: list[str],
+) -> dict[str, Any]:
+    simulated_s = (timings.cycles + timings.skipped_cycles) / rig.loop.rate_hz
+    truth = (
+        metrics.summary()
+        if metrics
+        else {"position_rms_error_m": None, "position_rms_error_pct": None, "gaze_rms_error_px": None}
+    )
+    ok = tracking.estimates > 0
+    summary: dict[str, Any] = {
+        "ok": ok,
+        "error": None if ok else "no 3D estimate in the whole run (target never seen by both cameras)",
+        "clock": rig.loop.clock,
+        "rate_hz": rig.loop.rate_hz,
+        "seed": options.seed,
+        "scenario": rig.sim.scenario if rig.uses_sim() else None,
+        "cycles": timings.cycles,
+        "missed_deadlines": timings.missed_deadlines,
+        "skipped_cycles": timings.skipped_cycles,
+        "lateness_us": _percentiles_us(timings.lateness_ns),
+        "compute_us": _percentiles_us(timings.compute_ns),
+        "cycle_us": _percentiles_us(timings.cycle_ns),
+        "realtime_factor": round(simulated_s / timings.wall_s, 3) if timings.wall_s > 0 else math.inf,
+        **truth,
+        "digest": digest.hexdigest(),
+        "realtime_settings": applied,
+        "counters": {
+            "tracking": tracking.counters(),
+            **{f"board.{n}": b.counters() for n, b in boards.items()},
+            **{f"head.{n}": h.counters() for n, h in heads.items()},
+        },
+    }
+    return summary
+
+
+def progress_stream(enabled: bool) -> TextIO | None:
+    """stderr when it is a terminal and progress is wanted, else None."""
+    return sys.stderr if enabled and sys.stderr.isatty() else None
