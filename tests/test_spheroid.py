@@ -92,17 +92,22 @@ def assert_recovers(
     centre2 = r_b @ centre1 + t_b
     assert est.depths == pytest.approx((centre1[2], centre2[2]), rel=rel)
     assert est.ray_gap < rel * scale
-    assert est.semi_axes == pytest.approx((a_s, b_s), rel=rel)
+    # The axis and a_s come through theta_y, whose conditioning worsens as the two
+    # views' relative rotation shrinks and as the axis turns towards a line of sight
+    # (the random configurations reach both): rounding is amplified up to ~10x there.
+    orientation_rel = 10 * rel
+    assert est.semi_axes[1] == pytest.approx(b_s, rel=rel)
+    assert est.semi_axes[0] == pytest.approx(a_s, rel=orientation_rel)
     d1 = axis1 / np.linalg.norm(axis1)
     assert np.linalg.norm(est.axis_cam1) == pytest.approx(1.0, rel=1e-12)
-    assert np.linalg.norm(np.cross(est.axis_cam1, d1)) < rel  # same line, sign meaningless
+    assert np.linalg.norm(np.cross(est.axis_cam1, d1)) < orientation_rel  # same line, sign meaningless
     # Per-view angles describe the axis in each camera, up to sign (the theta_z +- pi,
     # -theta_y trap of section 5).
     d2 = r_b @ d1
     for (tz, ty), d in zip(zip(est.theta_z, est.theta_y, strict=True), (d1, d2), strict=True):
         assert -math.pi / 2 < tz <= math.pi / 2 and -math.pi / 2 < ty <= math.pi / 2
         view_axis = rot_z(tz) @ rot_y(ty) @ E_X
-        assert np.linalg.norm(np.cross(view_axis, d)) < rel
+        assert np.linalg.norm(np.cross(view_axis, d)) < orientation_rel
 
 
 # A stereo pair verging on a point ~0.8 m ahead, camera 2 10 cm to the right.
