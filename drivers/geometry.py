@@ -17,6 +17,7 @@ may import the other.  Conventions (also in ``docs/architecture.md``):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -90,35 +91,63 @@ class CameraIntrinsics(NamedTuple):
         return np.linalg.inv(self.matrix())
 
 
-class HeadMount(NamedTuple):
+@dataclass(frozen=True, eq=False)
+class HeadMount:
     """Where a head stands on the rig and where its camera sits on the head."""
 
     base: Pose  # T_rig<-base
     hand_eye: Pose  # T_head<-cam
+    # (base, hand_eye) as 4 x 4 matrices, built once: camera_pose is then two products.
+    homogeneous: tuple[Matrix, Matrix] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "homogeneous", (_homogeneous(self.base), _homogeneous(self.hand_eye)))
+
+
+def _homogeneous(pose: Pose) -> Matrix:
+    out = np.eye(4)
+    out[:3, :3] = pose.rotation
+    out[:3, 3] = pose.translation
+    return out
 
 
 def head_rotation(pan: float, tilt: float) -> Matrix:
     """``Ry(pan) @ Rx(-tilt)``: the head's moving part relative to its base."""
+    return _head_h(pan, tilt)[:3, :3]
+
+
+def _head_h(pan: float, tilt: float) -> Matrix:
     cp, sp = math.cos(pan), math.sin(pan)
     ct, st = math.cos(tilt), math.sin(tilt)
-    # Ry(pan) @ Rx(-tilt) written out: one allocation instead of three.
-    return np.array([[cp, -sp * st, sp * ct], [0.0, ct, st], [-sp, -cp * st, cp * ct]])
+    # Ry(pan) @ Rx(-tilt) written out, in homogeneous form: one allocation instead of three.
+    return np.array(
+        [
+            [cp, -sp * st, sp * ct, 0.0],
+            [0.0, ct, st, 0.0],
+            [-sp, -cp * st, cp * ct, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def camera_matrix(mount: HeadMount, pan: float, tilt: float) -> Matrix:
+    """``T_rig<-cam`` as a 4 x 4 matrix: ``base . head(pan, tilt) . hand_eye``."""
+    # Two 4 x 4 products on prebuilt factors rather than Pose.compose twice: this
+    # runs several times per 1 ms cycle, and each numpy temporary avoided is ~1 us.
+    base, hand_eye = mount.homogeneous
+    return base @ _head_h(pan, tilt) @ hand_eye
 
 
 def camera_pose(mount: HeadMount, pan: float, tilt: float) -> Pose:
-    """``T_rig<-cam`` for the given head angles: ``base . head(pan, tilt) . hand_eye``."""
-    # Written out rather than as two Pose.compose calls: this runs several
-    # times per 1 ms cycle, and each avoided numpy temporary is ~1 us.
-    head = head_rotation(pan, tilt)
-    base_rotation = mount.base.rotation
-    rotation = base_rotation @ head @ mount.hand_eye.rotation
-    translation = base_rotation @ (head @ mount.hand_eye.translation) + mount.base.translation
-    return Pose(rotation, translation)
+    """``T_rig<-cam`` for the given head angles (see ``camera_matrix``)."""
+    t = camera_matrix(mount, pan, tilt)
+    return Pose(t[:3, :3], t[:3, 3])
 
 
 def relative_pose(cam1: Pose, cam2: Pose) -> Pose:
     """``(R_b, T_b)`` with ``X2 = R_b X1 + T_b`` from two ``T_rig<-cam`` poses."""
-    return cam2.inverse().compose(cam1)
+    r2t = cam2.rotation.T
+    return Pose(r2t @ cam1.rotation, r2t @ (cam1.translation - cam2.translation))
 
 
 def look_at_angles(mount: HeadMount, target_rig: Matrix) -> tuple[float, float]:
