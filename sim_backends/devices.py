@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.errors import ConfigurationError
-from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, look_at_angles
+from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_matrix, camera_pose, look_at_angles
 from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
 from drivers.types import (
@@ -51,7 +51,7 @@ from drivers.types import (
 from sim_backends.cpv import CpvEmulator
 from sim_backends.head_model import SimAxis
 from sim_backends.noise import BoardNoise
-from sim_backends.render import FrameRenderer, Matrix, ray_basis, sphere_shape
+from sim_backends.render import FrameRenderer, Matrix, sphere_shape
 from sim_backends.scene import Scene
 from sim_backends.settings import SimSettings
 
@@ -88,16 +88,23 @@ class SimView:
             )
             for lim, angle in zip(limits, initial_angles, strict=True)
         )
-
-        self._k_inv = intrinsics.inverse_matrix()
+        # camera_pose with the hand-eye rotation R_he replaced by R_he K^-1 yields R K^-1 directly:
+        # one product fewer per frame, and the head kinematics stay drivers.geometry's alone.
+        hand_eye = mount.hand_eye
+        self._ray_mount = HeadMount(
+            mount.base, Pose(hand_eye.rotation @ intrinsics.inverse_matrix(), hand_eye.translation)
+        )
 
     def camera_pose_at(self, time: float) -> Pose:
         """``T_rig<-cam`` at ``time`` from the axis angles interpolated at that time."""
-        return camera_pose(self.mount, self.pan.state_at(time).position, self.tilt.state_at(time).position)
+        return camera_pose(self.mount, *self._angles_at(time))
 
     def ray_basis_at(self, time: float) -> Matrix:
         """``[R K^-1 | t]`` of ``T_rig<-cam`` at ``time`` (see ``render.ray_basis``), 3 x 4."""
-        return ray_basis(self._k_inv, self.camera_pose_at(time))
+        return camera_matrix(self._ray_mount, *self._angles_at(time))[:3]
+
+    def _angles_at(self, time: float) -> tuple[float, float]:
+        return self.pan.state_at(time).position, self.tilt.state_at(time).position
 
 
 class SimWorld:
@@ -204,7 +211,9 @@ class SimBoard(_Lifecycle, VisionBoard):
             view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px
         )
         self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name)
-        self.last_image: NDArray[np.uint8] | None = None  # the grey frame the chip saw last, for tests
+        # The grey frame the chip saw last, for tests; every frame is rendered into _image.
+        self.last_image: NDArray[np.uint8] | None = None
+        self._image = np.empty((view.intrinsics.height, view.intrinsics.width), dtype=np.uint8)
         self._next_index = 0
         self._next_exposure: float | None = None
         self._in_flight: deque[tuple[float, FeatureFrame, bool]] = deque()
@@ -273,7 +282,7 @@ class SimBoard(_Lifecycle, VisionBoard):
                 continue
             self.world.advance_to(exposure)
             image = self.renderer.render_rays(
-                self.view.ray_basis_at(exposure), self.world.objects_at(exposure)
+                self.view.ray_basis_at(exposure), self.world.objects_at(exposure), self._image
             )
             self.noise.flip_pixels(image)
             features = self.emulator.process(image)

@@ -6,14 +6,19 @@ from the reference value at ``t_w`` to the new setpoint over
 sync events).  Setpoints are clamped to the position limits.
 
 Dynamics.  ``theta'' = wn^2 (theta_ref - theta) - 2 zeta wn theta'``, with the
-acceleration clamped to ``+-max_acceleration``, the velocity to
+acceleration limited to ``+-max_acceleration``, the velocity to
 ``+-max_velocity`` and the position to ``[min_position, max_position]`` (at
-an end stop the velocity into the stop is zeroed).  Integration is
-semi-implicit (symplectic) Euler with a fixed substep ``h = period /
-substeps`` on the grid ``start_time + n h``, the reference taken at each
-substep's midpoint: ``v += a h; x += v h``.  With the default 40 Hz,
-``wn h = 0.13`` per 0.5 ms substep (two per 1 ms period), well inside its
-stability bound of 2.
+an end stop the velocity into the stop is zeroed).  Each step of length
+``h = period / substeps`` on the grid ``start_time + n h`` is integrated
+exactly for the linear loop: the reference is linear over the step (the CSP
+ramp), so ``[theta, theta', ref, ref']`` obeys ``z' = M z`` and one step is
+``z(h) = expm(M h) z(0)``, the matrix exponential computed once.  The limits
+then act on the step's result: its mean acceleration ``(v1 - v0) / h`` is
+clamped (and the position re-integrated with the clamped velocity), then the
+velocity, then the position.  So an unsaturated axis is exact whatever ``h``
+(one step per period is the mock rig's default), and a saturated one is
+accurate to first order in ``h``.  The ramp is exactly linear over a step
+when setpoints arrive on the grid, as they do in the loop.
 
 States between grid samples are interpolated linearly (a frame's exposure
 lies between cycle boundaries).  The grid advances only over whole substeps
@@ -25,6 +30,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
 
 from drivers.types import AxisLimits, AxisState
 
@@ -43,7 +51,7 @@ class SimAxis:
         natural_freq_hz: float,
         damping: float,
         period: float,
-        substeps: int = 2,
+        substeps: int = 1,
         initial_position: float = 0.0,
         start_time: float = 0.0,
         history_s: float = 0.1,
@@ -53,8 +61,8 @@ class SimAxis:
         self.limits = limits
         self.period = period
         self.step = period / substeps
-        self._wn2 = (2.0 * math.pi * natural_freq_hz) ** 2
-        self._two_zeta_wn = 2.0 * damping * 2.0 * math.pi * natural_freq_hz
+        wn = 2.0 * math.pi * natural_freq_hz
+        self._step_matrix = _step_matrix(wn, damping, self.step)
         x = self._clamp_position(initial_position)
         self.start_time = start_time
         # The reference schedule: ramp from _ref_from at _ref_time to _ref_to.
@@ -137,32 +145,73 @@ class SimAxis:
         return self._ref_from + ramp * (self._ref_to - self._ref_from)
 
     def _substep(self, n: int, x: float, v: float) -> tuple[float, float]:
-        """One semi-implicit Euler step from grid point ``n``; returns (position, velocity)."""
-        # Comparisons rather than min()/max(): this runs for every axis several
-        # times per 1 ms cycle, and each builtin call costs as much as the maths.
+        """One step from grid point ``n``; returns (position, velocity)."""
+        # Plain floats and comparisons rather than numpy or min()/max(): this runs
+        # for every axis every cycle, and each call would cost as much as the maths.
         h = self.step
+        t0 = self.start_time + n * h
+        r0 = self._reference(t0)
+        slope = (self._reference(t0 + h) - r0) / h
+        (p0, p1, p2, p3), (q0, q1, q2, q3) = self._step_matrix
+        x1 = p0 * x + p1 * v + p2 * r0 + p3 * slope
+        v1 = q0 * x + q1 * v + q2 * r0 + q3 * slope
         lim = self.limits
-        ref = self._reference(self.start_time + (n + 0.5) * h)
-        a = self._wn2 * (ref - x) - self._two_zeta_wn * v
-        if a > lim.max_acceleration:
-            a = lim.max_acceleration
-        elif a < -lim.max_acceleration:
-            a = -lim.max_acceleration
-        v += a * h
-        if v > lim.max_velocity:
-            v = lim.max_velocity
-        elif v < -lim.max_velocity:
-            v = -lim.max_velocity
-        x += v * h
-        if x > lim.max_position:
-            x = lim.max_position
-            if v > 0.0:
-                v = 0.0
-        elif x < lim.min_position:
-            x = lim.min_position
-            if v < 0.0:
-                v = 0.0
-        return x, v
+        dv_max = lim.max_acceleration * h
+        if v1 - v > dv_max or v - v1 > dv_max:
+            v1 = v + dv_max if v1 > v else v - dv_max
+            x1 = x + 0.5 * (v + v1) * h
+        if v1 > lim.max_velocity or v1 < -lim.max_velocity:
+            v1 = lim.max_velocity if v1 > 0.0 else -lim.max_velocity
+            x1 = x + 0.5 * (v + v1) * h
+        if x1 > lim.max_position:
+            x1 = lim.max_position
+            if v1 > 0.0:
+                v1 = 0.0
+        elif x1 < lim.min_position:
+            x1 = lim.min_position
+            if v1 < 0.0:
+                v1 = 0.0
+        return x1, v1
 
     def _clamp_position(self, x: float) -> float:
-        return min(self.limits.max_position, max(self.limits.min_position, x))
+        # Comparisons rather than min()/max() (this runs for every setpoint, see _substep),
+        # ordered as min(max_position, max(min_position, x)) was: NaN gives min_position.
+        lim = self.limits
+        if x > lim.max_position:
+            return lim.max_position
+        if x > lim.min_position:
+            return x
+        return lim.min_position
+
+
+def _step_matrix(wn: float, damping: float, h: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Rows (position, velocity) of ``expm(M h)`` for ``z = [theta, theta', ref, ref']``."""
+    m = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [-wn * wn, -2.0 * damping * wn, wn * wn, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ]
+    )
+    e = _expm(m * h)
+    return tuple(e[0].tolist()), tuple(e[1].tolist())
+
+
+def _expm(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Matrix exponential by scaling and squaring of a Taylor series (a small, well-scaled matrix).
+
+    Scaled to norm <= 1/2, 20 terms leave a truncation error below 1e-25
+    relative: exact to double precision for the 4 x 4 step matrices here.
+    """
+    norm = float(np.abs(a).sum(axis=1).max())
+    squarings = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    scaled = a / 2.0**squarings
+    term = np.eye(len(a))
+    result = term.copy()
+    for k in range(1, 21):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result

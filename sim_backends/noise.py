@@ -4,9 +4,18 @@ Every random stream is derived from ``(seed, owner, purpose)`` with
 ``numpy.random.SeedSequence`` (never Python's ``hash()``, which is salted per
 process), and each purpose has its own stream: switching one kind of noise
 on or off leaves the draws of the others unchanged.
+
+Draws are made in blocks (``_Block``): one generator call per few thousand
+frames instead of several per frame.  The values served are the generator's
+stream in order, so a run stays a pure function of its seed; only the
+position draws drop a block's tail when a frame needs more than is left,
+which keeps them i.i.d. uniform.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +41,35 @@ def rng_stream(seed: int, owner: str, purpose: str) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(sequence))
 
 
+# Draws per generator call: refills then cost well under 0.1 us per frame.
+_BLOCK = 4096
+
+
+class _Block:
+    """Values of ``draw(n)`` (a list or an array) handed out in order, ``n = _BLOCK`` at a time."""
+
+    def __init__(self, draw: Callable[[int], Sequence[Any]]) -> None:
+        self._draw = draw
+        self._values: Sequence[Any] = ()
+        self._next = 0
+
+    def next(self) -> Any:
+        """The next value."""
+        if self._next == len(self._values):
+            self._values, self._next = self._draw(_BLOCK), 0
+        value = self._values[self._next]
+        self._next += 1
+        return value
+
+    def take(self, count: int) -> Sequence[Any]:
+        """The next ``count`` values; a block's tail too short for them is dropped."""
+        start = self._next
+        if start + count > len(self._values):
+            self._values, start = self._draw(_BLOCK if count <= _BLOCK else count), 0
+        self._next = start + count
+        return self._values[start : start + count]
+
+
 class BoardNoise:
     """The noise of one simulated board; one call of each method per frame, in frame order."""
 
@@ -43,22 +81,27 @@ class BoardNoise:
         self._invert = np.where(
             np.arange(256) >= board.threshold, board.background_level, board.target_level
         ).astype(np.uint8)
-        self._pixels = rng_stream(seed, view, "pixels")
-        self._drops = rng_stream(seed, view, "drops")
-        self._jitter = rng_stream(seed, view, "exposure_jitter")
+        jitter = rng_stream(seed, view, "exposure_jitter")
+        drops = rng_stream(seed, view, "drops")
+        self._offsets = _Block(
+            lambda n: (self._jitter_s * np.clip(jitter.standard_normal(n), -3.0, 3.0)).tolist()
+        )
+        self._drops = _Block(lambda n: (drops.random(n) < self._drop_prob).tolist())
+        self._flip_counts_rng = rng_stream(seed, view, "flip_counts")
+        self._positions_rng = rng_stream(seed, view, "pixels")
+        self._draw_flips_for(0)
 
     def exposure_offset(self) -> float:
         """Offset of this frame's exposure from its nominal time, s: Gaussian, clipped to +-3 sigma."""
         if self._jitter_s == 0.0:
             return 0.0
-        z = float(self._jitter.standard_normal())
-        return self._jitter_s * min(3.0, max(-3.0, z))
+        return self._offsets.next()
 
     def dropped(self) -> bool:
         """Whether this frame is lost on the link."""
         if self._drop_prob == 0.0:
             return False
-        return bool(self._drops.random() < self._drop_prob)
+        return self._drops.next()
 
     def flip_pixels(self, image: NDArray[np.uint8]) -> int:
         """Invert random pixels of ``image`` in place; return how many were drawn.
@@ -70,12 +113,20 @@ class BoardNoise:
         """
         if self._flip_prob == 0.0:
             return 0
-        count = int(self._pixels.binomial(image.size, self._flip_prob))
+        if image.size != self._flip_size:
+            self._draw_flips_for(image.size)
+        count = self._flip_counts.next()
         if count == 0:
             return 0
         flat = image.reshape(-1)  # a view: the image is C-contiguous
-        # floor(U * n) with U in [0, 1) is uniform on 0..n-1 (n < 2^53) and costs a
-        # third of Generator.integers for a handful of draws.
-        index = (self._pixels.random(count) * image.size).astype(np.intp)
+        index = self._positions.take(count)
         flat[index] = self._invert[flat[index]]
         return count
+
+    def _draw_flips_for(self, size: int) -> None:
+        """Start drawing flip counts and positions for frames of ``size`` pixels (a board's is fixed)."""
+        self._flip_size = size
+        counts, positions, p = self._flip_counts_rng, self._positions_rng, self._flip_prob
+        self._flip_counts = _Block(lambda n: counts.binomial(size, p, n).tolist())
+        # floor(U * size) with U in [0, 1) is uniform on 0..size-1 (size < 2^53).
+        self._positions = _Block(lambda n: (positions.random(n) * size).astype(np.intp))

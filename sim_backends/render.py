@@ -158,10 +158,23 @@ class FrameRenderer:
         """A new frame showing each ``(centre, Q)`` of ``objects`` (rig frame, m) from ``camera``."""
         return self.render_rays(ray_basis(self.inverse_intrinsics, camera), objects)
 
-    def render_rays(self, rays: Matrix, objects: Iterable[tuple[Matrix, Matrix]]) -> NDArray[np.uint8]:
-        """``render`` for a camera given as its ``ray_basis`` ``[R K^-1 | t]`` (3 x 4)."""
+    def render_rays(
+        self,
+        rays: Matrix,
+        objects: Iterable[tuple[Matrix, Matrix]],
+        out: NDArray[np.uint8] | None = None,
+    ) -> NDArray[np.uint8]:
+        """``render`` for a camera given as its ``ray_basis`` ``[R K^-1 | t]`` (3 x 4).
+
+        With ``out`` (uint8, height x width, C-contiguous) the frame is drawn into it and it is
+        returned: a caller rendering every frame reuses one buffer instead of allocating.
+        """
         width, height = self.intrinsics.width, self.intrinsics.height
-        image = np.full((height, width), self.background_level, dtype=np.uint8)
+        if out is None:
+            image = np.full((height, width), self.background_level, dtype=np.uint8)
+        else:
+            image = out
+            image.fill(self.background_level)
         for centre, shape in objects:
             terms = _conic_terms(rays, centre, shape)
             if terms is None:
@@ -207,4 +220,4 @@ class FrameRenderer:
             u = self._column_powers[1, u0 : u1 + 1]
             v = self._row_powers[v0 : v1 + 1, 1:2]
             inside &= (front[0] * u + front[1] * v + front[2]) < 0.0
-        image[v0 : v1 + 1, u0 : u1 + 1][inside] = self.object_level
+        np.copyto(image[v0 : v1 + 1, u0 : u1 + 1], self.object_level, where=inside)

@@ -144,7 +144,7 @@ class HeadDynamicsSettings:
     natural_freq_hz: float = field(default=40.0, metadata=_doc("natural frequency of the position loop, Hz"))
     damping: float = field(default=0.9, metadata=_doc("damping ratio of the position loop, unitless"))
     substeps: int = field(
-        default=2,
+        default=1,
         metadata=_doc("integration substeps per control period (semi-implicit Euler), count"),
     )
     history_s: float = field(

@@ -4,23 +4,24 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.types import AxisLimits
-from sim_backends.head_model import SimAxis
+from sim_backends.head_model import SimAxis, _expm
 
 WIDE = AxisLimits(-10.0, 10.0, 1e6, 1e9)
 PERIOD = 1e-3
 
 
-def make_axis(limits: AxisLimits = WIDE, damping: float = 0.9, **kwargs) -> SimAxis:
-    return SimAxis(limits, natural_freq_hz=40.0, damping=damping, period=PERIOD, substeps=4, **kwargs)
+def make_axis(limits: AxisLimits = WIDE, damping: float = 0.9, substeps: int = 4, **kwargs) -> SimAxis:
+    return SimAxis(limits, natural_freq_hz=40.0, damping=damping, period=PERIOD, substeps=substeps, **kwargs)
 
 
-def step_response(damping: float, step: float = 0.1, cycles: int = 300) -> list[float]:
-    axis = make_axis(damping=damping)
+def step_response(damping: float, step: float = 0.1, cycles: int = 300, substeps: int = 4) -> list[float]:
+    axis = make_axis(damping=damping, substeps=substeps)
     axis.set_target(0.0, step)
     positions = []
     for k in range(1, cycles + 1):
@@ -29,17 +30,19 @@ def step_response(damping: float, step: float = 0.1, cycles: int = 300) -> list[
     return positions
 
 
+@pytest.mark.parametrize("substeps", [1, 4])  # 1 is the mock rig's default
 @pytest.mark.parametrize("damping", [0.3, 0.5, 0.9])
-def test_step_overshoot_matches_damping_and_settles(damping):
+def test_step_overshoot_matches_damping_and_settles(damping, substeps):
     step = 0.1
-    positions = step_response(damping, step)
+    positions = step_response(damping, step, substeps=substeps)
     overshoot = (max(positions) - step) / step
     theory = math.exp(-damping * math.pi / math.sqrt(1.0 - damping**2))
     assert overshoot == pytest.approx(theory, abs=0.02)
     assert abs(positions[-1] - step) < 1e-4 * step  # settled after 0.3 s (time constant 4-13 ms)
 
 
-def test_step_rise_time_follows_natural_frequency():
+@pytest.mark.parametrize("substeps", [1, 4])
+def test_step_rise_time_follows_natural_frequency(substeps):
     zeta, wn = 0.9, 2 * math.pi * 40.0
     wd = wn * math.sqrt(1 - zeta**2)
 
@@ -49,7 +52,7 @@ def test_step_rise_time_follows_natural_frequency():
         )
 
     t_exact = next(k * 1e-6 for k in range(100_000) if exact(k * 1e-6) >= 0.5)  # ~6.3 ms
-    positions = step_response(zeta)
+    positions = step_response(zeta, substeps=substeps)
     t_half = next(k for k, x in enumerate(positions, start=1) if x >= 0.05) * PERIOD
     # The CSP ramp delays the reference by half a period on average; samples are 1 period apart.
     assert abs(t_half - (t_exact + 0.5 * PERIOD)) <= PERIOD
@@ -135,3 +138,26 @@ def test_setpoint_is_clamped_to_position_limits():
     assert axis.set_target(0.0, 2.0) == 0.5
     axis.advance_to(0.5)
     assert axis.state_at(0.5).position == pytest.approx(0.5, abs=1e-6)
+
+
+def test_unsaturated_axis_is_exact_whatever_the_step() -> None:
+    """One step per period and ten give the same samples: the linear loop is integrated exactly."""
+    coarse, fine = make_axis(substeps=1), make_axis(substeps=10)
+    targets = [0.01 * math.sin(0.05 * k) for k in range(200)]  # gentle: no limit is reached
+    for k, target in enumerate(targets):
+        t = k * PERIOD
+        for axis in (coarse, fine):
+            axis.advance_to(t)
+            axis.set_target(t, target)
+        a, b = coarse.state_at(t), fine.state_at(t)
+        assert a.position == pytest.approx(b.position, abs=1e-12)
+        assert a.velocity == pytest.approx(b.velocity, abs=1e-9)
+
+
+def test_matrix_exponential_matches_eigendecomposition() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        a = rng.normal(size=(4, 4)) * 3.0
+        w, v = np.linalg.eig(a)
+        expected = (v @ np.diag(np.exp(w)) @ np.linalg.inv(v)).real
+        np.testing.assert_allclose(_expm(a), expected, rtol=1e-10, atol=1e-10)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_backends.noise import BoardNoise, rng_stream
+from sim_backends.noise import _BLOCK, BoardNoise, rng_stream
 from sim_backends.settings import BoardSettings, NoiseSettings
 
 
@@ -62,3 +62,25 @@ def test_drop_rate():
     noise = BoardNoise(NoiseSettings(drop_prob=0.1), BoardSettings(), 5, "left")
     drops = sum(noise.dropped() for _ in range(10000))
     assert drops == pytest.approx(1000, abs=100)
+
+
+def test_block_draws_are_the_stream_in_order():
+    """Draws are made in blocks; across block boundaries they are still the stream's values in order."""
+    sigma = 20e-6
+    noise = BoardNoise(NoiseSettings(exposure_jitter_s=sigma), BoardSettings(), 3, "left")
+    stream = rng_stream(3, "left", "exposure_jitter")
+    expected = [sigma * min(3.0, max(-3.0, float(stream.standard_normal()))) for _ in range(10000)]
+    assert [noise.exposure_offset() for _ in range(10000)] == expected
+
+
+def test_more_flips_than_a_block_holds():
+    """A frame that needs more positions than a block holds still gets uniform, independent ones."""
+    noise = BoardNoise(NoiseSettings(pixel_flip_prob=0.5), BoardSettings(), 2, "left")
+    fractions = []
+    for _ in range(20):
+        image = np.full((128, 128), 30, np.uint8)
+        count = noise.flip_pixels(image)
+        assert count > _BLOCK
+        fractions.append((image != 30).mean())
+    # n draws with replacement among n pixels at p = 0.5 leave 1 - exp(-0.5) of them flipped
+    assert np.mean(fractions) == pytest.approx(1.0 - np.exp(-0.5), rel=0.01)
