@@ -43,11 +43,25 @@ class LoopSettings:
 
 @dataclass(frozen=True)
 class RealtimeSettings:
-    priority: int = field(default=80, metadata=doc("SCHED_FIFO priority 1..99 for realtime runs; 0 = off"))
+    """How a real-time run asks the OS for timeliness (see docs/realtime.md for the measurements).
+
+    The defaults suit a shared machine or a VM: normal scheduling and a
+    busy-wait through the whole period, so the CPU never idles between
+    cycles (an idle vCPU wakes late and cold).  On a dedicated lab core, add
+    ``priority`` (SCHED_FIFO) and ``cpu``; with both a FIFO priority and a
+    whole-period busy-wait the kernel's RT throttling must be off
+    (``kernel.sched_rt_runtime_us = -1``), or it stalls the loop for 50 ms
+    every second: gazeloop warns when it would.
+    """
+
+    priority: int = field(default=0, metadata=doc("SCHED_FIFO priority 1..99 for realtime runs; 0 = off"))
     cpu: int = field(default=-1, metadata=doc("pin the loop to this CPU; -1 = leave affinity alone"))
     lock_memory: bool = field(default=True, metadata=doc("mlockall, so no page faults in the loop"))
     disable_gc: bool = field(default=True, metadata=doc("no garbage-collector pauses during the run"))
-    spin_us: float = field(default=300.0, metadata=doc("busy-wait this long before each deadline, us"))
+    spin_us: float = field(
+        default=1000.0,
+        metadata=doc("busy-wait this long before each deadline, us (>= the period: never sleep)"),
+    )
 
     def __post_init__(self) -> None:
         if not 0 <= self.priority <= 99:
@@ -77,10 +91,11 @@ class TrackingSettings:
 
 @dataclass(frozen=True)
 class ControlSettings:
-    kp: float = field(default=40.0, metadata=doc("gaze PD proportional gain, 1/s (rad/s per rad of error)"))
+    kp: float = field(default=60.0, metadata=doc("gaze PD proportional gain, 1/s (rad/s per rad of error)"))
     kd: float = field(default=0.0, metadata=doc("gaze PD derivative gain (rad/s per rad/s of error rate)"))
     feedforward: bool = field(
-        default=True, metadata=doc("add the target's estimated angular velocity to the command")
+        default=False,
+        metadata=doc("add the target's estimated angular velocity (head rate + error rate) to the command"),
     )
     derivative_tau_s: float = field(
         default=0.01, metadata=doc("low-pass time constant of the error rate (quantised centroids), s")

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose
+from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, WindowFlags
 from runtime.config import RigConfig, ViewSettings
 from runtime.safety import SetpointLimiter
@@ -64,7 +64,7 @@ class ViewTracker:
     def __init__(self, view: ViewSettings, rig: RigConfig, period: float) -> None:
         self.name = view.name
         self.intrinsics: CameraIntrinsics = view.camera.intrinsics()
-        self.k_inv = self.intrinsics.inverse_matrix()
+        self.k_inv = self.intrinsics.inverse_matrix().tolist()  # nested lists: no conversion per frame
         self.mount: HeadMount = view.mount.mount()
         self.limits = view.limits()
         self.period = period
@@ -168,10 +168,8 @@ class TrackingTask:
             return None
         pose1 = first.pose_at(first.exposure_time)
         pose2 = second.pose_at(second.exposure_time)
-        # (R_b, T_b) = T_cam2<-rig . T_rig<-cam1, written out (hot path).
-        r_b = pose2.rotation.T @ pose1.rotation
-        t_b = pose2.rotation.T @ (pose1.translation - pose2.translation)
-        spheroid = estimate_spheroid(first.ellipse, second.ellipse, r_b, t_b)
+        baseline = relative_pose(pose1, pose2)
+        spheroid = estimate_spheroid(first.ellipse, second.ellipse, baseline.rotation, baseline.translation)
         if spheroid is None:
             self.no_solution += 1
             return None

@@ -22,14 +22,18 @@ log = logging.getLogger("gazeloop.realtime")
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
+_RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+
+
 @dataclass(frozen=True)
 class RealtimeOptions:
     """What to ask of the OS for a real-time run (0 / -1 / False switch a setting off)."""
 
-    priority: int = 80  # SCHED_FIFO priority 1..99; 0 keeps the normal scheduler
+    priority: int = 0  # SCHED_FIFO priority 1..99; 0 keeps the normal scheduler
     cpu: int = -1  # pin the process to this CPU; -1 leaves affinity alone
     lock_memory: bool = True  # mlockall: no page faults in the loop
     disable_gc: bool = True  # no garbage-collector pauses in the loop (collected after the run)
+    busy_share: float = 0.0  # share of each period spent busy-waiting (for the throttling check)
 
 
 @contextlib.contextmanager
@@ -38,7 +42,7 @@ def realtime_process(options: RealtimeOptions) -> Iterator[list[str]]:
     applied: list[str] = []
     with contextlib.ExitStack() as stack:
         if options.priority > 0:
-            stack.enter_context(_fifo(options.priority, applied))
+            stack.enter_context(_fifo(options.priority, options.busy_share, applied))
         if options.cpu >= 0:
             stack.enter_context(_affinity(options.cpu, applied))
         if options.lock_memory:
@@ -49,7 +53,7 @@ def realtime_process(options: RealtimeOptions) -> Iterator[list[str]]:
 
 
 @contextlib.contextmanager
-def _fifo(priority: int, applied: list[str]) -> Iterator[None]:
+def _fifo(priority: int, busy_share: float, applied: list[str]) -> Iterator[None]:
     try:
         before = os.sched_getscheduler(0), os.sched_getparam(0)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -58,11 +62,26 @@ def _fifo(priority: int, applied: list[str]) -> Iterator[None]:
         yield
         return
     applied.append(f"SCHED_FIFO {priority}")
+    if busy_share >= 0.9 and _rt_throttling_on():
+        log.warning(
+            "SCHED_FIFO with a busy-wait over %.0f%% of each period: the kernel's RT throttling "
+            "(%s) will stall the loop about 50 ms every second; set it to -1 or lower spin_us",
+            100 * busy_share,
+            _RT_RUNTIME,
+        )
     try:
         yield
     finally:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, before[0], before[1])
+
+
+def _rt_throttling_on() -> bool:
+    try:
+        with open(_RT_RUNTIME) as f:
+            return int(f.read()) >= 0
+    except (OSError, ValueError):
+        return False
 
 
 @contextlib.contextmanager

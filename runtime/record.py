@@ -25,7 +25,6 @@ import struct
 
 import numpy as np
 
-from drivers.geometry import CameraIntrinsics
 from drivers.interfaces import GroundTruthSource
 from runtime.pipeline import TrackingTask
 from runtime.scheduler import Cycle
@@ -96,7 +95,7 @@ class TruthMetrics:
     def __init__(self, truth: GroundTruthSource, task: TrackingTask) -> None:
         self.truth = truth
         self.intrinsics = tuple(v.intrinsics for v in task.views)
-        self.origin = np.mean([v.mount.base.translation for v in task.views], axis=0)
+        self.origin = np.mean([v.mount.base.translation for v in task.views], axis=0).tolist()
         self.position_sq = 0.0
         self.position_pct_sq = 0.0
         self.gaze_sq = 0.0
@@ -107,19 +106,28 @@ class TruthMetrics:
         estimate = cycle.estimate
         if estimate is None:
             return
-        truth = np.asarray(self.truth.target_truth(estimate.time).position)
-        ex, ey, ez = (a - b for a, b in zip(estimate.position, truth.tolist(), strict=True))
-        rx, ry, rz = (truth - self.origin).tolist()
+        # Plain floats: a dozen numpy calls on 3-vectors would cost more than the rest of this.
+        cx, cy, cz = self.truth.target_truth(estimate.time).position
+        ex, ey, ez = estimate.position[0] - cx, estimate.position[1] - cy, estimate.position[2] - cz
+        rx, ry, rz = cx - self.origin[0], cy - self.origin[1], cz - self.origin[2]
         error_sq = ex * ex + ey * ey + ez * ez
         self.position_sq += error_sq
         self.position_pct_sq += error_sq / (rx * rx + ry * ry + rz * rz)
         self.compared += 1
-        for pose, intrinsics in zip(estimate.cameras, self.intrinsics, strict=True):
-            gaze = _pixel_offset((truth - pose.translation) @ pose.rotation, intrinsics)  # R^T (c - t)
-            if gaze is None:
+        for pose, k in zip(estimate.cameras, self.intrinsics, strict=True):
+            tx, ty, tz = pose.translation.tolist()
+            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = pose.rotation.tolist()
+            dx, dy, dz = cx - tx, cy - ty, cz - tz
+            # the centre in the camera frame, R^T (c - t)
+            x = r00 * dx + r10 * dy + r20 * dz
+            y = r01 * dx + r11 * dy + r21 * dz
+            z = r02 * dx + r12 * dy + r22 * dz
+            if z <= 0.0:
                 self.target_behind_camera += 1
-            else:
-                self.gaze_sq += gaze
+                continue
+            du = (k.fx * x + k.skew * y) / z
+            dv = k.fy * y / z
+            self.gaze_sq += du * du + dv * dv
 
     def summary(self) -> dict[str, float | int | None]:
         n = self.compared
@@ -130,13 +138,3 @@ class TruthMetrics:
             "estimates_compared": n,
             "target_behind_camera": self.target_behind_camera,
         }
-
-
-def _pixel_offset(point_cam: np.ndarray, k: CameraIntrinsics) -> float | None:
-    """Squared pixel distance of ``point_cam``'s image from the principal point; None if behind."""
-    x, y, z = point_cam
-    if z <= 0.0:
-        return None
-    du = k.fx * x / z + k.skew * y / z
-    dv = k.fy * y / z
-    return du * du + dv * dv

@@ -50,27 +50,7 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     """Run ``rig`` for ``options.duration_s``; raise ``GazeloopError`` if it cannot start."""
     period = rig.loop.period_ns * 1e-9
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
-    shared: dict[str, Any] = {}
-    boards: dict[str, VisionBoard] = {}
-    heads: dict[str, PanTiltHead] = {}
-    with _devices_lifecycle(boards, heads):
-        for view in rig.view:
-            context = DeviceContext(
-                name=view.name,
-                intrinsics=view.camera.intrinsics(),
-                mount=view.mount.mount(),
-                limits=view.limits(),
-                period=period,
-                seed=options.seed,
-                settings=rig.sim if rig.uses_sim() else {},
-                shared=shared,
-            )
-            boards[view.name] = open_board(view.board, context)
-            heads[view.name] = open_head(view.head, context)
-        for device in _in_order(boards, heads):
-            device.configure()
-        for device in _in_order(boards, heads):
-            device.activate()
+    with active_devices(rig, options.seed) as (boards, heads):
         tracking = TrackingTask(rig, period)
         digest = DigestRecorder(tuple(v.name for v in rig.view))
         truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
@@ -103,23 +83,49 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     return RunResult(bool(summary["ok"]), summary)
 
 
-def _in_order(boards: dict[str, VisionBoard], heads: dict[str, PanTiltHead]) -> list[Device]:
-    return [d for name in boards for d in (boards[name], heads[name])]
-
-
 @contextlib.contextmanager
-def _devices_lifecycle(boards: dict[str, VisionBoard], heads: dict[str, PanTiltHead]) -> Iterator[None]:
-    """Deactivate and close every device opened inside the block, however it ends."""
+def active_devices(
+    rig: RigConfig, seed: int
+) -> Iterator[tuple[dict[str, VisionBoard], dict[str, PanTiltHead]]]:
+    """Open, configure and activate every device of ``rig``; yield (boards, heads) by view name.
+
+    On leaving the block, however it is left, every device opened is
+    deactivated and closed, in reverse order: a broken link on one device
+    does not keep the others active.
+    """
+    period = rig.loop.period_ns * 1e-9
+    shared: dict[str, Any] = {}
+    boards: dict[str, VisionBoard] = {}
+    heads: dict[str, PanTiltHead] = {}
+    opened: list[Device] = []
     try:
-        yield
+        for view in rig.view:
+            context = DeviceContext(
+                name=view.name,
+                intrinsics=view.camera.intrinsics(),
+                mount=view.mount.mount(),
+                limits=view.limits(),
+                period=period,
+                seed=seed,
+                settings=rig.sim if rig.uses_sim() else {},
+                shared=shared,
+            )
+            boards[view.name] = open_board(view.board, context)
+            opened.append(boards[view.name])
+            heads[view.name] = open_head(view.head, context)
+            opened.append(heads[view.name])
+        for device in opened:
+            device.configure()
+        for device in opened:
+            device.activate()
+        yield boards, heads
     finally:
-        devices = list(boards.values()) + list(heads.values())
-        for device in reversed(devices):
+        for device in reversed(opened):
             try:
                 device.deactivate()
             except Exception as err:  # a broken link must not keep the others active
                 log.warning("%s: deactivate failed: %s", device.name, err)
-        for device in reversed(devices):
+        for device in reversed(opened):
             device.close()
 
 
@@ -135,7 +141,9 @@ def _realtime_if(clock: Clock, rig: RigConfig) -> Iterator[list[str]]:
         yield []
         return
     rt = rig.realtime
-    with realtime_process(RealtimeOptions(rt.priority, rt.cpu, rt.lock_memory, rt.disable_gc)) as applied:
+    busy_share = min(1.0, rt.spin_us * 1e3 / rig.loop.period_ns)
+    options = RealtimeOptions(rt.priority, rt.cpu, rt.lock_memory, rt.disable_gc, busy_share)
+    with realtime_process(options) as applied:
         yield applied
 
 
