@@ -161,8 +161,12 @@ def _progress_task(stream: TextIO, rate_hz: float, n_cycles: int) -> Task:
 def _percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
     if len(values_ns) == 0:
         return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    p50, p99 = np.percentile(values_ns, [50, 99])
-    return {"p50": round(p50 / 1e3, 2), "p99": round(p99 / 1e3, 2), "max": round(values_ns.max() / 1e3, 2)}
+    p50, p99 = np.percentile(values_ns, [50, 99]).tolist()
+    return {
+        "p50": round(p50 / 1e3, 2),
+        "p99": round(p99 / 1e3, 2),
+        "max": round(int(values_ns.max()) / 1e3, 2),
+    }
 
 
 def _summary(

@@ -1,0 +1,70 @@
+"""gazeloop benchmarks: prints a table and writes JSON (benchmarks/results/latest.json).
+
+    python benchmarks/run.py [--seconds S] [--out FILE]
+
+Three comparisons, each measured side by side in the same run because this
+machine is shared and noisy (compare the ratios, not the absolute numbers):
+
+1. loop lateness at 1 kHz: gazeloop's RealTimeClock (absolute deadlines,
+   sleep then spin, SCHED_FIFO where allowed) against a naive loop that
+   calls ``time.sleep(period)`` after its work, in alternating blocks;
+2. host compute per cycle, stage by stage, against the 1 ms budget;
+3. the virtual clock's speed on the full mock rig (simulated s per wall s).
+
+Benchmarks are not tests: nothing here asserts a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import loop_lateness, stages, virtual_speed
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=3.0, help="length of each lateness block pair (3)")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "latest.json"))
+    args = parser.parse_args()
+    results = {
+        "machine": {"python": platform.python_version(), "cpus": _cpus(), "platform": platform.platform()},
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "lateness": loop_lateness.run(args.seconds),
+        "stages": stages.run(),
+        "virtual": virtual_speed.run(),
+    }
+    print(loop_lateness.table(results["lateness"]))
+    print()
+    print(stages.table(results["stages"]))
+    print()
+    print(virtual_speed.table(results["virtual"]))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2, default=_jsonable))
+    print(f"\nwrote {out}")
+    return 0
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 0)
+
+
+def _jsonable(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON: {value!r}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

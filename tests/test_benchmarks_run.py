@@ -1,0 +1,16 @@
+"""The benchmark modules run end to end (tiny sizes); their figures are never asserted."""
+
+from __future__ import annotations
+
+from benchmarks import loop_lateness, stages, virtual_speed
+
+
+def test_benchmarks_produce_their_tables() -> None:
+    lateness = loop_lateness.run(0.2)
+    assert set(lateness["loops"]) == {"gazeloop busy-wait", "gazeloop sleep+spin", "naive sleep"}
+    assert "machine stalls" in loop_lateness.table(lateness)
+    stage = stages.run(cycles=40)
+    assert stage["cycles_replayed"] > 0 and "TrackingTask.step" in stages.table(stage)
+    speed = virtual_speed.run(duration_s=0.2, repeats=2)
+    assert speed["digests_equal"]  # the one property here that is not a timing
+    assert "realtime factor" in virtual_speed.table(speed)
