@@ -34,18 +34,54 @@ def doc(text: str) -> dict[str, str]:
 
 
 class _Source:
-    """Where a table came from, for error messages: the file name and its text."""
+    """Where each table and key of a TOML text starts, for error messages.
+
+    Paths are written as the loader writes them: ``view[1].camera.fx`` is the
+    key ``fx`` of the ``[view.camera]`` table under the second ``[[view]]``.
+    A line scan, not a TOML parser: it only has to find lines in a file that
+    ``tomllib`` has already accepted.
+    """
+
+    _HEADER = re.compile(r"^\s*(\[\[?)\s*([\w.-]+)\s*\]\]?")
+    _KEY = re.compile(r"^\s*([\w-]+)\s*=")
 
     def __init__(self, name: str, text: str) -> None:
         self.name = name
-        self.lines = text.splitlines()
+        self.lines: dict[str, int] = {}  # path of a table or key -> its 1-based line
+        arrays: dict[str, int] = {}  # array-of-tables path -> index of its latest element
+        table = ""
+        for number, line in enumerate(text.splitlines(), start=1):
+            header = self._HEADER.match(line)
+            if header:
+                parent, _, last = header.group(2).rpartition(".")
+                table = _join(self._resolve(parent, arrays), last)
+                if header.group(1) == "[[":  # a new element of an array of tables
+                    arrays[table] = arrays.get(table, -1) + 1
+                    table = f"{table}[{arrays[table]}]"
+                self.lines.setdefault(table, number)
+                continue
+            key = self._KEY.match(line)
+            if key:
+                self.lines.setdefault(_join(table, key.group(1)), number)
 
-    def locate(self, key: str) -> str:
-        pattern = re.compile(rf"^\s*(\[+\s*)?([\w.\"-]*\.)?{re.escape(key)}\s*(=|\]|\.)")
-        for number, line in enumerate(self.lines, start=1):
-            if pattern.match(line):
-                return f"{self.name}:{number}"
-        return self.name
+    @staticmethod
+    def _resolve(dotted: str, arrays: dict[str, int]) -> str:
+        """``view.camera`` -> ``view[1].camera`` when ``view`` is an array of tables."""
+        path = ""
+        for part in filter(None, dotted.split(".")):
+            path = _join(path, part)
+            if path in arrays:
+                path = f"{path}[{arrays[path]}]"
+        return path
+
+    def locate(self, path: str) -> str:
+        """``file:line`` of ``path``, or of the nearest enclosing table found, or ``file``."""
+        while True:
+            if path in self.lines:
+                return f"{self.name}:{self.lines[path]}"
+            if "." not in path and "[" not in path:
+                return self.name
+            path = path[: max(path.rfind("."), path.rfind("["))]
 
 
 def load(cls: type[T], table: Mapping[str, Any], *, source_name: str = "<config>", text: str = "") -> T:
@@ -55,9 +91,7 @@ def load(cls: type[T], table: Mapping[str, Any], *, source_name: str = "<config>
 
 def _build(cls: type[T], table: Any, path: str, src: _Source) -> T:
     if not isinstance(table, Mapping):
-        raise ConfigurationError(
-            f"{src.locate(path.rsplit('.', 1)[-1])}: {path or 'top level'} must be a table"
-        )
+        raise ConfigurationError(f"{src.locate(path)}: {path or 'top level'} must be a table")
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     hints = typing.get_type_hints(cls)
     for key in table:
@@ -66,23 +100,23 @@ def _build(cls: type[T], table: Any, path: str, src: _Source) -> T:
             hint = f" (did you mean {_join(path, close[0])!r}?)" if close else ""
             valid = ", ".join(fields)
             raise ConfigurationError(
-                f"{src.locate(key)}: unknown key {_join(path, key)!r}{hint}; valid here: {valid}"
+                f"{src.locate(_join(path, key))}: unknown key {_join(path, key)!r}{hint}; valid here: {valid}"
             )
     values = {}
     for name, f in fields.items():
         if name in table:
             values[name] = _convert(hints[name], table[name], _join(path, name), src)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigurationError(f"{src.name}: missing key {_join(path, name)!r}")
+            raise ConfigurationError(f"{src.locate(path)}: missing key {_join(path, name)!r}")
     try:
         return cls(**values)
     except ConfigurationError as err:
-        raise ConfigurationError(f"{src.name}: {path or 'top level'}: {err}") from None
+        raise ConfigurationError(f"{src.locate(path)}: {path or 'top level'}: {err}") from None
 
 
 def _convert(hint: Any, value: Any, path: str, src: _Source) -> Any:
     origin = typing.get_origin(hint)
-    where = src.locate(path.rsplit(".", 1)[-1].split("[")[0])
+    where = src.locate(path)
     if dataclasses.is_dataclass(hint):
         return _build(hint, value, path, src)  # type: ignore[arg-type]
     if origin is typing.Literal:

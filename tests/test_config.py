@@ -42,6 +42,30 @@ def test_misspelt_key_names_file_line_and_nearest_valid_name() -> None:
     assert "\n" not in message
 
 
+def _line_of(text: str, needle: str, occurrence: int) -> int:
+    lines = [i for i, s in enumerate(text.splitlines(), 1) if s.startswith(needle)]
+    return lines[occurrence]
+
+
+def test_errors_in_the_second_view_name_its_own_line() -> None:
+    text = dump_rig(mock_rig())
+    second_fx = _line_of(text, "fx = ", 1)
+    lines = text.splitlines()
+    lines[second_fx - 1] = 'fx = "wide"'
+    with pytest.raises(
+        ConfigurationError, match=rf"lab.toml:{second_fx}: view\[1\].camera.fx must be a number"
+    ):
+        parse_rig("\n".join(lines), "lab.toml")
+
+
+def test_missing_key_points_at_its_table() -> None:
+    text = dump_rig(mock_rig())
+    second_view = _line_of(text, "[[view]]", 1)
+    text = "\n".join(s for s in text.splitlines() if s != 'head = "sim://head/right"')
+    with pytest.raises(ConfigurationError, match=rf"lab.toml:{second_view}: missing key 'view\[1\].head'"):
+        parse_rig(text, "lab.toml")
+
+
 def test_misspelt_table_is_rejected() -> None:
     text = _mock_text_with("[loop]", "[lop]")
     with pytest.raises(ConfigurationError, match=r"unknown key 'lop' \(did you mean 'loop'\?\)"):
