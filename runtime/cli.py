@@ -37,6 +37,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gazeloop", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -47,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     source.add_argument("--mock", action="store_true", help="the embedded mock rig (simulated devices)")
     run.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="seconds (10)")
     run.add_argument("--clock", choices=("virtual", "realtime"), help="override the rig file's clock")
-    run.add_argument("--seed", type=int, default=0, help="seed of every simulated noise source (0)")
+    run.add_argument("--seed", type=_seed, default=0, help="seed of every simulated noise source (0)")
     run.add_argument("--scenario", help="simulated target motion (mock and sim:// devices)")
     run.add_argument("--json", action="store_true", help="print exactly one JSON object")
 

@@ -32,13 +32,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.errors import ConfigurationError
 from drivers.geometry import rotation_zyx
 from drivers.types import TargetTruth
 from sim_backends.noise import rng_stream
-from sim_backends.settings import SCENARIO_NAMES, SimSettings
-
-SCENARIOS: tuple[str, ...] = SCENARIO_NAMES
+from sim_backends.settings import SimSettings
 
 Vector = NDArray[np.float64]
 
@@ -55,11 +52,7 @@ class Scene:
     """The target and the obstacle as functions of time (seconds on the run's clock)."""
 
     def __init__(self, settings: SimSettings, seed: int) -> None:
-        if settings.scenario not in SCENARIOS:
-            raise ConfigurationError(
-                f"sim.scenario: unknown scenario {settings.scenario!r} (valid: {', '.join(SCENARIOS)})"
-            )
-        self.settings = settings
+        self.settings = settings.validate()
         self.seed = seed
         target, motion = settings.target, settings.motion
         self._scenario = settings.scenario

@@ -11,14 +11,16 @@ which raises ``ConfigurationError`` naming the offending field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, is_dataclass
-from typing import Any
+from dataclasses import dataclass, field
 
 from drivers.errors import ConfigurationError
 
-# The scenario names are owned by sim_backends.scene; repeated here (and checked
-# against scene.SCENARIOS by a test) so validating settings needs no scene import.
+# The target motions sim_backends.scene implements (one branch each in Scene.target_centre).
 SCENARIO_NAMES = ("static", "linear", "circular", "lissajous", "random_walk")
+
+
+# Widest 2D self-window dilation accepted, px.
+MAX_DILATION_PX = 32
 
 
 def _doc(text: str) -> dict[str, str]:
@@ -145,7 +147,7 @@ class HeadDynamicsSettings:
     damping: float = field(default=0.9, metadata=_doc("damping ratio of the position loop, unitless"))
     substeps: int = field(
         default=1,
-        metadata=_doc("integration substeps per control period (semi-implicit Euler), count"),
+        metadata=_doc("integration steps per control period (exact for the linear loop), count"),
     )
     history_s: float = field(
         default=0.1,
@@ -174,7 +176,6 @@ class SimSettings:
 
     def validate(self) -> SimSettings:
         """Check every value; raise ``ConfigurationError`` naming the first bad field.  Returns self."""
-        _check_types(self, "sim")
         if self.scenario not in SCENARIO_NAMES:
             raise ConfigurationError(
                 f"sim.scenario: unknown scenario {self.scenario!r} (valid: {', '.join(SCENARIO_NAMES)})"
@@ -208,41 +209,16 @@ class SimSettings:
             raise ConfigurationError(
                 "sim.board.threshold: must satisfy background_level < threshold <= target_level"
             )
-        _non_negative("sim.board.dilation_px", b.dilation_px)
+        if not 0 <= b.dilation_px <= MAX_DILATION_PX:
+            raise ConfigurationError(
+                f"sim.board.dilation_px: {b.dilation_px} is outside 0..{MAX_DILATION_PX}"
+                " (a wider self-window no longer separates the target from its surroundings)"
+            )
         _positive("sim.heads.natural_freq_hz", h.natural_freq_hz)
         _positive("sim.heads.damping", h.damping)
         _positive("sim.heads.substeps", h.substeps)
         _positive("sim.heads.history_s", h.history_s)
         return self
-
-
-def _check_types(settings: Any, prefix: str) -> None:
-    """Reject values of the wrong shape early (a parser bug or a hand-built settings object)."""
-    for f in fields(settings):
-        value = getattr(settings, f.name)
-        name = f"{prefix}.{f.name}"
-        if is_dataclass(value):
-            _check_types(value, name)
-            continue
-        default = f.default  # every leaf field has a plain default whose type is the field's type
-        if isinstance(default, tuple):
-            if not isinstance(value, tuple) or len(value) != len(default):
-                raise ConfigurationError(f"{name}: expected {len(default)} numbers, got {value!r}")
-            if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-                raise ConfigurationError(f"{name}: expected numbers, got {value!r}")
-            if not all(math.isfinite(x) for x in value):
-                raise ConfigurationError(f"{name}: values must be finite, got {value!r}")
-        elif isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ConfigurationError(f"{name}: expected true or false, got {value!r}")
-        elif isinstance(default, int):
-            if not isinstance(value, int) or isinstance(value, bool):
-                raise ConfigurationError(f"{name}: expected an integer, got {value!r}")
-        elif isinstance(default, float):
-            if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-                raise ConfigurationError(f"{name}: expected a finite number, got {value!r}")
-        elif isinstance(default, str) and not isinstance(value, str):
-            raise ConfigurationError(f"{name}: expected a string, got {value!r}")
 
 
 def _positive(name: str, *values: float) -> None:

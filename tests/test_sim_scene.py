@@ -9,8 +9,14 @@ import pytest
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import rotation_zyx
-from sim_backends.scene import SCENARIOS, Scene
-from sim_backends.settings import MotionSettings, ObstacleSettings, SimSettings, TargetSettings
+from sim_backends.scene import Scene
+from sim_backends.settings import (
+    SCENARIO_NAMES,
+    MotionSettings,
+    ObstacleSettings,
+    SimSettings,
+    TargetSettings,
+)
 
 TIMES = np.linspace(0.0, 7.3, 1500)
 
@@ -19,7 +25,7 @@ def scene(scenario: str, seed: int = 0, **kwargs) -> Scene:
     return Scene(SimSettings(scenario=scenario, **kwargs), seed)
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
 def test_trajectory_is_a_pure_function_of_time_and_bounded(scenario):
     a, b = scene(scenario, seed=7), scene(scenario, seed=7)
     amplitude = np.array(MotionSettings().amplitude_m)
@@ -33,7 +39,7 @@ def test_trajectory_is_a_pure_function_of_time_and_bounded(scenario):
         assert (np.abs(ca - centre) <= amplitude + 1e-12).all()
 
 
-@pytest.mark.parametrize("scenario", [s for s in SCENARIOS if s != "static"])
+@pytest.mark.parametrize("scenario", [s for s in SCENARIO_NAMES if s != "static"])
 def test_moving_scenarios_move_smoothly(scenario):
     s = scene(scenario)
     path = np.array([s.target_centre(t) for t in TIMES])

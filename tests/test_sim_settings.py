@@ -7,8 +7,7 @@ import dataclasses
 import pytest
 
 from drivers.errors import ConfigurationError
-from sim_backends.scene import SCENARIOS
-from sim_backends.settings import SCENARIO_NAMES, BoardSettings, NoiseSettings, SimSettings, TargetSettings
+from sim_backends.settings import BoardSettings, NoiseSettings, SimSettings, TargetSettings
 
 
 def all_fields(cls):
@@ -34,27 +33,27 @@ def test_every_field_is_documented_on_one_line():
     assert seen > 30
 
 
-def test_scenario_names_agree_with_the_scene():
-    assert SCENARIO_NAMES == SCENARIOS
-
-
 @pytest.mark.parametrize(
     "settings, field",
     [
         (SimSettings(scenario="orbit"), "sim.scenario"),
         (SimSettings(target=TargetSettings(semi_axes_m=(0.1, -0.05))), "sim.target.semi_axes_m"),
         (SimSettings(target=TargetSettings(semi_axes_m=(0.05, 0.1))), "sim.target.semi_axes_m"),
-        (SimSettings(target=TargetSettings(centre_m=(0.0, 0.0))), "sim.target.centre_m"),
+        (
+            SimSettings(target=TargetSettings(axis_rotation_about=(0.0, 0.0, 0.0))),
+            "sim.target.axis_rotation_about",
+        ),
         (SimSettings(noise=NoiseSettings(pixel_flip_prob=1.5)), "sim.noise.pixel_flip_prob"),
         (SimSettings(noise=NoiseSettings(drop_prob=-0.1)), "sim.noise.drop_prob"),
         (SimSettings(noise=NoiseSettings(exposure_jitter_s=1e-3)), "sim.noise.exposure_jitter_s"),
         (SimSettings(board=BoardSettings(threshold=300)), "sim.board.threshold"),
         (SimSettings(board=BoardSettings(threshold=20)), "sim.board.threshold"),
-        (SimSettings(board=BoardSettings(dilation_px=2.5)), "sim.board.dilation_px"),  # type: ignore[arg-type]
+        (SimSettings(board=BoardSettings(dilation_px=100_000)), "sim.board.dilation_px"),
         (SimSettings(board=BoardSettings(frame_rate_hz=0.0)), "sim.board.frame_rate_hz"),
     ],
 )
 def test_invalid_values_name_the_field(settings, field):
+    # (Types and tuple lengths are the rig-file parser's job: tests/test_config.py.)
     with pytest.raises(ConfigurationError) as info:
         settings.validate()
     message = str(info.value)
