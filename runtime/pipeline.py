@@ -6,20 +6,24 @@ Per view (camera + head), every cycle:
                  -> PD velocity command -> safety.SetpointLimiter -> setpoint
     no target for N frames -> BoardRequest(reacquire=True)   (2D self-window, section 8)
     no frame for vision_timeout -> hold position
+    the head reports a fault -> DeviceFaultError (the run stops; devices are deactivated)
 
-and, when both views hold an ellipse exposed within half a period of each
-other, the two-view spheroid estimate (tracking.spheroid) with the camera
-poses taken from the head encoders interpolated to the exposure time
-(section 6).  Everything here is plain arithmetic on the values the cycle
-carries: no I/O, no clock.
+and, whenever a new ellipse arrives in either view, the two-view spheroid
+estimate (tracking.spheroid) from it and the other view's ellipse exposed
+closest in time (within half a period), with each camera's pose from its
+head encoders interpolated to that frame's exposure time (section 6).
+Everything here is plain arithmetic on the values the cycle carries: no
+I/O, no clock.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import NamedTuple
 
 import numpy as np
 
+from drivers.errors import DeviceFaultError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, WindowFlags
 from runtime.config import RigConfig, ViewSettings
@@ -30,8 +34,20 @@ from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 
 _REACQUIRE = BoardRequest(reacquire=True)
-_LOST = int(WindowFlags.LOST)  # plain int: IntFlag arithmetic is slow in the hot path
 _KEEP = BoardRequest()
+_LOST = int(WindowFlags.LOST)  # plain int: IntFlag arithmetic is slow in the hot path
+
+# How many encoder samples and ellipses each view keeps: enough to reach a
+# frame's exposure time across a board latency of up to this many periods.
+HISTORY = 16
+
+
+class Sighting(NamedTuple):
+    """One frame's target ellipse, normalised (f = 1), with its exposure time."""
+
+    exposure_time: float
+    frame_id: int
+    ellipse: Ellipse
 
 
 class TargetEstimate(NamedTuple):
@@ -43,18 +59,27 @@ class TargetEstimate(NamedTuple):
     cameras: tuple[Pose, Pose]  # T_rig<-cam of both views at their exposure times
 
 
-def interpolate_head(previous: HeadState | None, current: HeadState, time: float) -> tuple[float, float]:
-    """(pan, tilt) at ``time``, linear between two encoder samples.
+def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, float]:
+    """(pan, tilt) at ``time``, linear between the two encoder samples around it.
 
-    Extrapolates at most one sample interval either way: beyond that the
-    nearer sample's value plus one interval's motion is the best guess.
+    ``history`` is in time order and not empty.  Before the oldest sample the
+    oldest holds; after the newest, the last interval's motion is
+    extrapolated, by at most one more interval.
     """
-    if previous is None or current.stamp <= previous.stamp:
-        return current.pan.position, current.tilt.position
-    alpha = (time - previous.stamp) / (current.stamp - previous.stamp)
-    alpha = min(max(alpha, -1.0), 2.0)
-    pan = previous.pan.position + alpha * (current.pan.position - previous.pan.position)
-    tilt = previous.tilt.position + alpha * (current.tilt.position - previous.tilt.position)
+    newest = len(history) - 1
+    i = newest
+    while i >= 0 and history[i].stamp > time:
+        i -= 1
+    if i < 0 or newest == 0:  # older than every sample, or only one
+        held = history[0] if i < 0 else history[newest]
+        return held.pan.position, held.tilt.position
+    before, after = (history[i - 1], history[i]) if i == newest else (history[i], history[i + 1])
+    span = after.stamp - before.stamp
+    if span <= 0.0:
+        return after.pan.position, after.tilt.position
+    alpha = min((time - before.stamp) / span, 2.0)
+    pan = before.pan.position + alpha * (after.pan.position - before.pan.position)
+    tilt = before.tilt.position + alpha * (after.tilt.position - before.tilt.position)
     return pan, tilt
 
 
@@ -76,11 +101,9 @@ class ViewTracker:
         )
         self.pan: SetpointLimiter | None = None
         self.tilt: SetpointLimiter | None = None
-        self.previous_head: HeadState | None = None
-        self.head: HeadState | None = None
-        self.ellipse: Ellipse | None = None  # normalised, of the newest frame with a target
-        self.exposure_time = float("-inf")
-        self.fresh = False  # a new ellipse arrived this cycle
+        self.heads: deque[HeadState] = deque(maxlen=HISTORY)
+        self.sightings: deque[Sighting] = deque(maxlen=HISTORY)
+        self.fresh = False  # a new sighting arrived this cycle
         self.last_frame_time = float("-inf")
         self.frames_without_target = 0
         self.command = (0.0, 0.0)  # pan, tilt rad/s
@@ -88,11 +111,16 @@ class ViewTracker:
         self.lost_frames = 0
 
     def observe(self, time: float, head: HeadState, frame: FeatureFrame | None) -> BoardRequest:
-        """Take in this cycle's head state and frame; return the request for the board."""
+        """Take in this cycle's head state and frame; return the request for the board.
+
+        Raises ``DeviceFaultError`` when the head reports a fault.
+        """
+        if head.fault is not None:
+            raise DeviceFaultError(f"head {self.name}", head.fault)
         if self.pan is None:
             self.pan = SetpointLimiter(self.limits[0], self.period, head.pan.position)
             self.tilt = SetpointLimiter(self.limits[1], self.period, head.tilt.position)
-        self.previous_head, self.head = self.head, head
+        self.heads.append(head)
         self.fresh = False
         if frame is None:
             if time - self.last_frame_time > self.vision_timeout:
@@ -113,8 +141,9 @@ class ViewTracker:
                 return _REACQUIRE
             return _KEEP
         self.frames_without_target = 0
-        self.ellipse = normalise_ellipse(raw, self.k_inv)
-        self.exposure_time = frame.exposure_time
+        self.sightings.append(
+            Sighting(frame.exposure_time, frame.frame_id, normalise_ellipse(raw, self.k_inv))
+        )
         self.fresh = True
         error = angular_error(raw.u, raw.v, self.intrinsics)
         velocity = (head.pan.velocity, head.tilt.velocity)
@@ -130,9 +159,19 @@ class ViewTracker:
 
     def pose_at(self, time: float) -> Pose:
         """``T_rig<-cam`` at ``time`` from the interpolated encoder angles."""
-        assert self.head is not None
-        pan, tilt = interpolate_head(self.previous_head, self.head, time)
+        pan, tilt = interpolate_head(self.heads, time)
         return camera_pose(self.mount, pan, tilt)
+
+    def closest_sighting(self, time: float, tolerance: float) -> Sighting | None:
+        """The sighting exposed closest to ``time``, if within ``tolerance`` s."""
+        best = None
+        for sighting in reversed(self.sightings):
+            gap = abs(sighting.exposure_time - time)
+            if gap <= tolerance and (best is None or gap < abs(best.exposure_time - time)):
+                best = sighting
+            elif sighting.exposure_time < time - tolerance:
+                break  # older ones are further away still
+        return best
 
     def counters(self) -> dict[str, int]:
         counts = {"lost_frames": self.lost_frames, "reacquire_requests": self.reacquire_requests}
@@ -152,6 +191,7 @@ class TrackingTask:
         self.estimates = 0
         self.rejected_ray_gap = 0
         self.no_solution = 0
+        self._last_pair: tuple[int, int] | None = None
 
     def step(self, cycle: Cycle) -> None:
         t = cycle.time
@@ -160,16 +200,40 @@ class TrackingTask:
             cycle.setpoints[view.name] = view.setpoint()
         cycle.estimate = self._estimate()
 
-    def _estimate(self) -> TargetEstimate | None:
+    def _pair(self) -> tuple[Sighting, Sighting] | None:
+        """The newest pair of sightings exposed within half a period, if it is new this cycle."""
         first, second = self.views
-        if not (first.fresh or second.fresh) or first.ellipse is None or second.ellipse is None:
+        tolerance = 0.5 * self.period
+        candidates = []
+        if first.fresh and first.sightings:
+            own = first.sightings[-1]
+            other = second.closest_sighting(own.exposure_time, tolerance)
+            if other is not None:
+                candidates.append((own, other))
+        if second.fresh and second.sightings:
+            own = second.sightings[-1]
+            other = first.closest_sighting(own.exposure_time, tolerance)
+            if other is not None:
+                candidates.append((other, own))
+        if not candidates:
             return None
-        if abs(first.exposure_time - second.exposure_time) > 0.5 * self.period:
+        pair = max(candidates, key=lambda p: p[0].exposure_time + p[1].exposure_time)
+        ids = (pair[0].frame_id, pair[1].frame_id)
+        if ids == self._last_pair:
             return None
-        pose1 = first.pose_at(first.exposure_time)
-        pose2 = second.pose_at(second.exposure_time)
+        self._last_pair = ids
+        return pair
+
+    def _estimate(self) -> TargetEstimate | None:
+        pair = self._pair()
+        if pair is None:
+            return None
+        s1, s2 = pair
+        first, second = self.views
+        pose1 = first.pose_at(s1.exposure_time)
+        pose2 = second.pose_at(s2.exposure_time)
         baseline = relative_pose(pose1, pose2)
-        spheroid = estimate_spheroid(first.ellipse, second.ellipse, baseline.rotation, baseline.translation)
+        spheroid = estimate_spheroid(s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation)
         if spheroid is None:
             self.no_solution += 1
             return None
@@ -178,7 +242,7 @@ class TrackingTask:
             return None
         self.estimates += 1
         position = pose1.apply(np.asarray(spheroid.position_cam1))
-        time = 0.5 * (first.exposure_time + second.exposure_time)
+        time = 0.5 * (s1.exposure_time + s2.exposure_time)
         xyz = (float(position[0]), float(position[1]), float(position[2]))
         return TargetEstimate(time, xyz, spheroid, (pose1, pose2))
 

@@ -12,7 +12,8 @@ cycle, little-endian, views in rig-file order::
                5 x float64 head state (stamp, pan pos, pan vel, tilt pos, tilt vel)
                2 x float64 setpoint (pan, tilt)
                uint8 reacquire request
-    estimate   uint8 has_estimate; if 1: 4 x float64 (time, x, y, z in the rig frame)
+    estimate   uint8 has_estimate; if 1: 10 x float64: time, x, y, z (rig frame),
+               ray gap, a_s, b_s, axis (3, camera-1 frame)
 
 ``TruthMetrics`` compares against a simulator's ground truth, when there is one.
 """
@@ -34,7 +35,7 @@ _FRAME = struct.Struct("<BqdH")
 _WINDOW = struct.Struct("<6qI")
 _VIEW_OUT = struct.Struct("<5d2dB")
 _NO_FRAME = b"\x00"
-_ESTIMATE = struct.Struct("<B4d")
+_ESTIMATE = struct.Struct("<B10d")
 _NO_ESTIMATE = b"\x00"
 
 
@@ -74,7 +75,12 @@ class DigestRecorder:
         if estimate is None:
             update(_NO_ESTIMATE)
         else:
-            update(_ESTIMATE.pack(1, estimate.time, *estimate.position))
+            shape = estimate.spheroid
+            update(
+                _ESTIMATE.pack(
+                    1, estimate.time, *estimate.position, shape.ray_gap, *shape.semi_axes, *shape.axis_cam1
+                )
+            )
 
     def hexdigest(self) -> str:
         return self._hash.hexdigest()
@@ -99,6 +105,7 @@ class TruthMetrics:
         self.position_sq = 0.0
         self.position_pct_sq = 0.0
         self.gaze_sq = 0.0
+        self.gaze_samples = 0
         self.compared = 0
         self.target_behind_camera = 0
 
@@ -128,13 +135,14 @@ class TruthMetrics:
             du = (k.fx * x + k.skew * y) / z
             dv = k.fy * y / z
             self.gaze_sq += du * du + dv * dv
+            self.gaze_samples += 1
 
     def summary(self) -> dict[str, float | int | None]:
         n = self.compared
         return {
             "position_rms_error_m": math.sqrt(self.position_sq / n) if n else None,
             "position_rms_error_pct": 100.0 * math.sqrt(self.position_pct_sq / n) if n else None,
-            "gaze_rms_error_px": math.sqrt(self.gaze_sq / (2 * n)) if n else None,
+            "gaze_rms_error_px": math.sqrt(self.gaze_sq / self.gaze_samples) if self.gaze_samples else None,
             "estimates_compared": n,
             "target_behind_camera": self.target_behind_camera,
         }

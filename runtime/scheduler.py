@@ -123,12 +123,14 @@ class Scheduler:
         self.recorders = tuple(recorders)
         self.overrun = OverrunPolicy(overrun)
         self.cycle = Cycle(period=period_ns * 1e-9)
+        self.timings: RunTimings | None = None
 
     def run(self, n_cycles: int, should_stop: Callable[[], bool] = lambda: False) -> RunTimings:
         """Run cycles ``0 .. n_cycles-1`` (fewer if skipped or stopped); return their timings.
 
         ``should_stop`` is polled once per cycle, after the record phase.
         Exceptions from devices or tasks propagate; the caller deactivates.
+        Either way ``self.timings`` holds the timings of the cycles that ran.
         """
         lateness = np.zeros(n_cycles, dtype=np.int64)
         compute = np.zeros(n_cycles, dtype=np.int64)
@@ -148,42 +150,46 @@ class Scheduler:
         wall0 = time.perf_counter()
         clock.start()
         index = 0
-        while index < n_cycles:
-            deadline = index * period_ns
-            woke = clock.wait_until(deadline)
-            t = index * period
-            cycle.index = index
-            cycle.time = t
-            w0 = perf()
-            for name, board in boards:
-                cycle.frames[name] = board.read(t, period)
-            for name, head in heads:
-                cycle.head_states[name] = head.read(t, period)
-            c0 = perf()
-            for task in tasks:
-                if index % task.divisor == task.offset:
-                    task.step(cycle)
-            c1 = perf()
-            for name, head in heads:
-                head.write(t, period, cycle.setpoints[name])
-            for name, board in boards:
-                board.write(t, period, cycle.requests[name])
-            for recorder in recorders:
-                recorder.record(cycle)
-            w1 = perf()
-            lateness[ran] = woke - deadline
-            compute[ran] = c1 - c0
-            work[ran] = w1 - w0
-            ran += 1
-            index += 1
-            end = clock.now_ns()
-            if end > deadline + period_ns:
-                missed += 1
-                if not catch_up:
-                    next_index = -(-end // period_ns)  # first cycle whose start is still ahead
-                    skipped += max(0, min(next_index, n_cycles) - index)
-                    index = next_index
-            if should_stop():
-                break
-        wall = time.perf_counter() - wall0
-        return RunTimings(lateness[:ran], compute[:ran], work[:ran], missed, skipped, wall)
+        try:
+            while index < n_cycles:
+                deadline = index * period_ns
+                woke = clock.wait_until(deadline)
+                t = index * period
+                cycle.index = index
+                cycle.time = t
+                w0 = perf()
+                for name, board in boards:
+                    cycle.frames[name] = board.read(t, period)
+                for name, head in heads:
+                    cycle.head_states[name] = head.read(t, period)
+                c0 = perf()
+                for task in tasks:
+                    if index % task.divisor == task.offset:
+                        task.step(cycle)
+                c1 = perf()
+                for name, head in heads:
+                    head.write(t, period, cycle.setpoints[name])
+                for name, board in boards:
+                    board.write(t, period, cycle.requests[name])
+                for recorder in recorders:
+                    recorder.record(cycle)
+                w1 = perf()
+                lateness[ran] = woke - deadline
+                compute[ran] = c1 - c0
+                work[ran] = w1 - w0
+                ran += 1
+                index += 1
+                end = clock.now_ns()
+                if end > deadline + period_ns:
+                    missed += 1
+                    if not catch_up:
+                        next_index = -(-end // period_ns)  # first cycle whose start is still ahead
+                        skipped += max(0, min(next_index, n_cycles) - index)
+                        index = next_index
+                if should_stop():
+                    break
+        finally:
+            # Kept even when a device or task raised: the caller still reports the cycles that ran.
+            wall = time.perf_counter() - wall0
+            self.timings = RunTimings(lateness[:ran], compute[:ran], work[:ran], missed, skipped, wall)
+        return self.timings

@@ -22,11 +22,11 @@ from drivers.errors import GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
 from drivers.registry import DeviceContext, open_board, open_head
 from runtime.clock import Clock, RealTimeClock, VirtualClock
-from runtime.config import RigConfig
+from runtime.config import RigConfig, ViewSettings
 from runtime.pipeline import TrackingTask
 from runtime.realtime import RealtimeOptions, realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
-from runtime.scheduler import OverrunPolicy, RunTimings, Scheduler, Task
+from runtime.scheduler import Cycle, OverrunPolicy, Scheduler, Task
 
 log = logging.getLogger("gazeloop.session")
 
@@ -46,40 +46,66 @@ class RunResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
+# A run whose tracker produced a 3D estimate in fewer cycles than this share failed:
+# the target was out of one camera's view most of the time.
+MIN_ESTIMATE_SHARE = 0.5
+
+
+@dataclass
+class _Loop:
+    """One run's scheduler and the task and recorders whose figures the summary reports."""
+
+    scheduler: Scheduler
+    tracking: TrackingTask
+    digest: DigestRecorder
+    metrics: TruthMetrics | None
+
+
+def _build_loop(
+    rig: RigConfig,
+    clock: Clock,
+    boards: dict[str, VisionBoard],
+    heads: dict[str, PanTiltHead],
+    progress: ProgressLine | None,
+) -> _Loop:
+    tracking = TrackingTask(rig, rig.loop.period_ns * 1e-9)
+    digest = DigestRecorder(tuple(v.name for v in rig.view))
+    truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
+    metrics = TruthMetrics(truth, tracking) if truth is not None else None
+    recorders = [r for r in (digest, metrics, progress) if r is not None]
+    tasks = [Task("tracking", tracking.step)]
+    scheduler = Scheduler(
+        clock, rig.loop.period_ns, boards, heads, tasks, recorders, OverrunPolicy(rig.loop.overrun)
+    )
+    return _Loop(scheduler, tracking, digest, metrics)
+
+
 def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
-    """Run ``rig`` for ``options.duration_s``; raise ``GazeloopError`` if it cannot start."""
-    period = rig.loop.period_ns * 1e-9
+    """Run ``rig`` for ``options.duration_s``.
+
+    Raises ``GazeloopError`` when the run cannot start (a device missing, a
+    bad address).  An error during the run (a device fault, a broken link)
+    ends it: the devices are deactivated and the result says what happened,
+    with the figures of the cycles that ran.
+    """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
+    clock = _make_clock(rig)
+    progress = None
+    if options.progress is not None:
+        progress = ProgressLine(options.progress, rig.loop.rate_hz, n_cycles)
     with active_devices(rig, options.seed) as (boards, heads):
-        tracking = TrackingTask(rig, period)
-        digest = DigestRecorder(tuple(v.name for v in rig.view))
-        truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
-        metrics = TruthMetrics(truth, tracking) if truth is not None else None
-        tasks = [Task("tracking", tracking.step)]
-        if options.progress is not None:
-            tasks.append(_progress_task(options.progress, rig.loop.rate_hz, n_cycles))
-        clock = _make_clock(rig)
-        scheduler = Scheduler(
-            clock,
-            rig.loop.period_ns,
-            boards,
-            heads,
-            tasks,
-            [digest] + ([metrics] if metrics else []),
-            OverrunPolicy(rig.loop.overrun),
-        )
+        loop = _build_loop(rig, clock, boards, heads, progress)
         error = None
         with _realtime_if(clock, rig) as applied:
             try:
-                timings = scheduler.run(n_cycles)
+                loop.scheduler.run(n_cycles)
             except GazeloopError as err:
                 error = str(err)
-                timings = None
         if options.progress is not None:
             options.progress.write("\n")
-    if timings is None:
-        return RunResult(False, {"ok": False, "error": error})
-    summary = _summary(rig, options, timings, digest, metrics, tracking, boards, heads, applied)
+    summary = _summary(rig, options, loop, boards, heads, applied)
+    if error is not None:
+        summary["ok"], summary["error"] = False, error
     return RunResult(bool(summary["ok"]), summary)
 
 
@@ -93,23 +119,13 @@ def active_devices(
     deactivated and closed, in reverse order: a broken link on one device
     does not keep the others active.
     """
-    period = rig.loop.period_ns * 1e-9
     shared: dict[str, Any] = {}
     boards: dict[str, VisionBoard] = {}
     heads: dict[str, PanTiltHead] = {}
     opened: list[Device] = []
     try:
         for view in rig.view:
-            context = DeviceContext(
-                name=view.name,
-                intrinsics=view.camera.intrinsics(),
-                mount=view.mount.mount(),
-                limits=view.limits(),
-                period=period,
-                seed=seed,
-                settings=rig.sim if rig.uses_sim() else {},
-                shared=shared,
-            )
+            context = device_context(rig, view, seed, shared)
             boards[view.name] = open_board(view.board, context)
             opened.append(boards[view.name])
             heads[view.name] = open_head(view.head, context)
@@ -127,6 +143,20 @@ def active_devices(
                 log.warning("%s: deactivate failed: %s", device.name, err)
         for device in reversed(opened):
             device.close()
+
+
+def device_context(rig: RigConfig, view: ViewSettings, seed: int, shared: dict[str, Any]) -> DeviceContext:
+    """What the backends of ``view`` get from the rig file (``shared``: one dict per run)."""
+    return DeviceContext(
+        name=view.name,
+        intrinsics=view.camera.intrinsics(),
+        mount=view.mount.mount(),
+        limits=view.limits(),
+        period=rig.loop.period_ns * 1e-9,
+        seed=seed,
+        settings=rig.sim if rig.uses_sim() else {},
+        shared=shared,
+    )
 
 
 def _make_clock(rig: RigConfig) -> Clock:
@@ -147,15 +177,18 @@ def _realtime_if(clock: Clock, rig: RigConfig) -> Iterator[list[str]]:
         yield applied
 
 
-def _progress_task(stream: TextIO, rate_hz: float, n_cycles: int) -> Task:
-    every = max(1, round(rate_hz))  # once per simulated second
-    total = n_cycles / rate_hz
+class ProgressLine:
+    """A recorder that redraws one progress line per simulated second."""
 
-    def show(cycle: Any) -> None:
-        stream.write(f"\r[gazeloop] {cycle.time:7.1f} / {total:.1f} s")
-        stream.flush()
+    def __init__(self, stream: TextIO, rate_hz: float, n_cycles: int) -> None:
+        self.stream = stream
+        self.every = max(1, round(rate_hz))
+        self.total = n_cycles / rate_hz
 
-    return Task("progress", show, divisor=every)
+    def record(self, cycle: Cycle) -> None:
+        if cycle.index % self.every == 0:
+            self.stream.write(f"\r[gazeloop] {cycle.time:7.1f} / {self.total:.1f} s")
+            self.stream.flush()
 
 
 def _percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
@@ -172,24 +205,30 @@ def _percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
 def _summary(
     rig: RigConfig,
     options: RunOptions,
-    timings: RunTimings,
-    digest: DigestRecorder,
-    metrics: TruthMetrics | None,
-    tracking: TrackingTask,
+    loop: _Loop,
     boards: dict[str, VisionBoard],
     heads: dict[str, PanTiltHead],
     applied: list[str],
 ) -> dict[str, Any]:
+    timings = loop.scheduler.timings
+    assert timings is not None
+    tracking = loop.tracking
     simulated_s = (timings.cycles + timings.skipped_cycles) / rig.loop.rate_hz
     truth = (
-        metrics.summary()
-        if metrics
+        loop.metrics.summary()
+        if loop.metrics
         else {"position_rms_error_m": None, "position_rms_error_pct": None, "gaze_rms_error_px": None}
     )
-    ok = tracking.estimates > 0
-    summary: dict[str, Any] = {
+    ok = tracking.estimates >= MIN_ESTIMATE_SHARE * timings.cycles
+    error = (
+        None
+        if ok
+        else f"3D estimates in only {tracking.estimates} of {timings.cycles} cycles:"
+        " the target was out of a camera's view most of the run"
+    )
+    return {
         "ok": ok,
-        "error": None if ok else "no 3D estimate in the whole run (target never seen by both cameras)",
+        "error": error,
         "clock": rig.loop.clock,
         "rate_hz": rig.loop.rate_hz,
         "seed": options.seed,
@@ -202,7 +241,7 @@ def _summary(
         "cycle_us": _percentiles_us(timings.cycle_ns),
         "realtime_factor": round(simulated_s / timings.wall_s, 3) if timings.wall_s > 0 else math.inf,
         **truth,
-        "digest": digest.hexdigest(),
+        "digest": loop.digest.hexdigest(),
         "realtime_settings": applied,
         "counters": {
             "tracking": tracking.counters(),
@@ -210,7 +249,6 @@ def _summary(
             **{f"head.{n}": h.counters() for n, h in heads.items()},
         },
     }
-    return summary
 
 
 def progress_stream(enabled: bool) -> TextIO | None:

@@ -1,0 +1,118 @@
+"""The tracking task's glue: encoder interpolation, pairing of views, faults, re-acquisition."""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+
+import pytest
+
+from drivers import registry
+from drivers.errors import DeviceFaultError
+from drivers.registry import DeviceAddress, DeviceContext
+from drivers.types import AxisState, HeadState, Moments, WindowFeatures, WindowFlags
+from runtime.cli import main
+from runtime.config import mock_rig
+from runtime.pipeline import TrackingTask, interpolate_head
+from runtime.scheduler import Cycle
+from sim_backends.devices import SimHead, open_sim_head
+
+
+def _head(t: float, pan: float, tilt: float = 0.0, fault: str | None = None) -> HeadState:
+    return HeadState(t, AxisState(pan, 0.0), AxisState(tilt, 0.0), fault)
+
+
+def test_interpolation_between_samples_and_at_the_ends() -> None:
+    history = deque([_head(0.000, 0.0), _head(0.001, 0.1), _head(0.002, 0.3)])
+    assert interpolate_head(history, 0.0005)[0] == pytest.approx(0.05)
+    assert interpolate_head(history, 0.0015)[0] == pytest.approx(0.2)
+    assert interpolate_head(history, 0.002)[0] == pytest.approx(0.3)
+    assert interpolate_head(history, 0.0025)[0] == pytest.approx(0.4)  # extrapolated ...
+    assert interpolate_head(history, 0.010)[0] == pytest.approx(0.5)  # ... by one interval at most
+    assert interpolate_head(history, -1.0)[0] == 0.0  # before the oldest: the oldest holds
+    assert interpolate_head(deque([_head(0.0, 0.7)]), 0.5)[0] == 0.7
+
+
+def _frame(frame_id: int, exposure: float, u: int = 60) -> object:
+    from drivers.types import FeatureFrame
+
+    # a 3 x 2 block of pixels at columns u..u+2, rows 60..61
+    pixels = [(uu, vv) for uu in range(u, u + 3) for vv in (60, 61)]
+    m = Moments(
+        len(pixels),
+        sum(p[0] for p in pixels),
+        sum(p[1] for p in pixels),
+        sum(p[0] ** 2 for p in pixels),
+        sum(p[0] * p[1] for p in pixels),
+        sum(p[1] ** 2 for p in pixels),
+    )
+    return FeatureFrame(frame_id, exposure, (WindowFeatures(m),))
+
+
+def _cycle(index: int, frames: dict, pans: dict) -> Cycle:
+    t = index * 1e-3
+    heads = {n: _head(t, p) for n, p in pans.items()}
+    return Cycle(index, t, 1e-3, frames, heads)
+
+
+def test_views_are_paired_by_exposure_time_across_cycles() -> None:
+    """A frame that arrives a cycle later than its partner is still paired, once."""
+    task = TrackingTask(mock_rig(), 1e-3)
+    pans = {"left": 0.0625, "right": -0.0625}
+    task.step(_cycle(10, {"left": _frame(9, 0.009), "right": None}, pans))
+    assert task.estimates == 0  # the right frame exposed at 9 ms has not arrived yet
+    task.step(_cycle(11, {"left": None, "right": _frame(9, 0.009, u=64)}, pans))
+    assert task.estimates + task.no_solution + task.rejected_ray_gap == 1
+    task.step(_cycle(12, {"left": None, "right": None}, pans))
+    assert task.estimates + task.no_solution + task.rejected_ray_gap == 1  # no pair used twice
+
+
+def test_a_faulted_head_stops_the_task() -> None:
+    task = TrackingTask(mock_rig(), 1e-3)
+    cycle = Cycle(
+        0,
+        0.0,
+        1e-3,
+        {"left": None, "right": None},
+        {"left": _head(0, 0), "right": _head(0, 0, 0, "EMCY 0x8611")},
+    )
+    with pytest.raises(DeviceFaultError, match="head right: EMCY 0x8611"):
+        task.step(cycle)
+
+
+def test_lost_target_asks_for_reacquisition_after_n_frames() -> None:
+    rig = mock_rig()
+    task = TrackingTask(rig, 1e-3)
+    from drivers.types import FeatureFrame
+
+    empty = FeatureFrame(0, 0.0, (WindowFeatures(Moments(0, 0, 0, 0, 0, 0), WindowFlags.LOST),))
+    requests = []
+    for k in range(2 * rig.tracking.reacquire_after_frames):
+        cycle = _cycle(k, {"left": empty, "right": None}, {"left": 0.0, "right": 0.0})
+        task.step(cycle)
+        requests.append(cycle.requests["left"].reacquire)
+    n = rig.tracking.reacquire_after_frames
+    assert requests == ([False] * (n - 1) + [True]) * 2
+
+
+def _faulting_head(address: DeviceAddress, context: DeviceContext) -> SimHead:
+    """A simulated head that reports a drive fault from t = 0.1 s on."""
+    head = open_sim_head(address, context)
+    read = head.read
+
+    def faulty_read(time: float, period: float) -> HeadState:
+        state = read(time, period)
+        return state._replace(fault="following error") if time >= 0.1 else state
+
+    head.read = faulty_read  # type: ignore[method-assign]
+    return head
+
+
+def test_a_head_fault_fails_the_run_cleanly(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    monkeypatch.setitem(registry.HEAD_BACKENDS, "sim", ("tests.test_pipeline", "_faulting_head"))
+    status = main(["run", "--mock", "--duration", "1", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert status == 1 and not summary["ok"]
+    assert summary["error"] == "head left: following error"
+    assert summary["cycles"] == 100  # cycles 0..99 completed; cycle 100 (t = 0.1 s) stopped in compute
+    assert len(summary["digest"]) == 64
