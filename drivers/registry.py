@@ -74,7 +74,7 @@ class DeviceContext:
     limits: tuple[AxisLimits, AxisLimits]
     period: float
     seed: int
-    settings: Mapping[str, Any] = field(default_factory=dict)
+    settings: Any = field(default_factory=dict)
     shared: dict[str, Any] = field(default_factory=dict)
 
 

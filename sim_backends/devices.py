@@ -157,11 +157,14 @@ class SimWorld:
         return objects
 
 
-class _Lifecycle:
-    """The state machine of ``drivers.interfaces``: constructed/closed -> configured <-> active."""
+class _SimDevice:
+    """What both sim devices share: the lifecycle state machine of ``drivers.interfaces``
+    (constructed/closed -> configured <-> active), their counters, and the world's ground truth."""
 
     _state = "constructed"
     name: str
+    world: SimWorld
+    _counts: dict[str, int]
 
     def configure(self) -> None:
         if self._state not in ("constructed", "closed"):
@@ -193,8 +196,15 @@ class _Lifecycle:
     def _on_activate(self) -> None:
         pass
 
+    def counters(self) -> dict[str, int]:
+        return dict(self._counts)
 
-class SimBoard(_Lifecycle, VisionBoard):
+    def target_truth(self, time: float) -> TargetTruth:
+        """The target's true state at ``time`` (``GroundTruthSource``)."""
+        return self.world.scene.target_truth(time)
+
+
+class SimBoard(_SimDevice, VisionBoard):
     """A simulated CPV board: renders, adds noise and runs the chip emulator for each frame."""
 
     def __init__(self, name: str, world: SimWorld, view: SimView) -> None:
@@ -210,7 +220,8 @@ class SimBoard(_Lifecycle, VisionBoard):
         self.emulator = CpvEmulator(
             view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px
         )
-        self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name)
+        pixels = view.intrinsics.width * view.intrinsics.height
+        self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name, pixels=pixels)
         # The grey frame the chip saw last, for tests; every frame is rendered into _image.
         self.last_image: NDArray[np.uint8] | None = None
         self._image = np.empty((view.intrinsics.height, view.intrinsics.width), dtype=np.uint8)
@@ -224,13 +235,6 @@ class SimBoard(_Lifecycle, VisionBoard):
 
     def _on_activate(self) -> None:
         self._restart = True
-
-    def counters(self) -> dict[str, int]:
-        return dict(self._counts)
-
-    def target_truth(self, time: float) -> TargetTruth:
-        """The target's true state at ``time`` (``GroundTruthSource``)."""
-        return self.world.scene.target_truth(time)
 
     def read(self, time: float, period: float) -> FeatureFrame | None:
         self._require_active("read")
@@ -295,7 +299,7 @@ class SimBoard(_Lifecycle, VisionBoard):
         self.world.advance_to(time)
 
 
-class SimHead(_Lifecycle, PanTiltHead):
+class SimHead(_SimDevice, PanTiltHead):
     """A simulated pan-tilt head: two CSP servo axes with second-order dynamics."""
 
     def __init__(self, name: str, world: SimWorld, view: SimView) -> None:
@@ -307,13 +311,6 @@ class SimHead(_Lifecycle, PanTiltHead):
     @property
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self.view.limits
-
-    def counters(self) -> dict[str, int]:
-        return dict(self._counts)
-
-    def target_truth(self, time: float) -> TargetTruth:
-        """The target's true state at ``time`` (``GroundTruthSource``)."""
-        return self.world.scene.target_truth(time)
 
     def read(self, time: float, period: float) -> HeadState:
         self._require_active("read")

@@ -50,7 +50,9 @@ class _Block:
 
     def __init__(self, draw: Callable[[int], Sequence[Any]]) -> None:
         self._draw = draw
-        self._values: Sequence[Any] = ()
+        # The first block now, at construction: drawing it in the first frames costs
+        # a few hundred us, a missed deadline in a real-time run.
+        self._values: Sequence[Any] = draw(_BLOCK)
         self._next = 0
 
     def next(self) -> Any:
@@ -73,7 +75,10 @@ class _Block:
 class BoardNoise:
     """The noise of one simulated board; one call of each method per frame, in frame order."""
 
-    def __init__(self, noise: NoiseSettings, board: BoardSettings, seed: int, view: str) -> None:
+    def __init__(
+        self, noise: NoiseSettings, board: BoardSettings, seed: int, view: str, *, pixels: int
+    ) -> None:
+        """``pixels``: the frame size (width x height) ``flip_pixels`` will be given."""
         self._flip_prob = noise.pixel_flip_prob
         self._drop_prob = noise.drop_prob
         self._jitter_s = noise.exposure_jitter_s
@@ -87,9 +92,12 @@ class BoardNoise:
             lambda n: (self._jitter_s * np.clip(jitter.standard_normal(n), -3.0, 3.0)).tolist()
         )
         self._drops = _Block(lambda n: (drops.random(n) < self._drop_prob).tolist())
-        self._flip_counts_rng = rng_stream(seed, view, "flip_counts")
-        self._positions_rng = rng_stream(seed, view, "pixels")
-        self._draw_flips_for(0)
+        counts, positions = rng_stream(seed, view, "flip_counts"), rng_stream(seed, view, "pixels")
+        p = self._flip_prob
+        self._pixels = pixels
+        self._flip_counts = _Block(lambda n: counts.binomial(pixels, p, n).tolist())
+        # floor(U * pixels) with U in [0, 1) is uniform on 0..pixels-1 (pixels < 2^53).
+        self._positions = _Block(lambda n: (positions.random(n) * pixels).astype(np.intp))
 
     def exposure_offset(self) -> float:
         """Offset of this frame's exposure from its nominal time, s: Gaussian, clipped to +-3 sigma."""
@@ -113,8 +121,8 @@ class BoardNoise:
         """
         if self._flip_prob == 0.0:
             return 0
-        if image.size != self._flip_size:
-            self._draw_flips_for(image.size)
+        if image.size != self._pixels:
+            raise ValueError(f"a frame of {image.size} pixels; this board's frames have {self._pixels}")
         count = self._flip_counts.next()
         if count == 0:
             return 0
@@ -122,11 +130,3 @@ class BoardNoise:
         index = self._positions.take(count)
         flat[index] = self._invert[flat[index]]
         return count
-
-    def _draw_flips_for(self, size: int) -> None:
-        """Start drawing flip counts and positions for frames of ``size`` pixels (a board's is fixed)."""
-        self._flip_size = size
-        counts, positions, p = self._flip_counts_rng, self._positions_rng, self._flip_prob
-        self._flip_counts = _Block(lambda n: counts.binomial(size, p, n).tolist())
-        # floor(U * size) with U in [0, 1) is uniform on 0..size-1 (size < 2^53).
-        self._positions = _Block(lambda n: (positions.random(n) * size).astype(np.intp))

@@ -6,15 +6,14 @@ from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.types import AxisLimits, AxisState, BoardRequest, FeatureFrame, HeadSetpoint, HeadState
 
 LIMITS = AxisLimits(-1.0, 1.0, 10.0, 1000.0)
+Log = list[tuple[str, str, float]]
 
 
-class RecordingBoard(VisionBoard):
-    """A board that logs every call into a shared list and yields no frames."""
+class _Recording:
+    """Logs every lifecycle call as (call, "kind.name", 0.0) into a shared list."""
 
-    def __init__(self, name: str, log: list[tuple[str, str, float]]) -> None:
-        super().__init__(name)
-        self.log = log
-        self.label = f"board.{name}"
+    label: str
+    log: Log
 
     def configure(self) -> None:
         self.log.append(("configure", self.label, 0.0))
@@ -27,6 +26,14 @@ class RecordingBoard(VisionBoard):
 
     def close(self) -> None:
         self.log.append(("close", self.label, 0.0))
+
+
+class RecordingBoard(_Recording, VisionBoard):
+    """A board that logs every call and yields no frames."""
+
+    def __init__(self, name: str, log: Log) -> None:
+        VisionBoard.__init__(self, name)
+        self.log, self.label = log, f"board.{name}"
 
     def read(self, time: float, period: float) -> FeatureFrame | None:
         self.log.append(("read", self.label, time))
@@ -36,28 +43,17 @@ class RecordingBoard(VisionBoard):
         self.log.append(("write", self.label, time))
 
 
-class RecordingHead(PanTiltHead):
-    def __init__(self, name: str, log: list[tuple[str, str, float]]) -> None:
-        super().__init__(name)
-        self.log = log
-        self.label = f"head.{name}"
+class RecordingHead(_Recording, PanTiltHead):
+    """A head that logs every call, stands still at zero and keeps the setpoints it was sent."""
+
+    def __init__(self, name: str, log: Log) -> None:
+        PanTiltHead.__init__(self, name)
+        self.log, self.label = log, f"head.{name}"
         self.setpoints: list[HeadSetpoint] = []
 
     @property
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return LIMITS, LIMITS
-
-    def configure(self) -> None:
-        self.log.append(("configure", self.label, 0.0))
-
-    def activate(self) -> None:
-        self.log.append(("activate", self.label, 0.0))
-
-    def deactivate(self) -> None:
-        self.log.append(("deactivate", self.label, 0.0))
-
-    def close(self) -> None:
-        self.log.append(("close", self.label, 0.0))
 
     def read(self, time: float, period: float) -> HeadState:
         self.log.append(("read", self.label, time))

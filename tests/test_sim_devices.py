@@ -13,7 +13,7 @@ from drivers.registry import open_board, open_head
 from drivers.types import BoardRequest, HeadSetpoint, WindowFlags
 from sim_backends.devices import WORLD_KEY, SimWorld
 from sim_backends.settings import NoiseSettings, SimSettings
-from sim_backends.testing import MOCK_INTRINSICS, mock_context
+from tests.sim_contexts import MOCK_INTRINSICS, mock_context
 
 PERIOD = 1e-3
 

@@ -27,7 +27,7 @@ def test_streams_depend_only_on_seed_owner_and_purpose():
 
 def test_pixel_flips_invert_about_the_threshold_at_the_expected_rate():
     board = BoardSettings()
-    noise = BoardNoise(NoiseSettings(pixel_flip_prob=1e-3), board, seed=1, view="left")
+    noise = BoardNoise(NoiseSettings(pixel_flip_prob=1e-3), board, seed=1, view="left", pixels=128 * 128)
     flipped = 0
     frames = 400
     for _ in range(frames):
@@ -43,7 +43,9 @@ def test_pixel_flips_invert_about_the_threshold_at_the_expected_rate():
 
 
 def test_no_noise_draws_nothing_and_changes_nothing():
-    noise = BoardNoise(NoiseSettings(pixel_flip_prob=0.0, exposure_jitter_s=0.0), BoardSettings(), 0, "x")
+    noise = BoardNoise(
+        NoiseSettings(pixel_flip_prob=0.0, exposure_jitter_s=0.0), BoardSettings(), 0, "x", pixels=128 * 128
+    )
     image = np.full((8, 8), 30, np.uint8)
     assert noise.flip_pixels(image) == 0 and (image == 30).all()
     assert noise.exposure_offset() == 0.0 and not noise.dropped()
@@ -51,7 +53,7 @@ def test_no_noise_draws_nothing_and_changes_nothing():
 
 def test_exposure_jitter_is_gaussian_and_clipped_at_three_sigma():
     sigma = 20e-6
-    noise = BoardNoise(NoiseSettings(exposure_jitter_s=sigma), BoardSettings(), 0, "left")
+    noise = BoardNoise(NoiseSettings(exposure_jitter_s=sigma), BoardSettings(), 0, "left", pixels=128 * 128)
     offsets = np.array([noise.exposure_offset() for _ in range(20000)])
     assert np.abs(offsets).max() <= 3 * sigma
     assert offsets.std() == pytest.approx(sigma, rel=0.05)
@@ -59,7 +61,7 @@ def test_exposure_jitter_is_gaussian_and_clipped_at_three_sigma():
 
 
 def test_drop_rate():
-    noise = BoardNoise(NoiseSettings(drop_prob=0.1), BoardSettings(), 5, "left")
+    noise = BoardNoise(NoiseSettings(drop_prob=0.1), BoardSettings(), 5, "left", pixels=128 * 128)
     drops = sum(noise.dropped() for _ in range(10000))
     assert drops == pytest.approx(1000, abs=100)
 
@@ -67,7 +69,7 @@ def test_drop_rate():
 def test_block_draws_are_the_stream_in_order():
     """Draws are made in blocks; across block boundaries they are still the stream's values in order."""
     sigma = 20e-6
-    noise = BoardNoise(NoiseSettings(exposure_jitter_s=sigma), BoardSettings(), 3, "left")
+    noise = BoardNoise(NoiseSettings(exposure_jitter_s=sigma), BoardSettings(), 3, "left", pixels=128 * 128)
     stream = rng_stream(3, "left", "exposure_jitter")
     expected = [sigma * min(3.0, max(-3.0, float(stream.standard_normal()))) for _ in range(10000)]
     assert [noise.exposure_offset() for _ in range(10000)] == expected
@@ -75,7 +77,7 @@ def test_block_draws_are_the_stream_in_order():
 
 def test_more_flips_than_a_block_holds():
     """A frame that needs more positions than a block holds still gets uniform, independent ones."""
-    noise = BoardNoise(NoiseSettings(pixel_flip_prob=0.5), BoardSettings(), 2, "left")
+    noise = BoardNoise(NoiseSettings(pixel_flip_prob=0.5), BoardSettings(), 2, "left", pixels=128 * 128)
     fractions = []
     for _ in range(20):
         image = np.full((128, 128), 30, np.uint8)
