@@ -4,10 +4,10 @@ All loops do the same synthetic work each cycle (a threshold and count on a
 128 x 128 frame) and measure how late each cycle starts against the
 absolute deadline ``t0 + k * period``:
 
-* ``gazeloop busy-wait``: ``RealTimeClock`` with the rig default, spinning
-  through the whole period (the CPU never idles);
-* ``gazeloop sleep+spin``: ``RealTimeClock`` sleeping until 300 us before
-  each deadline, then spinning (the classic choice on bare metal);
+* ``gazeloop busy-wait``: the ``Scheduler`` on a ``RealTimeClock`` with the
+  rig default, spinning through the whole period (the CPU never idles);
+* ``gazeloop sleep+spin``: the same, sleeping until 300 us before each
+  deadline, then spinning (the classic choice on bare metal);
 * ``naive sleep``: ``time.sleep(period)`` after the work, so it is late by
   its work plus the kernel's sleep overshoot, and drifts without bound.
 
@@ -26,6 +26,7 @@ import numpy as np
 from runtime.clock import RealTimeClock
 from runtime.config import RealtimeSettings
 from runtime.realtime import RealtimeOptions, realtime_process
+from runtime.scheduler import Scheduler, Task
 
 PERIOD_NS = 1_000_000
 
@@ -35,14 +36,10 @@ def _work(frame: np.ndarray) -> int:
 
 
 def _clock_block(cycles: int, frame: np.ndarray, spin_ns: int) -> np.ndarray:
-    clock = RealTimeClock(spin_ns=spin_ns)
-    late = np.empty(cycles, dtype=np.int64)
-    clock.start()
-    for k in range(cycles):
-        woke = clock.wait_until(k * PERIOD_NS)
-        late[k] = woke - k * PERIOD_NS
-        _work(frame)
-    return late
+    """gazeloop's own loop: the Scheduler on a RealTimeClock, the work as its one task."""
+    work = Task("work", lambda cycle: _work(frame))
+    scheduler = Scheduler(RealTimeClock(spin_ns=spin_ns), PERIOD_NS, {}, {}, [work])
+    return scheduler.run(cycles).lateness_ns
 
 
 def _naive_block(cycles: int, frame: np.ndarray) -> np.ndarray:

@@ -5,9 +5,10 @@
 Three comparisons, each measured side by side in the same run because this
 machine is shared and noisy (compare the ratios, not the absolute numbers):
 
-1. loop lateness at 1 kHz: gazeloop's RealTimeClock (absolute deadlines,
-   sleep then spin, SCHED_FIFO where allowed) against a naive loop that
-   calls ``time.sleep(period)`` after its work, in alternating blocks;
+1. loop lateness at 1 kHz: gazeloop's scheduler on its real-time clock
+   (absolute deadlines; busy-wait, and sleep-then-spin) against a naive
+   loop that calls ``time.sleep(period)`` after its work, in alternating
+   blocks, beside the machine's own stalls;
 2. host compute per cycle, stage by stage, against the 1 ms budget;
 3. the virtual clock's speed on the full mock rig (simulated s per wall s).
 

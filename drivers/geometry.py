@@ -1,7 +1,8 @@
 """Rig geometry shared by the estimator (runtime) and the simulator (sim_backends).
 
-It lives in ``drivers`` because both of those import ``drivers`` and neither
-may import the other.  Conventions (also in ``docs/architecture.md``):
+It lives in ``drivers``, below both: ``sim_backends`` may not import
+``runtime``, and the estimator in ``runtime`` must not depend on the simulator.
+Conventions (also in ``docs/architecture.md``):
 
 * Camera frame: OpenCV's, x right, y down, z along the optical axis.
 * Rig frame: the same axes as a camera with both head axes at zero, origin

@@ -32,7 +32,7 @@ class RealtimeOptions:
     priority: int = 0  # SCHED_FIFO priority 1..99; 0 keeps the normal scheduler
     cpu: int = -1  # pin the process to this CPU; -1 leaves affinity alone
     lock_memory: bool = True  # mlockall: no page faults in the loop
-    disable_gc: bool = True  # no garbage-collector pauses in the loop (collected after the run)
+    disable_gc: bool = True  # no garbage-collector pauses in the loop (re-enabled after it)
     busy_share: float = 0.0  # share of each period spent busy-waiting (for the throttling check)
 
 
