@@ -1,0 +1,476 @@
+"""Serve a simulated device on a pseudo-terminal, as a USB CDC board appears on /dev/ttyACM0.
+
+The host opens the slave side like any serial port (``serial.serial_for_url
+("/dev/pts/N")``, or ``serial:///dev/pts/N`` in a gazeloop address); the
+server holds the master side.  The slave is put in raw mode so no line
+discipline echoes, translates CR/LF or swallows control bytes (pyserial sets
+raw mode again when it opens the port; a plain ``open()`` gets it from us).
+
+Sessions.  The server keeps no slave fd open, so the kernel tells it whether
+a host has the port open (the master reports hang-up otherwise).  Each host
+open starts a session with a fresh device from ``device_factory``; a host
+close ends it (bytes in flight are lost) and the server waits for the next
+open.  Detecting an open needs a poll (the kernel has no event for it), every
+``open_poll_s``; a close is seen at once.  A close and reopen faster than
+the poll may be seen as one session.
+
+Unplug.  While ``link`` says the link is down the pty is gone: the master is
+closed, so a host with the port open reads EIO (pyserial raises
+``SerialException``), and the path vanishes.  When the link comes back a new
+pty is made; its /dev/pts number may differ, so give ``symlink`` for a stable
+path (like /dev/serial/by-id/...): it always points at the current pty and
+is absent while unplugged.
+
+Command line (what ``spawn_pty_device`` runs; ``gazeloop sim cpv --pty`` does
+the same with the CPV board)::
+
+    python -m sim_backends.links.pty_server package.module:factory [ARG ...]
+        [--rate BYTES_PER_S | --baud BAUD] [--rx-rate BYTES_PER_S]
+        [--symlink PATH] [--stdin-eof-stops]
+
+prints the device path on stdout (one line), serves until SIGTERM or SIGINT
+(or, with ``--stdin-eof-stops``, until its stdin closes, so it cannot outlive
+a parent that dies), then exits with status 0.  ``ARG``\\ s are passed to the
+factory as strings, for every session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import termios
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sim_backends.links._stream import SessionEnd, Waker, pump_session, stop_at_stdin_eof
+from sim_backends.links.device import ByteDevice, DeviceFactory, resolve_factory
+from sim_backends.links.faults import LinkSchedule
+from sim_backends.links.rate import RateLimiter, uart_rate
+
+
+class PtyServer:
+    """One simulated device on one pseudo-terminal; see the module docstring for sessions and unplug.
+
+    ``rate``/``rx_rate`` are the device -> host and host -> device link rates
+    in bytes/s (``None``: unlimited), ``burst`` the bucket size of both.
+    ``clock`` is the time passed to the device (seconds, monotonic).
+
+    Use as a context manager (serves in a background thread), or call
+    ``serve_forever`` in a thread of your own.  ``stop`` is idempotent and
+    safe from any thread and from a signal handler; ``close`` stops, joins and
+    releases the pty.
+    """
+
+    def __init__(
+        self,
+        device_factory: DeviceFactory,
+        *,
+        rate: float | None = None,
+        rx_rate: float | None = None,
+        burst: int | None = None,
+        link: LinkSchedule | None = None,
+        symlink: str | os.PathLike[str] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        open_poll_s: float = 0.002,
+    ) -> None:
+        self._factory = device_factory
+        self._tx = RateLimiter(rate, burst=burst)
+        self._rx = RateLimiter(rx_rate, burst=burst)
+        self._link = link
+        self._symlink = Path(symlink) if symlink is not None else None
+        self._clock = clock
+        self._open_poll_s = open_poll_s
+        self._waker = Waker()
+        self._stop = threading.Event()
+        self._changed = threading.Condition()
+        self._master: int | None = None
+        self._slave_name: str | None = None
+        self._thread: threading.Thread | None = None
+        self._unsubscribe: Callable[[], None] | None = None
+        if link is not None:
+            self._unsubscribe = link.subscribe(self._waker.wake)
+        self.sessions = 0
+        """Host sessions started so far."""
+        self.device: ByteDevice | None = None
+        """The current session's device (``None`` between sessions)."""
+        self.error: BaseException | None = None
+        """What ended ``serve_forever`` abnormally, if anything (a background thread keeps it here)."""
+
+    # -- state ----------------------------------------------------------------
+
+    @property
+    def path(self) -> str:
+        """The path a host opens: the symlink if one was given, else the current /dev/pts/N."""
+        if self._symlink is not None:
+            return str(self._symlink)
+        if self._slave_name is None:
+            raise RuntimeError("the pty is not open (call open() or start(), or the link is down)")
+        return self._slave_name
+
+    @property
+    def is_open(self) -> bool:
+        """True while the pty exists (false while the link is down or after close)."""
+        return self._master is not None
+
+    def wait_for(self, predicate: Callable[[PtyServer], bool], timeout: float) -> bool:
+        """Block until ``predicate(self)`` holds (re-checked at each state change) or ``timeout`` s pass."""
+        with self._changed:
+            return self._changed.wait_for(lambda: predicate(self), timeout)
+
+    def _notify(self) -> None:
+        with self._changed:
+            self._changed.notify_all()
+
+    # -- the pty --------------------------------------------------------------
+
+    def open(self) -> str:
+        """Create the pty if there is none; return ``path`` (idempotent)."""
+        if self._master is None:
+            master, slave = os.openpty()
+            try:
+                tty.setraw(slave, termios.TCSANOW)
+                name = os.ttyname(slave)
+            finally:
+                # No slave fd of ours: then the master reports hang-up
+                # exactly when no host has the port open.
+                os.close(slave)
+            os.set_blocking(master, False)
+            self._master, self._slave_name = master, name
+            if self._symlink is not None:
+                tmp = self._symlink.with_name(self._symlink.name + ".tmp")
+                with contextlib.suppress(FileNotFoundError):
+                    tmp.unlink()
+                tmp.symlink_to(name)
+                tmp.replace(self._symlink)  # atomic: a host never sees a half-made link
+            self._notify()
+        return self.path
+
+    def _close_pty(self) -> None:
+        if self._symlink is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self._symlink.unlink()
+        if self._master is not None:
+            os.close(self._master)
+            self._master = None
+            self._slave_name = None
+        self._notify()
+
+    def _host_present(self) -> bool:
+        assert self._master is not None
+        poller = select.poll()
+        poller.register(self._master, select.POLLIN)
+        return not any(ev & select.POLLHUP for _, ev in poller.poll(0))
+
+    # -- serving --------------------------------------------------------------
+
+    def serve_forever(self) -> None:
+        """Serve sessions until ``stop``; returns after releasing the pty."""
+        try:
+            self.open()
+            while not self._stop.is_set():
+                now = self._clock()
+                if self._link is not None and not self._link.link_up(now):
+                    self._close_pty()
+                    self._sleep(self._until_link_change(now))
+                    continue
+                if self._master is None:
+                    self.open()
+                if not self._host_present():
+                    self._sleep(min(self._open_poll_s, self._until_link_change(now)))
+                    continue
+                self._run_session()
+        except BaseException as err:
+            self.error = err
+            raise
+        finally:
+            self._close_pty()
+
+    def _until_link_change(self, now: float) -> float:
+        if self._link is None:
+            return float("inf")
+        change = self._link.next_change(now)
+        return float("inf") if change is None else max(0.0, change - now)
+
+    def _sleep(self, timeout: float) -> None:
+        ready, _, _ = select.select(
+            [self._waker.read_fd], [], [], None if timeout == float("inf") else timeout
+        )
+        if ready:
+            self._waker.drain()
+
+    def _run_session(self) -> None:
+        assert self._master is not None
+        self.device = self._factory()
+        self.sessions += 1
+        self._tx.reset()
+        self._rx.reset()
+        self._notify()
+        end = SessionEnd.STOPPED
+        try:
+            end = pump_session(
+                self._master,
+                self.device,
+                tx=self._tx,
+                rx=self._rx,
+                clock=self._clock,
+                waker=self._waker,
+                stopping=self._stop.is_set,
+                link=self._link,
+            )
+        finally:
+            if end is SessionEnd.HOST_CLOSED and self._master is not None:
+                # The old session's device bytes still queued for the slave
+                # are not the next host's (a plain open() does not flush).
+                # Only that direction: the master reads EIO only once the
+                # old host's bytes are all read, and a new host may already
+                # be writing.  Done before anyone is told the session ended.
+                with contextlib.suppress(termios.error, OSError):
+                    termios.tcflush(self._master, termios.TCOFLUSH)
+            self.device = None
+            self._notify()
+
+    def start(self) -> PtyServer:
+        """Open the pty and serve in a daemon thread; returns ``self``."""
+        if self._thread is None:
+            self.open()
+            self._thread = threading.Thread(target=self._serve_quietly, name="pty-server", daemon=True)
+            self._thread.start()
+        return self
+
+    def _serve_quietly(self) -> None:
+        with contextlib.suppress(Exception):  # kept in self.error for the owner
+            self.serve_forever()
+
+    def stop(self) -> None:
+        """Ask ``serve_forever`` to return (idempotent; thread- and signal-safe)."""
+        self._stop.set()
+        self._waker.wake()
+
+    def close(self) -> None:
+        """Stop, join the serving thread and release the pty and the wake pipe (idempotent).
+
+        If the serving thread died of an error, the first ``close`` raises
+        ``RuntimeError`` from it, so a test cannot miss a server that broke.
+        """
+        self.stop()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join()
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
+        self._close_pty()
+        self._waker.close()
+        if thread is not None and self.error is not None:
+            raise RuntimeError("the pty server failed") from self.error
+
+    def __enter__(self) -> PtyServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def serve_pty(
+    device_factory: DeviceFactory,
+    *,
+    rate: float | None = None,
+    rx_rate: float | None = None,
+    burst: int | None = None,
+    link: LinkSchedule | None = None,
+    symlink: str | os.PathLike[str] | None = None,
+    on_ready: Callable[[str], None] | None = None,
+    stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+    stdin_eof_stops: bool = False,
+) -> None:
+    """Serve ``device_factory`` on a new pty in this thread until a stop signal; the CLI entry point.
+
+    ``on_ready(path)`` is called once the pty exists (default: print the
+    path on stdout, one line, flushed).  ``stop_signals`` get handlers that
+    stop the server (the previous handlers are restored on return), so this
+    must run in the main thread unless ``stop_signals`` is empty.  With
+    ``stdin_eof_stops`` the server also stops when stdin reaches end of file.
+    Returns normally after a stop; errors of the server propagate.
+    """
+    server = PtyServer(device_factory, rate=rate, rx_rate=rx_rate, burst=burst, link=link, symlink=symlink)
+    previous = {sig: signal.signal(sig, lambda _sig, _frame: server.stop()) for sig in stop_signals}
+    try:
+        path = server.open()
+        if on_ready is None:
+            print(path, flush=True)
+        else:
+            on_ready(path)
+        if stdin_eof_stops:
+            stop_at_stdin_eof(server.stop)
+        server.serve_forever()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        server.close()
+
+
+# -- running a device in a child process -----------------------------------------
+
+
+@dataclass
+class DeviceProcess:
+    """A device server running in a child process: what it printed, and the process."""
+
+    path: str
+    """The first line the child printed (the device path or URL)."""
+    process: subprocess.Popen[bytes] = field(repr=False)
+
+    @property
+    def pid(self) -> int:
+        """The child's process id."""
+        return self.process.pid
+
+    @property
+    def returncode(self) -> int | None:
+        """The exit status once the child has been reaped, else ``None``."""
+        return self.process.returncode
+
+
+def _read_line(fd: int, deadline: float) -> bytes:
+    """Bytes up to the first newline on ``fd``, waiting at most until ``deadline`` (monotonic)."""
+    buf = bytearray()
+    while b"\n" not in buf:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError("the device process printed no path in time")
+        ready, _, _ = select.select([fd], [], [], remaining)
+        if ready:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break  # EOF: the child died or closed stdout
+            buf += chunk
+    return bytes(buf)
+
+
+@contextlib.contextmanager
+def spawn_device_process(
+    argv: Sequence[str],
+    *,
+    timeout: float = 10.0,
+    cwd: str | os.PathLike[str] | None = None,
+    env: dict[str, str] | None = None,
+) -> Iterator[DeviceProcess]:
+    """Run ``argv`` (a server that prints its device path as its first line), yield it, stop it.
+
+    The child gets a pipe as stdin, closed on exit (pass ``--stdin-eof-stops``
+    to a pty server so it also dies with us).  On exit the child gets
+    SIGTERM and ``timeout`` seconds to exit; if it does not, it is killed and
+    ``RuntimeError`` is raised.  If it exits with a non-zero status, or dies
+    before printing a path, ``RuntimeError`` carries its stderr.  No child
+    outlives the ``with`` block.
+    """
+    with tempfile.TemporaryFile() as stderr:
+        proc = subprocess.Popen(
+            list(argv), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, cwd=cwd, env=env
+        )
+        assert proc.stdin is not None and proc.stdout is not None
+
+        def stderr_text() -> str:
+            stderr.seek(0)
+            return stderr.read().decode(errors="replace").strip()
+
+        body_ok = False
+        try:
+            line = _read_line(proc.stdout.fileno(), time.monotonic() + timeout)
+            if not line.endswith(b"\n"):
+                proc.wait(timeout)
+                raise RuntimeError(
+                    f"{argv[0]} exited ({proc.returncode}) before printing a path: {stderr_text()}"
+                )
+            yield DeviceProcess(path=line.decode().strip(), process=proc)
+            body_ok = True
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                if body_ok:
+                    raise RuntimeError(f"{argv[0]} ignored SIGTERM for {timeout} s and was killed") from None
+            finally:
+                proc.stdout.close()
+        if proc.returncode != 0:
+            raise RuntimeError(f"{argv[0]} exited with status {proc.returncode}: {stderr_text()}")
+
+
+def spawn_pty_device(
+    factory: str,
+    *factory_args: str,
+    rate: float | None = None,
+    rx_rate: float | None = None,
+    symlink: str | os.PathLike[str] | None = None,
+    python: str = sys.executable,
+    timeout: float = 10.0,
+    cwd: str | os.PathLike[str] | None = None,
+) -> contextlib.AbstractContextManager[DeviceProcess]:
+    """``python -m sim_backends.links.pty_server factory ARGS...`` in a child; yields its ``DeviceProcess``.
+
+    ``factory`` is ``"package.module:callable"``, importable in the child
+    (from ``cwd``, or the installed packages).  See ``spawn_device_process``
+    for how the child is stopped.
+    """
+    argv = [python, "-m", "sim_backends.links.pty_server", factory, *factory_args, "--stdin-eof-stops"]
+    if rate is not None:
+        argv += ["--rate", repr(float(rate))]
+    if rx_rate is not None:
+        argv += ["--rx-rate", repr(float(rx_rate))]
+    if symlink is not None:
+        argv += ["--symlink", os.fspath(symlink)]
+    return spawn_device_process(argv, timeout=timeout, cwd=cwd)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The command line described in the module docstring; returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sim_backends.links.pty_server", description="Serve a simulated device on a pty."
+    )
+    parser.add_argument("factory", help="package.module:callable returning a ByteDevice")
+    parser.add_argument("args", nargs="*", help="factory arguments, as strings")
+    rate = parser.add_mutually_exclusive_group()
+    rate.add_argument("--rate", type=float, help="device -> host rate in bytes/s (default unlimited)")
+    rate.add_argument("--baud", type=int, help="device -> host rate of a UART at this baud rate (8N1)")
+    parser.add_argument("--rx-rate", type=float, help="host -> device rate in bytes/s (default unlimited)")
+    parser.add_argument("--symlink", help="keep a stable symlink to the pty here (printed instead)")
+    parser.add_argument("--stdin-eof-stops", action="store_true", help="stop when stdin is closed")
+    ns = parser.parse_intermixed_args(argv)
+    try:
+        factory = resolve_factory(ns.factory)
+    except (ValueError, ImportError, AttributeError, TypeError) as err:
+        parser.error(f"cannot load the factory: {err}")
+    args = tuple(ns.args)
+    tx_rate = uart_rate(ns.baud) if ns.baud is not None else ns.rate
+    try:
+        serve_pty(
+            lambda: factory(*args),
+            rate=tx_rate,
+            rx_rate=ns.rx_rate,
+            symlink=ns.symlink,
+            stdin_eof_stops=ns.stdin_eof_stops,
+        )
+    except BrokenPipeError:
+        # stdout closed under us before the path was printed: nobody to serve.
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
