@@ -10,7 +10,8 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
    loop that calls ``time.sleep(period)`` after its work, in alternating
    blocks, beside the machine's own stalls;
 2. host compute per cycle, stage by stage, against the 1 ms budget;
-3. the virtual clock's speed on the full mock rig (simulated s per wall s).
+3. the virtual clock's speed on the full mock rig (simulated s per wall s);
+4. the wire protocol's codec against the link's physical rate.
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -42,12 +43,15 @@ def main() -> int:
         "lateness": loop_lateness.run(args.seconds),
         "stages": stages.run(),
         "virtual": virtual_speed.run(),
+        "protocol": protocol_codec.run(),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
     print(stages.table(results["stages"]))
     print()
     print(virtual_speed.table(results["virtual"]))
+    print()
+    print(protocol_codec.table(results["protocol"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))

@@ -3,6 +3,7 @@
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--json]
     gazeloop config --mock | RIG.toml
+    gazeloop protocol c-header [-o FILE]
 
 Exit status: 0 success; 1 the run failed (a device missing or faulting, or
 no 3D estimate: the summary says why); 2 bad input (rig file, device
@@ -65,6 +66,11 @@ def _parser() -> argparse.ArgumentParser:
     what = config.add_mutually_exclusive_group(required=True)
     what.add_argument("rig", nargs="?", help="rig file to check")
     what.add_argument("--mock", action="store_true", help="print the embedded mock rig")
+
+    protocol = sub.add_parser("protocol", help="artefacts of the CPV wire protocol")
+    artefact = protocol.add_subparsers(dest="artefact", required=True, metavar="ARTEFACT")
+    header = artefact.add_parser("c-header", help="print the C header (message structs, CRC-32, COBS)")
+    header.add_argument("-o", "--output", help="write it to this file instead of stdout")
     return parser
 
 
@@ -116,12 +122,28 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_protocol(args: argparse.Namespace) -> int:
+    from firmware_protocol.c_header import generate
+
+    text = generate()
+    if args.output:
+        try:
+            with open(args.output, "w", encoding="utf-8") as f:
+                f.write(text)
+        except OSError as err:
+            raise ConfigurationError(f"cannot write {args.output}: {err.strerror}") from None
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
     args = _parser().parse_args(argv)
     try:
-        return {"run": _cmd_run, "config": _cmd_config}[args.command](args)
+        commands = {"run": _cmd_run, "config": _cmd_config, "protocol": _cmd_protocol}
+        return commands[args.command](args)
     except (ConfigurationError, BackendUnavailableError) as err:
         print(f"gazeloop: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

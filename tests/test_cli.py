@@ -123,3 +123,15 @@ def _assert_clean_failure(argv: list[str], expected: str) -> None:
     assert "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("gazeloop")]
     assert any(expected in line for line in lines), proc.stderr
+
+
+def test_protocol_c_header_is_the_generated_header(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from firmware_protocol.c_header import generate
+
+    assert main(["protocol", "c-header"]) == 0
+    assert capsys.readouterr().out == generate()
+    out = tmp_path / "gazeloop_protocol.h"
+    assert main(["protocol", "c-header", "-o", str(out)]) == 0
+    assert out.read_text() == generate()
