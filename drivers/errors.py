@@ -12,6 +12,9 @@ subclasses it, so ``except TimeoutError`` keeps working.
     │                                     the backend's library is missing or
     │                                     the scheme is unknown
     ├── DeviceNotFoundError (LookupError) nothing answers at that address
+    │   ├── DeviceAccessError (PermissionError)
+    │   │                                 it is there, but this user may not open it
+    │   └── DeviceBusyError               it is there, but another process holds it
     ├── LinkBrokenError (ConnectionError) an open link went away underneath
     ├── DeviceTimeoutError (TimeoutError) a device did not answer in time
     └── DeviceFaultError                  the device reports a fault
@@ -34,6 +37,14 @@ class BackendUnavailableError(GazeloopError, ImportError):
 
 class DeviceNotFoundError(GazeloopError, LookupError):
     """Nothing is present at the given device address."""
+
+
+class DeviceAccessError(DeviceNotFoundError, PermissionError):
+    """The device exists but this user may not open it (a udev rule or group is missing)."""
+
+
+class DeviceBusyError(DeviceNotFoundError):
+    """The device exists but another process (or a kernel driver) holds it."""
 
 
 class LinkBrokenError(GazeloopError, ConnectionError):

@@ -28,6 +28,8 @@ from drivers.types import AxisLimits
 # scheme -> (module, factory).  A factory takes (DeviceAddress, DeviceContext).
 BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_board"),
+    "serial": ("drivers.cpv_board", "open_serial_board"),
+    "usb": ("drivers.cpv_board", "open_usb_board"),
 }
 HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_head"),

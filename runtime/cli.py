@@ -3,6 +3,7 @@
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--json]
     gazeloop config --mock | RIG.toml
+    gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
 
 Exit status: 0 success; 1 the run failed (a device missing or faulting, or
@@ -67,6 +68,11 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("rig", nargs="?", help="rig file to check")
     what.add_argument("--mock", action="store_true", help="print the embedded mock rig")
 
+    devices = sub.add_parser("devices", help="list the serial ports, USB devices and CAN interfaces seen")
+    devices.add_argument(
+        "--no-probe", action="store_true", help="list only; do not try a CPV handshake on each candidate"
+    )
+
     protocol = sub.add_parser("protocol", help="artefacts of the CPV wire protocol")
     artefact = protocol.add_subparsers(dest="artefact", required=True, metavar="ARTEFACT")
     header = artefact.add_parser("c-header", help="print the C header (message structs, CRC-32, COBS)")
@@ -122,6 +128,16 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_devices(args: argparse.Namespace) -> int:
+    from drivers.device_scan import format_table, scan
+
+    # python-can warns once per vendor library it cannot load while it looks for
+    # interfaces; a missing vendor library is not news to someone listing devices.
+    logging.getLogger("can").setLevel(logging.ERROR)
+    print(format_table(scan(probe=not args.no_probe)))
+    return EXIT_OK
+
+
 def _cmd_protocol(args: argparse.Namespace) -> int:
     from firmware_protocol.c_header import generate
 
@@ -142,7 +158,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
     args = _parser().parse_args(argv)
     try:
-        commands = {"run": _cmd_run, "config": _cmd_config, "protocol": _cmd_protocol}
+        commands = {
+            "run": _cmd_run,
+            "config": _cmd_config,
+            "devices": _cmd_devices,
+            "protocol": _cmd_protocol,
+        }
         return commands[args.command](args)
     except (ConfigurationError, BackendUnavailableError) as err:
         print(f"gazeloop: error: {err}", file=sys.stderr)

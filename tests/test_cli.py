@@ -135,3 +135,9 @@ def test_protocol_c_header_is_the_generated_header(
     out = tmp_path / "gazeloop_protocol.h"
     assert main(["protocol", "c-header", "-o", str(out)]) == 0
     assert out.read_text() == generate()
+
+
+def test_devices_lists_what_it_sees(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["devices", "--no-probe"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("KIND") or out.startswith("no serial ports")
