@@ -3,6 +3,7 @@
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--json]
     gazeloop config --mock | RIG.toml
+    gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...]
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
 
@@ -68,6 +69,12 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("rig", nargs="?", help="rig file to check")
     what.add_argument("--mock", action="store_true", help="print the embedded mock rig")
 
+    sim = sub.add_parser("sim", help="serve a simulated device for another process to use")
+    simulated = sim.add_subparsers(dest="device", required=True, metavar="DEVICE")
+    simulated.add_parser(
+        "cpv", help="a simulated CPV board on a pty or TCP port (see --help)", add_help=False
+    )
+
     devices = sub.add_parser("devices", help="list the serial ports, USB devices and CAN interfaces seen")
     devices.add_argument(
         "--no-probe", action="store_true", help="list only; do not try a CPV handshake on each candidate"
@@ -128,6 +135,12 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from sim_backends.cpv_firmware import serve
+
+    return serve(args.device_args)
+
+
 def _cmd_devices(args: argparse.Namespace) -> int:
     from drivers.device_scan import format_table, scan
 
@@ -156,11 +169,17 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    # `sim cpv` takes the simulator's own options (its --help included), parsed by it.
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command != "sim":
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.device_args = extra
     try:
         commands = {
             "run": _cmd_run,
             "config": _cmd_config,
+            "sim": _cmd_sim,
             "devices": _cmd_devices,
             "protocol": _cmd_protocol,
         }

@@ -141,3 +141,24 @@ def test_devices_lists_what_it_sees(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["devices", "--no-probe"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("KIND") or out.startswith("no serial ports")
+
+
+def test_sim_cpv_pty_prints_its_device_and_answers_a_handshake() -> None:
+    import firmware_protocol as fp
+    import serial
+
+    from sim_backends.links.pty_server import spawn_device_process
+
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "cpv", "--pty", "seed=1"]
+    with spawn_device_process(argv) as device:
+        port = serial.serial_for_url(device.path, timeout=2.0)
+        try:
+            hello = fp.message("HELLO", seq=1, protocol_major=1, protocol_minor=0, host_time_us=0)
+            port.write(fp.encode(hello))
+            decoder = fp.StreamDecoder()
+            answers: list = []
+            while not answers and (chunk := port.read(64)):
+                answers = decoder.feed(chunk)
+        finally:
+            port.close()
+    assert answers and answers[0].name == "CAPABILITIES"

@@ -1,0 +1,222 @@
+"""What the simulated CPV chip computes per window: self-windows, the 3D wedge mask, frontier points.
+
+Used by ``sim_backends.cpv_firmware``; pure functions of the frames given, no clock, no protocol.
+
+Per frame, with ``S`` the binary frame (``grey >= threshold``) and, for each configured window:
+
+* self-window mode NONE: ``P = S`` inside the configured rectangle, every frame;
+* 2D or 3D: ``W = rect`` on the first frame after START / REACQUIRE (flag REACQUIRING), else
+  ``W = dilate(T_prev, r)`` (square ``(2r+1)^2`` element, as ``sim_backends.cpv.CpvEmulator``);
+  ``P = W AND S``.  The window follows the target anywhere on the sensor: the rectangle is only
+  its starting (and re-acquisition) region (SPEC.md CONFIGURE).
+* 3D with a mask in force (tracking-math section 9 steps 4-5, SPEC.md C4.6): ``T = P AND M``
+  with ``M`` the wedge between the two lines that holds P's centroid, each line first moved
+  ``dilation_px`` away from that centroid.  Otherwise ``T = P``.
+* ``T`` is the next frame's ``T_prev``; the moments are those of ``T``, exact integers.
+* Frontier points (3D mode, an epipole known): over T's pixels, the extreme angles of
+  ``(u - e_u, v - e_v)`` measured from the direction of T's centroid (so they never wrap).
+
+Defined edge cases (documented for the firmware team, tested):
+
+* an empty pattern (``m00 == 0``): LOST, frontier points NO_POINT; a self-window stays empty until
+  REACQUIRE (the chip never re-acquires on its own, like ``CpvEmulator``).  A mask in force on an
+  empty pattern still sets MASKED (the mask was applied; it found nothing).
+* the epipole inside the image is fine for the mask (it is two half-planes, wherever their apex
+  lies).  When the epipole lies on or inside the convex hull of the pattern (its pixels span an
+  angle of pi or more about it, or it is the centroid) no tangent lines exist: frontier points
+  NO_POINT, and the moments are still sent.
+* a centroid exactly on one of the lines: that line does not restrict (neither side can be said to
+  hold the centroid, and cutting the target in half would be worse than not masking).
+* ties between pixels of equal extreme angle: the first in row-major order (row, then column).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from firmware_protocol import NO_POINT, WindowFlags
+
+U8 = NDArray[np.uint8]
+
+#: frontier value of "no point": (NO_POINT, NO_POINT, NO_POINT, NO_POINT).
+NO_FRONTIER: tuple[int, int, int, int] = (NO_POINT, NO_POINT, NO_POINT, NO_POINT)
+
+# A line whose distance from its stated epipole exceeds this (px, plus a relative part for far
+# epipoles) does not "pass through the epipole to f32 precision" (C4.6): refused BAD_VALUE.
+# Generous on purpose: a host's f32 rounding is ~1e-7 relative, so only a genuinely wrong line trips it.
+LINE_EPIPOLE_TOLERANCE_PX = 0.5
+LINE_EPIPOLE_TOLERANCE_REL = 1e-4
+
+
+@dataclass(frozen=True)
+class Wedge:
+    """One MASK_UPDATE's geometry: the epipole (px), two lines ``a u + b v + c = 0``, dilation (px)."""
+
+    epipole: tuple[float, float]
+    line1: tuple[float, float, float]
+    line2: tuple[float, float, float]
+    dilation_px: int
+
+    def problem(self) -> str | None:
+        """Why the values are refused (BAD_VALUE), or None: finite, real lines through the epipole."""
+        values = (*self.epipole, *self.line1, *self.line2)
+        if not all(math.isfinite(x) for x in values):
+            return "non-finite value"
+        eu, ev = self.epipole
+        for name, (a, b, c) in (("line1", self.line1), ("line2", self.line2)):
+            norm = math.hypot(a, b)
+            if norm == 0.0:
+                return f"{name} has a = b = 0"
+            distance = abs(a * eu + b * ev + c) / norm
+            if distance > LINE_EPIPOLE_TOLERANCE_PX + LINE_EPIPOLE_TOLERANCE_REL * (abs(eu) + abs(ev)):
+                return f"{name} misses the epipole by {distance:.3g} px"
+        return None
+
+    def keep(self, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]) -> U8:
+        """0/1 mask (height x width) of the region at column ``x0``, row ``y0``: the dilated wedge."""
+        u = np.arange(x0, x0 + width, dtype=np.float64)[None, :]
+        v = np.arange(y0, y0 + height, dtype=np.float64)[:, None]
+        keep = np.ones((height, width), dtype=bool)
+        cu, cv = centroid
+        for a, b, c in (self.line1, self.line2):
+            norm = math.hypot(a, b)
+            side = a * cu + b * cv + c
+            if side == 0.0:
+                continue  # the centroid lies on this line: it cannot choose a side (module docstring)
+            s = (1.0 if side > 0.0 else -1.0) / norm
+            # signed distance towards the centroid's side >= -dilation: the line moved outward
+            keep &= (s * a) * u + (s * b) * v + s * c >= -float(self.dilation_px)
+        return keep.view(np.uint8)
+
+
+class WindowTracker:
+    """One tracking window of the chip.  ``process`` once per captured frame, in order.
+
+    ``rect`` is the configured window ``(x0, y0, x1, y1)``, half-open (SPEC.md C4.3).
+    """
+
+    def __init__(self, rect: tuple[int, int, int, int], width: int, height: int, mode: int, dilation: int):
+        self.rect = rect
+        self.width, self.height = width, height
+        self.mode = mode  # SelfWindowMode value: 0 NONE, 1 2D, 2 3D
+        self.dilation = dilation
+        side = 2 * dilation + 1
+        self._kernel = np.ones((side, side), dtype=np.uint8)
+        self._target = np.zeros((height, width), dtype=np.uint8)  # T_prev, full frame
+        self._box: tuple[int, int, int, int] | None = None  # T_prev's bounding box, inclusive
+        self.reacquire_next = True
+        u = np.arange(width, dtype=np.float64)
+        v = np.arange(height, dtype=np.float64)
+        self._rows = np.stack([np.ones_like(v), v, v * v], axis=0)  # 3 x height
+        self._cols = np.stack([np.ones_like(u), u, u * u], axis=1)  # width x 3
+
+    def target(self) -> U8:
+        """T of the last processed frame, 0/1, full frame (a copy)."""
+        return self._target.copy()
+
+    def process(
+        self, binary: U8, wedge: Wedge | None, epipole: tuple[float, float] | None
+    ) -> tuple[int, tuple[int, int, int, int, int, int], tuple[int, int, int, int]]:
+        """``(flags, (m00, m10, m01, m20, m11, m02), (f_max_u, f_max_v, f_min_u, f_min_v))`` of a frame.
+
+        ``binary`` is the full 0/1 frame; ``wedge`` the mask in force for this frame (3D mode), or
+        None; ``epipole`` the one frontier points are measured from (None: NO_POINT).
+        """
+        flags = 0
+        x0, y0, x1, y1 = self.rect
+        if self.mode == 0:
+            pattern = binary[y0:y1, x0:x1]
+        elif self.reacquire_next:
+            self.reacquire_next = False
+            flags |= WindowFlags.REACQUIRING
+            pattern = binary[y0:y1, x0:x1]
+        elif self._box is None:
+            pattern = None  # an empty self-window stays empty until REACQUIRE
+        else:
+            bx0, bx1, by0, by1 = self._box
+            r = self.dilation
+            x0, x1 = max(0, bx0 - r), min(self.width, bx1 + r + 1)
+            y0, y1 = max(0, by0 - r), min(self.height, by1 + r + 1)
+            window = self._target[y0:y1, x0:x1]
+            if r > 0:
+                # the box holds every pixel within r of T_prev; cv2's default border never adds
+                # pixels, so this is the full-frame dilation restricted to the box (as CpvEmulator)
+                window = cv2.dilate(window, self._kernel)
+            pattern = binary[y0:y1, x0:x1] & window
+        if wedge is not None:
+            flags |= WindowFlags.MASKED
+        moments = (0, 0, 0, 0, 0, 0)
+        box = None
+        frontier = NO_FRONTIER
+        if pattern is not None:
+            m = self._moments(pattern, x0, y0)
+            if m[0] and wedge is not None:
+                centroid = (m[1] / m[0], m[2] / m[0])  # P's centroid, before masking (C4.6)
+                pattern = pattern & wedge.keep(x0, y0, x1 - x0, y1 - y0, centroid)
+                m = self._moments(pattern, x0, y0)
+            if m[0]:
+                moments = m
+                bx, by, bw, bh = cv2.boundingRect(pattern)
+                box = (x0 + bx, x0 + bx + bw - 1, y0 + by, y0 + by + bh - 1)
+                if self.mode == 2 and epipole is not None:
+                    frontier = frontier_points(pattern, x0, y0, (m[1] / m[0], m[2] / m[0]), epipole)
+        if self.mode != 0:
+            if self._box is not None:
+                ox0, ox1, oy0, oy1 = self._box
+                self._target[oy0 : oy1 + 1, ox0 : ox1 + 1] = 0
+            if box is not None and pattern is not None:
+                nx0, nx1, ny0, ny1 = box
+                self._target[ny0 : ny1 + 1, nx0 : nx1 + 1] = pattern[
+                    ny0 - y0 : ny1 - y0 + 1, nx0 - x0 : nx1 - x0 + 1
+                ]
+            self._box = box
+        if moments[0] == 0:
+            flags |= WindowFlags.LOST
+        return flags, moments, frontier
+
+    def _moments(self, pattern: U8, x0: int, y0: int) -> tuple[int, int, int, int, int, int]:
+        """Exact moments of the 0/1 ``pattern`` placed at (x0, y0): float64 sums of integers < 2^53."""
+        y1, x1 = y0 + pattern.shape[0], x0 + pattern.shape[1]
+        m = (self._rows[:, y0:y1] @ (pattern @ self._cols[x0:x1])).tolist()
+        return int(m[0][0]), int(m[0][1]), int(m[1][0]), int(m[0][2]), int(m[1][1]), int(m[2][0])
+
+
+def frontier_points(
+    pattern: U8, x0: int, y0: int, centroid: tuple[float, float], epipole: tuple[float, float]
+) -> tuple[int, int, int, int]:
+    """``(f_max_u, f_max_v, f_min_u, f_min_v)`` of the pattern's pixels about ``epipole`` (section 9 step 2).
+
+    Angles are measured from the direction epipole -> centroid, in (-pi, pi]: no wrap for any
+    pattern that lies in a half-plane through the epipole.  NO_POINT when the pattern is empty or
+    the epipole lies on or inside its convex hull (module docstring).
+    """
+    vs, us = np.nonzero(pattern)
+    if us.size == 0:
+        return NO_FRONTIER
+    eu, ev = epipole
+    ru, rv = centroid[0] - eu, centroid[1] - ev
+    if ru == 0.0 and rv == 0.0:
+        return NO_FRONTIER
+    du = (us + x0) - eu
+    dv = (vs + y0) - ev
+    angle = np.arctan2(ru * dv - rv * du, ru * du + rv * dv)
+    i_max, i_min = int(np.argmax(angle)), int(np.argmin(angle))  # first in row-major order on ties
+    if angle[i_max] - angle[i_min] >= math.pi:
+        return NO_FRONTIER
+    return int(us[i_max]) + x0, int(vs[i_max]) + y0, int(us[i_min]) + x0, int(vs[i_min]) + y0
+
+
+def pack_rows(binary: U8) -> bytes:
+    """The frame bit-packed per SPEC.md C4.7: ceil(width / 8) bytes a row, pixel u = bit u mod 8 (LSB)."""
+    return np.packbits(binary.astype(bool), axis=1, bitorder="little").tobytes()
+
+
+def unpack_rows(data: bytes, width: int, rows: int) -> U8:
+    """Inverse of ``pack_rows`` for ``rows`` rows of ``width`` pixels (0/1 uint8)."""
+    packed = np.frombuffer(data, dtype=np.uint8).reshape(rows, (width + 7) // 8)
+    return np.unpackbits(packed, axis=1, bitorder="little")[:, :width]
