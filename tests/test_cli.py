@@ -144,9 +144,9 @@ def test_devices_lists_what_it_sees(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_sim_cpv_pty_prints_its_device_and_answers_a_handshake() -> None:
-    import firmware_protocol as fp
     import serial
 
+    import firmware_protocol as fp
     from sim_backends.links.pty_server import spawn_device_process
 
     argv = [sys.executable, "-m", "runtime.cli", "sim", "cpv", "--pty", "seed=1"]
