@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import loop_lateness, stages, virtual_speed
+from benchmarks import loop_lateness, protocol_codec, stages, virtual_speed
 
 
 def main() -> int:
