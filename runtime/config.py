@@ -81,12 +81,20 @@ class TrackingSettings:
     vision_timeout_s: float = field(
         default=0.05, metadata=doc("no fresh features for this long: the heads hold position, s")
     )
+    max_pair_skew_s: float = field(
+        default=0.0006,
+        metadata=doc(
+            "pair the two views' frames exposed at most this far apart (boards not synchronised: ~T/2), s"
+        ),
+    )
 
     def __post_init__(self) -> None:
         if self.reacquire_after_frames < 1:
             raise ConfigurationError("tracking.reacquire_after_frames must be >= 1")
-        if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0:
-            raise ConfigurationError("tracking.max_ray_gap_m and tracking.vision_timeout_s must be > 0")
+        if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0 or self.max_pair_skew_s <= 0:
+            raise ConfigurationError(
+                "tracking.max_ray_gap_m, tracking.vision_timeout_s and tracking.max_pair_skew_s must be > 0"
+            )
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ Per view (camera + head), every cycle:
 
 and, whenever a new ellipse arrives in either view, the two-view spheroid
 estimate (tracking.spheroid) from it and the other view's ellipse exposed
-closest in time (within half a period), with each camera's pose from its
+closest in time (within ``tracking.max_pair_skew_s``), with each camera's pose from its
 head encoders interpolated to that frame's exposure time (section 6).
 Everything here is plain arithmetic on the values the cycle carries: no
 I/O, no clock.
@@ -188,6 +188,7 @@ class TrackingTask:
         self.views = tuple(ViewTracker(v, rig, period) for v in rig.view)
         self.period = period
         self.max_ray_gap = rig.tracking.max_ray_gap_m
+        self.max_pair_skew = rig.tracking.max_pair_skew_s
         self.estimates = 0
         self.rejected_ray_gap = 0
         self.no_solution = 0
@@ -201,9 +202,9 @@ class TrackingTask:
         cycle.estimate = self._estimate()
 
     def _pair(self) -> tuple[Sighting, Sighting] | None:
-        """The newest pair of sightings exposed within half a period, if it is new this cycle."""
+        """The newest pair of sightings exposed within ``max_pair_skew``, if it is new this cycle."""
         first, second = self.views
-        tolerance = 0.5 * self.period
+        tolerance = self.max_pair_skew
         candidates = []
         if first.fresh and first.sightings:
             own = first.sightings[-1]
