@@ -4,6 +4,7 @@
                                     [--seed N] [--scenario NAME] [--json]
     gazeloop config --mock | RIG.toml
     gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...]
+    gazeloop conformance DEVICE [--junit FILE] [--duration S]
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
 
@@ -71,9 +72,15 @@ def _parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="serve a simulated device for another process to use")
     simulated = sim.add_subparsers(dest="device", required=True, metavar="DEVICE")
-    simulated.add_parser(
+    cpv = simulated.add_parser(
         "cpv", help="a simulated CPV board on a pty or TCP port (see --help)", add_help=False
     )
+    cpv.set_defaults(takes_own_arguments=True)
+
+    conformance = sub.add_parser(
+        "conformance", help="check a board against SPEC.md's clauses (see --help)", add_help=False
+    )
+    conformance.set_defaults(takes_own_arguments=True)
 
     devices = sub.add_parser("devices", help="list the serial ports, USB devices and CAN interfaces seen")
     devices.add_argument(
@@ -141,6 +148,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return serve(args.device_args)
 
 
+def _cmd_conformance(args: argparse.Namespace) -> int:
+    from runtime.conformance.cpv import main as conformance_main
+
+    return conformance_main(args.device_args)
+
+
 def _cmd_devices(args: argparse.Namespace) -> int:
     from drivers.device_scan import format_table, scan
 
@@ -170,9 +183,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
     parser = _parser()
-    # `sim cpv` takes the simulator's own options (its --help included), parsed by it.
+    # `sim cpv` and `conformance` take their own options (their --help included), parsed by them.
     args, extra = parser.parse_known_args(argv)
-    if extra and args.command != "sim":
+    if extra and not getattr(args, "takes_own_arguments", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.device_args = extra
     try:
@@ -180,6 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "run": _cmd_run,
             "config": _cmd_config,
             "sim": _cmd_sim,
+            "conformance": _cmd_conformance,
             "devices": _cmd_devices,
             "protocol": _cmd_protocol,
         }

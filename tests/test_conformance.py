@@ -1,0 +1,177 @@
+"""The CPV conformance suite against the simulated board on every transport, its report and its CLI.
+
+The simulated firmware (``sim_backends.cpv_firmware``) must pass every host-testable clause over
+a pty served from a child process, over TCP (``serial://socket://``) and over the in-process
+simulated USB device.  Runs are short (``duration_s`` 0.6 s at 500 Hz: about 2.5 s each) and the
+rate is below the sim's default so a busy CI machine does not make the simulator drop frames.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from firmware_protocol import CLAUSES
+from runtime.conformance import (
+    UNTESTABLE,
+    Check,
+    ConformanceReport,
+    Status,
+    format_table,
+    main,
+    run_cpv_conformance,
+    write_junit,
+)
+from sim_backends.links.pty_server import spawn_pty_device
+
+REPO = Path(__file__).resolve().parents[1]
+SIM = "sim_backends.cpv_firmware:make_device"
+SIM_ARGS = ("frame_rate=500", "seed=3")
+DURATION = 0.6
+
+
+def _assert_all_pass(report: ConformanceReport) -> None:
+    assert report.passed, format_table(report)
+    verdicts = report.verdicts()
+    assert [v.clause_id for v in verdicts] == [c.id for c in CLAUSES]  # every clause, in order
+    for v in verdicts:
+        if v.clause_id in UNTESTABLE:
+            assert v.status is Status.NOT_TESTABLE and v.reason
+        else:
+            assert v.status is Status.PASS, (v.clause_id, v.message)
+            assert v.measured  # every tested clause records what it measured
+
+
+@pytest.fixture(scope="module")
+def pty_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[ConformanceReport, Path]:
+    junit = tmp_path_factory.mktemp("junit") / "cpv.xml"
+    with spawn_pty_device(SIM, *SIM_ARGS, cwd=REPO) as dev:
+        report = run_cpv_conformance(f"serial://{dev.path}", duration_s=DURATION, junit=str(junit))
+    return report, junit
+
+
+def test_sim_passes_every_clause_over_pty(pty_report: tuple[ConformanceReport, Path]) -> None:
+    report, _ = pty_report
+    _assert_all_pass(report)
+    assert "500 Hz" in report.verdict("C7.4").measured
+    assert "jitter p99" in report.verdict("C7.4").measured
+    assert "drift" in report.verdict("C9.2").measured
+
+
+def test_junit_xml_has_one_testcase_per_clause(pty_report: tuple[ConformanceReport, Path]) -> None:
+    _, junit = pty_report
+    root = ET.parse(junit).getroot()
+    assert root.tag == "testsuite"
+    cases = root.findall("testcase")
+    assert len(cases) == len(CLAUSES) == int(root.get("tests", "-1"))
+    assert root.get("failures") == "0" and root.get("errors") == "0"
+    assert int(root.get("skipped", "-1")) == len(UNTESTABLE)
+    assert [c.get("name", "").split()[0] for c in cases] == [c.id for c in CLAUSES]
+    skipped = [c for c in cases if c.find("skipped") is not None]
+    assert {c.get("name", "").split()[0] for c in skipped} == set(UNTESTABLE)
+    rate = next(c for c in cases if c.get("name", "").startswith("C7.4 "))
+    assert "period mean" in (rate.findtext("system-out") or "")
+
+
+def test_sim_passes_over_tcp() -> None:
+    from sim_backends.cpv_firmware import make_device
+    from sim_backends.links.tcp_server import TcpServer
+
+    with TcpServer(lambda: make_device(*SIM_ARGS)) as server:
+        report = run_cpv_conformance(f"serial://{server.url}", duration_s=DURATION)
+    _assert_all_pass(report)
+
+
+def test_sim_passes_over_usb() -> None:
+    from sim_backends.cpv_firmware import make_device
+    from sim_backends.links.usb import SimUsbBackend, SimUsbDevice
+
+    device = SimUsbDevice(lambda: make_device(*SIM_ARGS), vid=0x1209, pid=0x0001, serial="CONF1")
+    backend = SimUsbBackend([device])
+    try:
+        report = run_cpv_conformance("usb://1209:0001/CONF1", usb_backend=backend, duration_s=DURATION)
+    finally:
+        device.close()
+    _assert_all_pass(report)
+
+
+def test_failure_table_and_junit_carry_the_measurements(tmp_path: Path) -> None:
+    report = ConformanceReport(
+        "demo", "x://y", [("C1", "One"), ("C2", "Two"), ("C3", "Three")], {"C3": "why"}
+    )
+    report.add(Check("rate", ("C1",), Status.PASS, "period 1000.3 us"))
+    report.add(Check("mask", ("C2",), Status.FAIL, "first MASKED frame None", "never MASKED"))
+    with pytest.raises(ValueError, match="unknown clause"):
+        report.add(Check("typo", ("C9",), Status.PASS))
+    assert not report.passed and report.failed_clauses() == ["C2"]
+    table = format_table(report)
+    assert "period 1000.3 us" in table and "never MASKED" in table and "why" in table
+    path = tmp_path / "r.xml"
+    write_junit(report, path)
+    root = ET.parse(path).getroot()
+    assert (root.get("tests"), root.get("failures"), root.get("skipped")) == ("3", "1", "1")
+    failure = root.find("testcase[@name='C2 Two']/failure")
+    assert failure is not None and "never MASKED" in failure.get("message", "")
+    assert "first MASKED frame None" in (failure.text or "")
+
+
+def test_cli_bad_address_is_exit_2_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serial:///dev/does-not-exist-gazeloop"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "does-not-exist" in err
+    assert main(["bogus://x"]) == 2
+    assert main(["usb://zz"]) == 2
+
+
+def test_cli_nothing_listening_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serial://socket://127.0.0.1:1"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_cli_against_sim_prints_table_and_writes_junit(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    junit = tmp_path / "out.xml"
+    with spawn_pty_device(SIM, *SIM_ARGS, cwd=REPO) as dev:
+        code = main([f"serial://{dev.path}", "--junit", str(junit), "--duration", "0.4"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "C7.4" in out and "PASS" in out and "not testable from host" in out.lower()
+    assert ET.parse(junit).getroot().get("failures") == "0"
+
+
+# The plugin is loaded through the package's pytest11 entry point, as it is for a user.
+
+
+def test_pytest_plugin_one_test_per_clause(tmp_path: Path) -> None:
+    with spawn_pty_device(SIM, *SIM_ARGS, cwd=REPO) as dev:
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "pytest", "-q",
+                "--cpv-device", f"serial://{dev.path}", "--cpv-duration", "0.4", "-rs",
+                "-o", "addopts=", "-p", "no:cacheprovider",
+            ],
+            cwd=REPO, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    tested = len(CLAUSES) - len(UNTESTABLE)
+    assert f"{tested} passed, {len(UNTESTABLE)} skipped" in out, out
+    assert "not testable from host" in out
+
+
+def test_pytest_plugin_without_device_skips_visibly() -> None:
+    proc = subprocess.run(
+        [
+            sys.executable, "-m", "pytest", "-q", "-rs",
+            "-o", "addopts=", "-p", "no:cacheprovider", str(REPO / "runtime/conformance/cpv_clause_tests.py"),
+        ],
+        cwd=REPO, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert f"{len(CLAUSES)} skipped" in out and "no CPV device given" in out

@@ -1,0 +1,78 @@
+"""The suite is tested too: a simulated board with one injected fault fails exactly the clauses it should.
+
+Each board runs in a child process on a pty (``spawn_pty_device``), built by the factories below
+from string options: ``FaultyDevice`` keys (``corrupt=``, ``drop=``) wrap the sim firmware, the
+rest go to ``make_device``.  Faults are seeded; the assertions are on the set of failed clauses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from runtime.conformance import ConformanceReport, format_table, run_cpv_conformance
+from sim_backends.cpv_firmware import SimCpvFirmware, make_device
+from sim_backends.links.faults import FaultyDevice
+from sim_backends.links.pty_server import spawn_pty_device
+
+REPO = Path(__file__).resolve().parents[1]
+BASE = ("frame_rate=500", "seed=5")
+_FAULT_KEYS = {"corrupt", "drop", "truncate", "duplicate", "byte_drop"}
+
+
+def faulty_sim(*args: str) -> FaultyDevice:
+    """The sim firmware behind a ``FaultyDevice``: ``corrupt=5e-5 drop=0.02 ...`` plus sim options."""
+    faults = {k: float(v) for k, _, v in (a.partition("=") for a in args) if k in _FAULT_KEYS}
+    rest = [a for a in args if a.partition("=")[0] not in _FAULT_KEYS]
+    return FaultyDevice(make_device(*rest), seed=11, **faults)
+
+
+class _MaskIgnoringFirmware(SimCpvFirmware):
+    """Accepts MASK_UPDATE (validated, NAKed when bad) but never applies it: a bug only C6.7/C7.7 see."""
+
+    def receive(self, data: bytes, now: float) -> None:
+        super().receive(data, now)
+        for window in self._masks:
+            window.pending.clear()  # forget every accepted mask before a frame can use it
+
+
+def mask_ignoring_sim(*args: str) -> SimCpvFirmware:
+    """The sim firmware with MASK_UPDATE ignored (same options as ``make_device``)."""
+    dev = make_device(*args)
+    dev.__class__ = _MaskIgnoringFirmware
+    return dev
+
+
+def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceReport:
+    with spawn_pty_device(factory, *args, rate=rate, cwd=REPO) as dev:
+        return run_cpv_conformance(f"serial://{dev.path}", duration_s=0.6)
+
+
+@pytest.mark.parametrize(
+    ("factory", "args", "rate", "expected"),
+    [
+        # Bit flips on the device->host stream: frames fail their CRC and vanish from the seq.
+        (
+            "tests.test_conformance_faults:faulty_sim",
+            ("corrupt=5e-5",),  # ~10 damaged frames a run: enough to see, rare enough to spare answers
+            None,
+            {"C1.1", "C2.1", "C2.2", "C3.3"},
+        ),
+        # Whole frames lost on the link: only the sequence numbers show it (resends cover answers).
+        ("tests.test_conformance_faults:faulty_sim", ("drop=0.02",), None, {"C3.3"}),
+        # A firmware that ignores MASK_UPDATE: only the mask clauses.
+        ("tests.test_conformance_faults:mask_ignoring_sim", (), None, {"C6.7", "C7.7"}),
+        # A link too slow for the declared rate: the device drops (and counts) frames: the rate clause.
+        ("sim_backends.cpv_firmware:make_device", (), 25000.0, {"C7.4"}),
+        # A device clock 300 ppm fast: the clock clause.
+        ("sim_backends.cpv_firmware:make_device", ("drift_ppm=300",), None, {"C7.8"}),
+    ],
+    ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift"],
+)
+def test_injected_fault_fails_exactly_its_clauses(
+    factory: str, args: tuple[str, ...], rate: float | None, expected: set[str]
+) -> None:
+    report = _run(factory, *BASE, *args, rate=rate)
+    assert not report.fatal, format_table(report)
+    assert set(report.failed_clauses()) == expected, format_table(report)
