@@ -45,20 +45,19 @@ import subprocess
 import sys
 import tempfile
 import termios
-import threading
 import time
 import tty
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim_backends.links._stream import SessionEnd, Waker, pump_session, stop_at_stdin_eof
-from sim_backends.links.device import ByteDevice, DeviceFactory, resolve_factory
+from sim_backends.links._server import LinkServer, add_rate_options, run_cli, serve_until_stopped
+from sim_backends.links._stream import SessionEnd
+from sim_backends.links.device import DeviceFactory
 from sim_backends.links.faults import LinkSchedule
-from sim_backends.links.rate import RateLimiter, uart_rate
 
 
-class PtyServer:
+class PtyServer(LinkServer):
     """One simulated device on one pseudo-terminal; see the module docstring for sessions and unplug.
 
     ``rate``/``rx_rate`` are the device -> host and host -> device link rates
@@ -70,6 +69,8 @@ class PtyServer:
     safe from any thread and from a signal handler; ``close`` stops, joins and
     releases the pty.
     """
+
+    _transport = "pty"
 
     def __init__(
         self,
@@ -83,28 +84,11 @@ class PtyServer:
         clock: Callable[[], float] = time.monotonic,
         open_poll_s: float = 0.002,
     ) -> None:
-        self._factory = device_factory
-        self._tx = RateLimiter(rate, burst=burst)
-        self._rx = RateLimiter(rx_rate, burst=burst)
-        self._link = link
         self._symlink = Path(symlink) if symlink is not None else None
-        self._clock = clock
         self._open_poll_s = open_poll_s
-        self._waker = Waker()
-        self._stop = threading.Event()
-        self._changed = threading.Condition()
         self._master: int | None = None
         self._slave_name: str | None = None
-        self._thread: threading.Thread | None = None
-        self._unsubscribe: Callable[[], None] | None = None
-        if link is not None:
-            self._unsubscribe = link.subscribe(self._waker.wake)
-        self.sessions = 0
-        """Host sessions started so far."""
-        self.device: ByteDevice | None = None
-        """The current session's device (``None`` between sessions)."""
-        self.error: BaseException | None = None
-        """What ended ``serve_forever`` abnormally, if anything (a background thread keeps it here)."""
+        super().__init__(device_factory, rate=rate, rx_rate=rx_rate, burst=burst, link=link, clock=clock)
 
     # -- state ----------------------------------------------------------------
 
@@ -121,15 +105,6 @@ class PtyServer:
     def is_open(self) -> bool:
         """True while the pty exists (false while the link is down or after close)."""
         return self._master is not None
-
-    def wait_for(self, predicate: Callable[[PtyServer], bool], timeout: float) -> bool:
-        """Block until ``predicate(self)`` holds (re-checked at each state change) or ``timeout`` s pass."""
-        with self._changed:
-            return self._changed.wait_for(lambda: predicate(self), timeout)
-
-    def _notify(self) -> None:
-        with self._changed:
-            self._changed.notify_all()
 
     # -- the pty --------------------------------------------------------------
 
@@ -155,7 +130,12 @@ class PtyServer:
             self._notify()
         return self.path
 
-    def _close_pty(self) -> None:
+    def _open_transport(self) -> None:
+        # The pty exists as soon as serving starts, so ``path`` is valid
+        # even while the serving thread has not run yet.
+        self.open()
+
+    def _close_transport(self) -> None:
         if self._symlink is not None:
             with contextlib.suppress(FileNotFoundError):
                 self._symlink.unlink()
@@ -173,112 +153,24 @@ class PtyServer:
 
     # -- serving --------------------------------------------------------------
 
-    def serve_forever(self) -> None:
-        """Serve sessions until ``stop``; returns after releasing the pty."""
-        try:
-            self.open()
-            while not self._stop.is_set():
-                now = self._clock()
-                if self._link is not None and not self._link.link_up(now):
-                    self._close_pty()
-                    self._sleep(self._until_link_change(now))
-                    continue
-                if self._master is None:
-                    self.open()
-                if not self._host_present():
-                    self._sleep(min(self._open_poll_s, self._until_link_change(now)))
-                    continue
-                self._run_session()
-        except BaseException as err:
-            self.error = err
-            raise
-        finally:
-            self._close_pty()
-
-    def _until_link_change(self, now: float) -> float:
-        if self._link is None:
-            return float("inf")
-        change = self._link.next_change(now)
-        return float("inf") if change is None else max(0.0, change - now)
-
-    def _sleep(self, timeout: float) -> None:
-        ready, _, _ = select.select(
-            [self._waker.read_fd], [], [], None if timeout == float("inf") else timeout
-        )
-        if ready:
-            self._waker.drain()
-
-    def _run_session(self) -> None:
+    def _serve_step(self, now: float) -> None:
+        self.open()  # again after an unplug
+        if not self._host_present():
+            # The kernel has no event for a host opening the slave: poll.
+            self._wait([], min(self._open_poll_s, self._until_link_change(now)))
+            return
         assert self._master is not None
-        self.device = self._factory()
-        self.sessions += 1
-        self._tx.reset()
-        self._rx.reset()
-        self._notify()
-        end = SessionEnd.STOPPED
-        try:
-            end = pump_session(
-                self._master,
-                self.device,
-                tx=self._tx,
-                rx=self._rx,
-                clock=self._clock,
-                waker=self._waker,
-                stopping=self._stop.is_set,
-                link=self._link,
-            )
-        finally:
-            if end is SessionEnd.HOST_CLOSED and self._master is not None:
-                # The old session's device bytes still queued for the slave
-                # are not the next host's (a plain open() does not flush).
-                # Only that direction: the master reads EIO only once the
-                # old host's bytes are all read, and a new host may already
-                # be writing.  Done before anyone is told the session ended.
-                with contextlib.suppress(termios.error, OSError):
-                    termios.tcflush(self._master, termios.TCOFLUSH)
-            self.device = None
-            self._notify()
+        self._run_session(self._master)
 
-    def start(self) -> PtyServer:
-        """Open the pty and serve in a daemon thread; returns ``self``."""
-        if self._thread is None:
-            self.open()
-            self._thread = threading.Thread(target=self._serve_quietly, name="pty-server", daemon=True)
-            self._thread.start()
-        return self
-
-    def _serve_quietly(self) -> None:
-        with contextlib.suppress(Exception):  # kept in self.error for the owner
-            self.serve_forever()
-
-    def stop(self) -> None:
-        """Ask ``serve_forever`` to return (idempotent; thread- and signal-safe)."""
-        self._stop.set()
-        self._waker.wake()
-
-    def close(self) -> None:
-        """Stop, join the serving thread and release the pty and the wake pipe (idempotent).
-
-        If the serving thread died of an error, the first ``close`` raises
-        ``RuntimeError`` from it, so a test cannot miss a server that broke.
-        """
-        self.stop()
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            thread.join()
-        if self._unsubscribe is not None:
-            self._unsubscribe()
-            self._unsubscribe = None
-        self._close_pty()
-        self._waker.close()
-        if thread is not None and self.error is not None:
-            raise RuntimeError("the pty server failed") from self.error
-
-    def __enter__(self) -> PtyServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def _session_ended(self, end: SessionEnd) -> None:
+        if end is SessionEnd.HOST_CLOSED and self._master is not None:
+            # The old session's device bytes still queued for the slave
+            # are not the next host's (a plain open() does not flush).
+            # Only that direction: the master reads EIO only once the
+            # old host's bytes are all read, and a new host may already
+            # be writing.  Done before anyone is told the session ended.
+            with contextlib.suppress(termios.error, OSError):
+                termios.tcflush(self._master, termios.TCOFLUSH)
 
 
 def serve_pty(
@@ -303,20 +195,9 @@ def serve_pty(
     Returns normally after a stop; errors of the server propagate.
     """
     server = PtyServer(device_factory, rate=rate, rx_rate=rx_rate, burst=burst, link=link, symlink=symlink)
-    previous = {sig: signal.signal(sig, lambda _sig, _frame: server.stop()) for sig in stop_signals}
-    try:
-        path = server.open()
-        if on_ready is None:
-            print(path, flush=True)
-        else:
-            on_ready(path)
-        if stdin_eof_stops:
-            stop_at_stdin_eof(server.stop)
-        server.serve_forever()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        server.close()
+    serve_until_stopped(
+        server, server.open, on_ready=on_ready, stop_signals=stop_signals, stdin_eof_stops=stdin_eof_stops
+    )
 
 
 # -- running a device in a child process -----------------------------------------
@@ -440,36 +321,23 @@ def spawn_pty_device(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line described in the module docstring; returns the exit status."""
-    parser = argparse.ArgumentParser(
-        prog="python -m sim_backends.links.pty_server", description="Serve a simulated device on a pty."
-    )
-    parser.add_argument("factory", help="package.module:callable returning a ByteDevice")
-    parser.add_argument("args", nargs="*", help="factory arguments, as strings")
-    rate = parser.add_mutually_exclusive_group()
-    rate.add_argument("--rate", type=float, help="device -> host rate in bytes/s (default unlimited)")
-    rate.add_argument("--baud", type=int, help="device -> host rate of a UART at this baud rate (8N1)")
-    parser.add_argument("--rx-rate", type=float, help="host -> device rate in bytes/s (default unlimited)")
-    parser.add_argument("--symlink", help="keep a stable symlink to the pty here (printed instead)")
-    parser.add_argument("--stdin-eof-stops", action="store_true", help="stop when stdin is closed")
-    ns = parser.parse_intermixed_args(argv)
-    try:
-        factory = resolve_factory(ns.factory)
-    except (ValueError, ImportError, AttributeError, TypeError) as err:
-        parser.error(f"cannot load the factory: {err}")
-    args = tuple(ns.args)
-    tx_rate = uart_rate(ns.baud) if ns.baud is not None else ns.rate
-    try:
+
+    def add_options(parser: argparse.ArgumentParser) -> None:
+        add_rate_options(parser)
+        parser.add_argument("--symlink", help="keep a stable symlink to the pty here (printed instead)")
+
+    def serve(factory: DeviceFactory, ns: argparse.Namespace, tx_rate: float | None) -> None:
         serve_pty(
-            lambda: factory(*args),
-            rate=tx_rate,
-            rx_rate=ns.rx_rate,
-            symlink=ns.symlink,
-            stdin_eof_stops=ns.stdin_eof_stops,
+            factory, rate=tx_rate, rx_rate=ns.rx_rate, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops
         )
-    except BrokenPipeError:
-        # stdout closed under us before the path was printed: nobody to serve.
-        return 1
-    return 0
+
+    return run_cli(
+        argv,
+        prog="python -m sim_backends.links.pty_server",
+        description="Serve a simulated device on a pty.",
+        add_options=add_options,
+        serve=serve,
+    )
 
 
 if __name__ == "__main__":
