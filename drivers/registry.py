@@ -3,6 +3,8 @@
 An address is URL-like, ``scheme://rest?key=value&...``:
 
 * ``sim://board/left``, ``sim://head/left``: the simulated devices of the mock rig
+* ``sim+pty://board/left``: the mock rig's board as simulated firmware in a process of
+  its own, behind a real pty, read by the real serial driver
 * ``serial:///dev/ttyACM0?baud=...`` (any pyserial URL after ``serial://``)
 * ``usb://VID:PID[/SERIAL]``, ``can://slcan//dev/ttyACM1?bitrate=1000000``
 
@@ -30,6 +32,8 @@ BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_board"),
     "serial": ("drivers.cpv_board", "open_serial_board"),
     "usb": ("drivers.cpv_board", "open_usb_board"),
+    # the mock rig's board as simulated firmware in its own process, behind a real transport
+    "sim+pty": ("sim_backends.transported", "open_transported_board"),
 }
 HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_head"),

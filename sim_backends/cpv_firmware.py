@@ -168,8 +168,11 @@ class SimCpvFirmware:
     ``settings.noise`` the pixel flips and exposure jitter), ``seed`` (all randomness), ``view``
     (names the noise streams and, with ``mount=None``, picks the mock rig head ``left``/``right``),
     ``intrinsics``/``mount`` (the camera, aimed at the target's position at scene time 0 and then
-    fixed), ``max_frame_rate_hz`` (declared in CAPABILITIES), ``clock_offset_s``/``drift_ppm``
+    fixed, unless ``viewpoint`` is given), ``max_frame_rate_hz`` (declared in CAPABILITIES),
+    ``clock_offset_s``/``drift_ppm``
     (the device clock, module docstring), ``serial`` (board serial, <= 16 UTF-8 bytes).
+    ``viewpoint`` maps a frame's device exposure time (s) to ``(scene time s, ray basis
+    [R K^-1 | t])``, replacing the fixed camera: a board that sees through a moving head.
     """
 
     def __init__(
@@ -184,8 +187,10 @@ class SimCpvFirmware:
         clock_offset_s: float = 0.0,
         drift_ppm: float = 0.0,
         serial: str | None = None,
+        viewpoint: Callable[[float], tuple[float, NDArray[np.float64]]] | None = None,
     ) -> None:
         self.settings = (settings or SimSettings()).validate()
+        self._viewpoint = viewpoint
         if mount is None:
             if view not in MOCK_MOUNTS:
                 raise ValueError(
@@ -392,12 +397,15 @@ class SimCpvFirmware:
     def _sense(self, exposure: float) -> NDArray[np.uint8]:
         """The binary frame the sensor sees at device time ``exposure``: render, noise, threshold."""
         assert self._config is not None and self._epoch is not None
-        t = exposure - self._epoch
+        if self._viewpoint is None:
+            t, rays = exposure - self._epoch, self._rays
+        else:
+            t, rays = self._viewpoint(exposure)
         objects = [self.scene.target_shape(t)]
         obstacle = self.scene.obstacle_at(t)
         if obstacle is not None:
             objects.append((obstacle[0], sphere_shape(obstacle[1])))
-        image = self.renderer.render_rays(self._rays, objects, self._image)
+        image = self.renderer.render_rays(rays, objects, self._image)
         self.noise.flip_pixels(image)
         binary = np.greater_equal(image, self._config.threshold).view(np.uint8)
         self.last_binary = binary
@@ -819,6 +827,7 @@ OPTIONS: Mapping[str, tuple[Callable[[str], Any], str]] = {
     "flip_prob": (float, "pixel flip probability per pixel per frame (2e-4)"),
     "jitter_s": (float, "exposure jitter standard deviation, s (20e-6)"),
     "serial": (str, "board serial, <= 16 bytes (SIM-<VIEW>-<seed>)"),
+    "head": (str, "file of a head's published angles (sim_backends.head_angles): see through that head"),
 }
 
 
@@ -860,6 +869,8 @@ def make_device(*args: str) -> SimCpvFirmware:
         settings.validate()
     except Exception as err:  # ConfigurationError: one line, as for any other bad option
         raise ValueError(str(err)) from None
+    view = o.get("view", "left")
+    viewpoint = _head_viewpoint(o["head"], view) if "head" in o else None
     return SimCpvFirmware(
         settings,
         seed=o.get("seed", 0),
@@ -868,7 +879,37 @@ def make_device(*args: str) -> SimCpvFirmware:
         clock_offset_s=o.get("offset_s", 0.0),
         drift_ppm=o.get("drift_ppm", 0.0),
         serial=o.get("serial"),
+        viewpoint=viewpoint,
     )
+
+
+def _head_viewpoint(path: str, view: str) -> Callable[[float], tuple[float, NDArray[np.float64]]]:
+    """Render through the mock rig head ``view`` whose angles another process publishes at ``path``.
+
+    Each frame shows the scene at the latest published loop time, through the
+    head at its angles then (at most one loop period older than the frame's
+    exposure stamp).  The publisher writes the head's starting angles before
+    the board is started.
+    """
+    from drivers.geometry import camera_matrix
+    from sim_backends.head_angles import AngleReader
+
+    if view not in MOCK_MOUNTS:
+        raise ValueError(f"head= needs a mock rig view ({', '.join(sorted(MOCK_MOUNTS))}), not {view!r}")
+    try:
+        reader = AngleReader(path)
+    except OSError as err:
+        raise ValueError(f"head={path}: {err.strerror}") from None
+    mount = MOCK_MOUNTS[view]
+    k_inv = MOCK_INTRINSICS.inverse_matrix()
+    # camera_matrix with the hand-eye rotation times K^-1 gives [R K^-1 | t] directly
+    ray_mount = HeadMount(mount.base, Pose(mount.hand_eye.rotation @ k_inv, mount.hand_eye.translation))
+
+    def look(exposure_device_s: float) -> tuple[float, NDArray[np.float64]]:
+        time, pan, tilt = reader.read() or (0.0, 0.0, 0.0)
+        return time, camera_matrix(ray_mount, pan, tilt)[:3]
+
+    return look
 
 
 # ---------------------------------------------------------------------- command line

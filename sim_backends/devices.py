@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -97,13 +97,14 @@ class SimView:
 
     def camera_pose_at(self, time: float) -> Pose:
         """``T_rig<-cam`` at ``time`` from the axis angles interpolated at that time."""
-        return camera_pose(self.mount, *self._angles_at(time))
+        return camera_pose(self.mount, *self.angles_at(time))
 
     def ray_basis_at(self, time: float) -> Matrix:
         """``[R K^-1 | t]`` of ``T_rig<-cam`` at ``time`` (see ``render.ray_basis``), 3 x 4."""
-        return camera_matrix(self._ray_mount, *self._angles_at(time))[:3]
+        return camera_matrix(self._ray_mount, *self.angles_at(time))[:3]
 
-    def _angles_at(self, time: float) -> tuple[float, float]:
+    def angles_at(self, time: float) -> tuple[float, float]:
+        """(pan, tilt) of the head at ``time``, interpolated."""
         return self.pan.state_at(time).position, self.tilt.state_at(time).position
 
 
@@ -116,6 +117,8 @@ class SimWorld:
         self.scene = Scene(settings, seed)
         self.views: dict[str, SimView] = {}
         self._time = -math.inf
+        # view -> callable(time, pan, tilt), told after every advance (boards in other processes)
+        self.angle_sinks: dict[str, Callable[[float, float, float], None]] = {}
 
     @property
     def time(self) -> float:
@@ -147,6 +150,8 @@ class SimWorld:
         for view in self.views.values():
             view.pan.advance_to(time)
             view.tilt.advance_to(time)
+        for name, sink in self.angle_sinks.items():
+            sink(time, *self.views[name].angles_at(time))
 
     def objects_at(self, time: float) -> list[tuple[Matrix, Matrix]]:
         """``(centre, Q)`` of every object in the scene at ``time`` (target first)."""
@@ -354,7 +359,7 @@ def _world_of(context: DeviceContext) -> SimWorld:
 
 def _view_name(address: DeviceAddress, kind: str, context: DeviceContext) -> str:
     what, sep, view = address.target.partition("/")
-    if address.scheme != "sim" or what != kind or not sep or not view or "/" in view:
+    if address.scheme.partition("+")[0] != "sim" or what != kind or not sep or not view or "/" in view:
         raise ConfigurationError(
             f"{address.text!r} is not a sim {kind} address: expected sim://{kind}/<view>"
         )

@@ -1,0 +1,149 @@
+"""The mock rig's vision boards behind a real transport: ``sim+pty://board/VIEW``.
+
+Such a board is the simulated CPV firmware (``sim_backends.cpv_firmware``)
+running in a process of its own, served on a pseudo-terminal, and read here
+through the real board driver
+(``drivers.cpv_board.CpvBoard``): every byte goes through the protocol
+codec, a kernel transport and the driver's reader thread.  The firmware sees
+through the head this process simulates: after every advance the sim world
+publishes the head's angles to a memory-mapped file
+(``sim_backends.head_angles``) that the firmware reads for each frame.  The
+scene is the same analytic function of time in both processes, so ground
+truth stays exact; a frame's content is at most one loop period older than
+its exposure stamp.
+
+A process of its own, because rendering and encoding in this one would
+compete with the loop for the interpreter lock.  The firmware streams on the
+wall clock: run such rigs with ``--clock realtime``, and let the loop sleep
+part of each period (``realtime.spin_us`` well under the period), or the
+driver's reader thread only gets the interpreter lock once per switch
+interval and receives its frames in bursts.  The mock rig's camera geometry
+and the ``[sim]`` settings the firmware's command line takes (scenario,
+obstacle, pixel flips, exposure jitter) are supported; anything else is
+refused when the board is opened, saying what differs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+
+import numpy as np
+
+from drivers.cpv_board import CpvBoard
+from drivers.errors import ConfigurationError, DeviceNotFoundError
+from drivers.interfaces import VisionBoard
+from drivers.registry import DeviceAddress, DeviceContext, parse_address
+from drivers.types import BoardRequest, FeatureFrame, TargetTruth
+from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, make_device
+from sim_backends.devices import SimWorld, _view_name, _world_of
+from sim_backends.head_angles import AnglePublisher
+from sim_backends.links.pty_server import spawn_device_process
+
+# Only the pty so far: through pyserial's socket:// the driver received its frames in
+# bursts in this set-up (most cycles without a pair), which is not yet understood.
+TRANSPORTS = {"pty": "--pty"}
+
+
+class TransportedBoard(VisionBoard):
+    """A ``CpvBoard`` reading a simulated firmware that runs in a child process it owns."""
+
+    def __init__(self, name: str, world: SimWorld, view: str, argv: list[str], period: float) -> None:
+        super().__init__(name)
+        self.world = world
+        self.view = view
+        self.argv = argv
+        self.period = period
+        self.board: CpvBoard | None = None
+        self._resources = contextlib.ExitStack()
+
+    def configure(self) -> None:
+        """Start the firmware process, then configure the driver on the device it prints."""
+        publisher = AnglePublisher(self.view)
+        self._resources.callback(publisher.close)
+        publisher.publish(0.0, *self.world.views[self.view].angles_at(0.0))
+        self.world.angle_sinks[self.view] = publisher.publish
+        self._resources.callback(self.world.angle_sinks.pop, self.view, None)
+        try:
+            child = self._resources.enter_context(
+                spawn_device_process([*self.argv, f"head={publisher.path}", "--stdin-eof-stops"])
+            )
+        except RuntimeError as err:
+            raise DeviceNotFoundError(f"{self.name}: the simulated firmware did not start: {err}") from None
+        address = parse_address(f"serial://{child.path}")
+        self.board = CpvBoard(self.name, address, sensor_size=(128, 128), period=self.period)
+        self.board.configure()
+
+    def activate(self) -> None:
+        assert self.board is not None
+        self.board.activate()
+
+    def read(self, time: float, period: float) -> FeatureFrame | None:
+        assert self.board is not None
+        return self.board.read(time, period)
+
+    def write(self, time: float, period: float, request: BoardRequest) -> None:
+        assert self.board is not None
+        self.board.write(time, period, request)
+
+    def deactivate(self) -> None:
+        if self.board is not None:
+            self.board.deactivate()
+
+    def close(self) -> None:
+        if self.board is not None:
+            self.board.close()
+        with contextlib.suppress(RuntimeError):  # the child's exit status is of no use at close
+            self._resources.close()
+
+    def counters(self) -> dict[str, int]:
+        return self.board.counters() if self.board is not None else {}
+
+    def target_truth(self, time: float) -> TargetTruth:
+        """The target's true state at ``time`` (``GroundTruthSource``)."""
+        return self.world.scene.target_truth(time)
+
+
+def _firmware_options(world: SimWorld, context: DeviceContext) -> list[str]:
+    """The firmware's command-line options for this world; refuse what it cannot reproduce."""
+    s = world.settings
+    options = [
+        f"seed={context.seed}",
+        f"view={context.name}",
+        f"scenario={s.scenario}",
+        f"obstacle={'on' if s.obstacle.enabled else 'off'}",
+        f"flip_prob={s.noise.pixel_flip_prob!r}",
+        f"jitter_s={s.noise.exposure_jitter_s!r}",
+    ]
+    if make_device(*options).settings != s:
+        raise ConfigurationError(
+            f"{context.name}: sim+pty boards take only [sim] scenario, obstacle.enabled,"
+            " noise.pixel_flip_prob and noise.exposure_jitter_s; use sim://board for other settings"
+        )
+    mount = MOCK_MOUNTS.get(context.name)
+    pairs = () if mount is None else (
+        (mount.base.rotation, context.mount.base.rotation),
+        (mount.base.translation, context.mount.base.translation),
+        (mount.hand_eye.rotation, context.mount.hand_eye.rotation),
+        (mount.hand_eye.translation, context.mount.hand_eye.translation),
+    )  # fmt: skip
+    if mount is None or context.intrinsics != MOCK_INTRINSICS or not all(np.allclose(*p) for p in pairs):
+        raise ConfigurationError(
+            f"{context.name}: sim+pty boards simulate the mock rig's cameras and mounts only"
+        )
+    return options
+
+
+def open_transported_board(address: DeviceAddress, context: DeviceContext) -> TransportedBoard:
+    """The registry factory for ``sim+pty://board/<view>``."""
+    transport = address.scheme.partition("+")[2]
+    if transport not in TRANSPORTS:
+        raise ConfigurationError(f"{address.text!r}: the transport must be one of {', '.join(TRANSPORTS)}")
+    _view_name(address, "board", context)
+    world = _world_of(context)
+    world.view(context)  # created now, so the head opened next shares it
+    argv = [sys.executable, "-m", "sim_backends.cpv_firmware", TRANSPORTS[transport]]
+    argv += _firmware_options(world, context)
+    return TransportedBoard(
+        f"{address.scheme} board {context.name}", world, context.name, argv, context.period
+    )

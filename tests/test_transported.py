@@ -1,0 +1,70 @@
+"""The mock rig with its boards behind real ptys: simulated firmware in child processes, real driver.
+
+The loop sleeps most of each period here (``spin_us = 200``): a busy-waiting loop would starve the
+driver's reader thread of the interpreter lock (``sim_backends/transported.py``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from drivers.errors import ConfigurationError
+from drivers.registry import open_board
+from runtime.cli import main
+from runtime.config import dump_rig, mock_rig
+from sim_backends.head_angles import AnglePublisher, AngleReader
+from tests.sim_contexts import mock_context
+
+
+def _transported_rig(tmp_path: Path, scheme: str) -> Path:
+    text = dump_rig(mock_rig()).replace("sim://board/", f"{scheme}://board/")
+    text = text.replace('clock = "virtual"', 'clock = "realtime"').replace(
+        "spin_us = 1000.0", "spin_us = 200.0"
+    )
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def test_mock_rig_tracks_through_real_ptys(tmp_path: Path, capsys) -> None:
+    """Frames cross the ptys intact and the loop tracks with them.
+
+    Bounds are loose on purpose: on this 2-core VM the share of cycles with a
+    pair of fresh frames varies from run to run (30-95 %) with how promptly the
+    driver threads get the interpreter lock; a 5 s run's accuracy matches the
+    in-process mock (0.73 % of range), see the issue 3 note.
+    """
+    main(["run", str(_transported_rig(tmp_path, "sim+pty")), "--duration", "3", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    tracking = summary["counters"]["tracking"]
+    assert tracking["estimates"] > 0.25 * summary["cycles"], summary["error"]
+    assert summary["position_rms_error_pct"] < 3.0
+    for view in ("left", "right"):
+        board = summary["counters"][f"board.{view}"]
+        assert board["feature_frames"] > 2000 and board["crc_errors"] == 0 and board["reconnects"] == 0
+
+
+def test_geometry_the_firmware_cannot_reproduce_is_refused() -> None:
+    context = mock_context("left")
+    wide = context.intrinsics._replace(fx=150.0)
+    from dataclasses import replace
+
+    with pytest.raises(ConfigurationError, match="mock rig's cameras and mounts only"):
+        open_board("sim+pty://board/left", replace(context, intrinsics=wide))
+
+
+def test_head_angles_round_trip_between_writer_and_reader() -> None:
+    publisher = AnglePublisher("test")
+    try:
+        reader = AngleReader(publisher.path)
+        assert reader.read() is None
+        publisher.publish(0.25, 0.1, -0.2)
+        assert reader.read() == (0.25, 0.1, -0.2)
+        publisher.publish(0.5, 0.3, 0.4)
+        assert reader.read() == (0.5, 0.3, 0.4)
+    finally:
+        publisher.close()
+    assert not Path(publisher.path).exists()
