@@ -25,7 +25,7 @@ import numpy as np
 
 from runtime.clock import RealTimeClock
 from runtime.config import RealtimeSettings
-from runtime.realtime import RealtimeOptions, realtime_process
+from runtime.realtime import realtime_process
 from runtime.scheduler import Scheduler, Task
 
 PERIOD_NS = 1_000_000
@@ -92,7 +92,7 @@ def run(seconds: float) -> dict[str, object]:
         "naive sleep": lambda: _naive_block(cycles, frame),
     }
     parts: dict[str, list[np.ndarray]] = {name: [] for name in loops}
-    with realtime_process(RealtimeOptions()) as applied:
+    with realtime_process(RealtimeSettings(), PERIOD_NS) as applied:
         for _ in range(2):
             for name, loop in loops.items():
                 parts[name].append(loop())

@@ -15,7 +15,8 @@ import gc
 import logging
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+
+from runtime.config import RealtimeSettings
 
 log = logging.getLogger("gazeloop.realtime")
 
@@ -25,24 +26,17 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
 
 
-@dataclass(frozen=True)
-class RealtimeOptions:
-    """What to ask of the OS for a real-time run (0 / -1 / False switch a setting off)."""
-
-    priority: int = 0  # SCHED_FIFO priority 1..99; 0 keeps the normal scheduler
-    cpu: int = -1  # pin the process to this CPU; -1 leaves affinity alone
-    lock_memory: bool = True  # mlockall: no page faults in the loop
-    disable_gc: bool = True  # no garbage-collector pauses in the loop (re-enabled after it)
-    busy_share: float = 0.0  # share of each period spent busy-waiting (for the throttling check)
-
-
 @contextlib.contextmanager
-def realtime_process(options: RealtimeOptions) -> Iterator[list[str]]:
-    """Apply ``options`` for the duration of the block; yield the list of what took effect."""
+def realtime_process(options: RealtimeSettings, period_ns: int) -> Iterator[list[str]]:
+    """Apply the rig's ``[realtime]`` settings for the block; yield the list of what took effect.
+
+    ``period_ns`` is the loop's period, against which the busy-wait share is judged.
+    """
+    busy_share = min(1.0, options.spin_us * 1e3 / period_ns)
     applied: list[str] = []
     with contextlib.ExitStack() as stack:
         if options.priority > 0:
-            stack.enter_context(_fifo(options.priority, options.busy_share, applied))
+            stack.enter_context(_fifo(options.priority, busy_share, applied))
         if options.cpu >= 0:
             stack.enter_context(_affinity(options.cpu, applied))
         if options.lock_memory:

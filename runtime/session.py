@@ -24,7 +24,7 @@ from drivers.registry import DeviceContext, open_board, open_head
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config import RigConfig, ViewSettings
 from runtime.pipeline import TrackingTask
-from runtime.realtime import RealtimeOptions, realtime_process
+from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
 from runtime.scheduler import Cycle, OverrunPolicy, Scheduler, Task
 
@@ -170,10 +170,7 @@ def _realtime_if(clock: Clock, rig: RigConfig) -> Iterator[list[str]]:
     if not clock.realtime:
         yield []
         return
-    rt = rig.realtime
-    busy_share = min(1.0, rt.spin_us * 1e3 / rig.loop.period_ns)
-    options = RealtimeOptions(rt.priority, rt.cpu, rt.lock_memory, rt.disable_gc, busy_share)
-    with realtime_process(options) as applied:
+    with realtime_process(rig.realtime, rig.loop.period_ns) as applied:
         yield applied
 
 
