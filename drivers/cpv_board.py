@@ -2,8 +2,7 @@
 
 ``CpvBoard`` is a ``VisionBoard`` over a ``ByteLink`` (``drivers.cpv_link``):
 ``serial://...`` and ``usb://...`` addresses, registered in
-``drivers.registry.BOARD_BACKENDS`` by ``open_serial_board`` and
-``open_usb_board``.
+``drivers.registry.BOARD_BACKENDS`` by ``open_cpv_board``.
 
 Lifecycle (SPEC.md §8, C8.1-C8.3):
 
@@ -785,22 +784,11 @@ def _sensor_size(context: DeviceContext) -> tuple[int, int] | None:
     return (int(intrinsics.width), int(intrinsics.height))
 
 
-def open_serial_board(address: DeviceAddress, context: DeviceContext) -> CpvBoard:
-    """Registry factory for ``serial://`` boards (constructs; ``configure()`` opens)."""
-    return CpvBoard(
-        f"cpv board {context.name}",
-        address,
-        sensor_size=_sensor_size(context),
-        period=context.period,
-        options=BoardOptions.from_address(address, context),
-    )
+def open_cpv_board(address: DeviceAddress, context: DeviceContext) -> CpvBoard:
+    """Registry factory for ``serial://`` and ``usb://`` boards (constructs; ``configure()`` opens).
 
-
-def open_usb_board(address: DeviceAddress, context: DeviceContext) -> CpvBoard:
-    """Registry factory for ``usb://`` boards.
-
-    ``context.shared["usb_backend"]``, if set, is the pyusb backend to use
-    (tests put a ``SimUsbBackend`` there); otherwise libusb-package's.
+    ``context.shared["usb_backend"]``, if set, is the pyusb backend a ``usb://``
+    address uses (tests put a ``SimUsbBackend`` there); otherwise libusb-package's.
     """
     return CpvBoard(
         f"cpv board {context.name}",

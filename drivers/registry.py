@@ -30,8 +30,8 @@ from drivers.types import AxisLimits
 # scheme -> (module, factory).  A factory takes (DeviceAddress, DeviceContext).
 BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_board"),
-    "serial": ("drivers.cpv_board", "open_serial_board"),
-    "usb": ("drivers.cpv_board", "open_usb_board"),
+    "serial": ("drivers.cpv_board", "open_cpv_board"),
+    "usb": ("drivers.cpv_board", "open_cpv_board"),
     # the mock rig's board as simulated firmware in its own process, behind a real transport
     "sim+pty": ("sim_backends.transported", "open_transported_board"),
 }

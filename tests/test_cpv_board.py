@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from drivers.cpv_board import CpvBoard, open_serial_board
+from drivers.cpv_board import CpvBoard, open_cpv_board
 from drivers.errors import (
     ConfigurationError,
     DeviceAccessError,
@@ -305,7 +305,7 @@ def test_tcp_unplug_and_replug_reconnects_without_blocking_read() -> None:
         return devices[-1]
 
     with TcpServer(factory, link=link) as server:
-        board = open_serial_board(parse_address(f"serial://{server.url}"), context())
+        board = open_cpv_board(parse_address(f"serial://{server.url}"), context())
         board.configure()
         board.activate()
         worst = 0.0
