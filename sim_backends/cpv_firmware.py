@@ -847,13 +847,12 @@ def parse_options(args: Sequence[str]) -> dict[str, Any]:
     return values
 
 
-def make_device(*args: str) -> SimCpvFirmware:
-    """A ``SimCpvFirmware`` from string options ``key=value`` (``OPTIONS``); the transports' factory.
+def settings_from_options(args: Sequence[str]) -> SimSettings:
+    """The ``SimSettings`` a board made by ``make_device(*args)`` simulates (``ValueError`` if bad)."""
+    return _settings(parse_options(args))
 
-    ``python -m sim_backends.links.pty_server sim_backends.cpv_firmware:make_device seed=3`` serves
-    one on a pty.  Raises ``ValueError`` with a one-line message for a bad option.
-    """
-    o = parse_options(args)
+
+def _settings(o: Mapping[str, Any]) -> SimSettings:
     settings = SimSettings()
     if "scenario" in o:
         settings = replace(settings, scenario=o["scenario"])
@@ -869,12 +868,23 @@ def make_device(*args: str) -> SimCpvFirmware:
         settings.validate()
     except Exception as err:  # ConfigurationError: one line, as for any other bad option
         raise ValueError(str(err)) from None
+    return settings
+
+
+def make_device(*args: str) -> SimCpvFirmware:
+    """A ``SimCpvFirmware`` from string options ``key=value`` (``OPTIONS``); the transports' factory.
+
+    ``python -m sim_backends.links.pty_server sim_backends.cpv_firmware:make_device seed=3`` serves
+    one on a pty.  Raises ``ValueError`` with a one-line message for a bad option.
+    """
+    o = parse_options(args)
+    settings = _settings(o)
     view = o.get("view", "left")
     viewpoint = _head_viewpoint(o["head"], view) if "head" in o else None
     return SimCpvFirmware(
         settings,
         seed=o.get("seed", 0),
-        view=o.get("view", "left"),
+        view=view,
         max_frame_rate_hz=o.get("max_frame_rate", o.get("frame_rate", DEFAULT_MAX_FRAME_RATE_HZ)),
         clock_offset_s=o.get("offset_s", 0.0),
         drift_ppm=o.get("drift_ppm", 0.0),

@@ -35,7 +35,7 @@ from drivers.errors import ConfigurationError, DeviceNotFoundError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
 from drivers.types import BoardRequest, FeatureFrame, TargetTruth
-from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, make_device
+from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, settings_from_options
 from sim_backends.devices import SimWorld, _view_name, _world_of
 from sim_backends.head_angles import AnglePublisher
 from sim_backends.links.pty_server import spawn_device_process
@@ -115,7 +115,7 @@ def _firmware_options(world: SimWorld, context: DeviceContext) -> list[str]:
         f"flip_prob={s.noise.pixel_flip_prob!r}",
         f"jitter_s={s.noise.exposure_jitter_s!r}",
     ]
-    if make_device(*options).settings != s:
+    if settings_from_options(options) != s:
         raise ConfigurationError(
             f"{context.name}: sim+pty boards take only [sim] scenario, obstacle.enabled,"
             " noise.pixel_flip_prob and noise.exposure_jitter_s; use sim://board for other settings"
