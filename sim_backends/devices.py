@@ -266,8 +266,8 @@ class SimBoard(_SimDevice, VisionBoard):
 
     def write(self, time: float, period: float, request: BoardRequest) -> None:
         self._require_active("write")
-        if not self._restart:
-            self._produce_until(time)  # frames exposed up to now ran with the old window
+        # No frame to produce here: read(time) of this cycle already ran the chip on every
+        # frame exposed up to ``time``, so a request acts from the next exposure on.
         if request.reacquire:
             self._counts["reacquire_requests"] += 1
             self.emulator.reacquire()
