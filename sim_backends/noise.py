@@ -41,8 +41,10 @@ def rng_stream(seed: int, owner: str, purpose: str) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(sequence))
 
 
-# Draws per generator call: refills then cost well under 0.1 us per frame.
-_BLOCK = 4096
+# Draws per generator call.  Small enough that one refill stays a few tens of microseconds
+# (4096 binomial draws took ~450 us, and both boards refilled in the same cycle: a missed
+# deadline every 4 s in real time), large enough that refills cost ~0.1 us per frame.
+_BLOCK = 256
 
 
 class _Block:
