@@ -11,7 +11,9 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
    blocks, beside the machine's own stalls;
 2. host compute per cycle, stage by stage, against the 1 ms budget;
 3. the virtual clock's speed on the full mock rig (simulated s per wall s);
-4. the wire protocol's codec against the link's physical rate.
+4. the wire protocol's codec against the link's physical rate;
+5. a feature frame's latency from the simulated board's send to the driver's
+   ``read()`` over a real pty.
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -29,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import loop_lateness, protocol_codec, stages, virtual_speed
+from benchmarks import loop_lateness, protocol_codec, pty_latency, stages, virtual_speed
 
 
 def main() -> int:
@@ -44,6 +46,7 @@ def main() -> int:
         "stages": stages.run(),
         "virtual": virtual_speed.run(),
         "protocol": protocol_codec.run(),
+        "pty_latency": pty_latency.run(args.seconds),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
@@ -52,6 +55,8 @@ def main() -> int:
     print(virtual_speed.table(results["virtual"]))
     print()
     print(protocol_codec.table(results["protocol"]))
+    print()
+    print(pty_latency.table(results["pty_latency"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))

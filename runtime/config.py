@@ -62,12 +62,18 @@ class RealtimeSettings:
         default=1000.0,
         metadata=doc("busy-wait this long before each deadline, us (>= the period: never sleep)"),
     )
+    gil_switch_us: float = field(
+        default=100.0,
+        metadata=doc("a driver's I/O thread gets the GIL from the busy-waiting loop within this, us"),
+    )
 
     def __post_init__(self) -> None:
         if not 0 <= self.priority <= 99:
             raise ConfigurationError(f"realtime.priority = {self.priority}: must lie in 0 .. 99")
         if self.spin_us < 0:
             raise ConfigurationError(f"realtime.spin_us = {self.spin_us}: must be >= 0")
+        if not self.gil_switch_us > 0:
+            raise ConfigurationError(f"realtime.gil_switch_us = {self.gil_switch_us}: must be > 0")
 
 
 @dataclass(frozen=True)

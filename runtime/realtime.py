@@ -14,6 +14,7 @@ import ctypes.util
 import gc
 import logging
 import os
+import sys
 from collections.abc import Iterator
 
 from runtime.config import RealtimeSettings
@@ -43,6 +44,7 @@ def realtime_process(options: RealtimeSettings, period_ns: int) -> Iterator[list
             stack.enter_context(_mlockall(applied))
         if options.disable_gc:
             stack.enter_context(_no_gc(applied))
+        stack.enter_context(_gil_switch(options.gil_switch_us * 1e-6, applied))
         yield applied
 
 
@@ -111,6 +113,21 @@ def _mlockall(applied: list[str]) -> Iterator[None]:
         yield
     finally:
         libc.munlockall()
+
+
+@contextlib.contextmanager
+def _gil_switch(interval_s: float, applied: list[str]) -> Iterator[None]:
+    # The busy-wait holds the GIL.  A thread that wants it (a board driver's reader with a frame
+    # to decode) gets it only once the holder has run for the switch interval: 5 ms by default,
+    # five cycles.  With a short interval the reader runs within it and the frame is ready for
+    # the next cycle; with no other thread waiting, the interval costs nothing.
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(interval_s)
+    applied.append(f"GIL switch {interval_s * 1e6:g} us")
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
 
 
 @contextlib.contextmanager

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks import loop_lateness, stages, virtual_speed
+from benchmarks import loop_lateness, pty_latency, stages, virtual_speed
 
 
 def test_benchmarks_produce_their_tables() -> None:
@@ -14,3 +14,9 @@ def test_benchmarks_produce_their_tables() -> None:
     speed = virtual_speed.run(duration_s=0.2, repeats=2)
     assert speed["digests_equal"]  # the one property here that is not a timing
     assert "realtime factor" in virtual_speed.table(speed)
+
+
+def test_pty_latency_benchmark_streams_frames_over_a_real_pty() -> None:
+    result = pty_latency.run(0.5)
+    assert result["frames"] > 0  # frames went board -> pty -> driver; their latency is not asserted
+    assert "CpvBoard.read()" in pty_latency.table(result)
