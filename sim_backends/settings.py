@@ -156,6 +156,92 @@ class HeadDynamicsSettings:
 
 
 @dataclass(frozen=True)
+class AxisPhysics:
+    """One simulated CiA 402 drive axis (``sim_backends.cia402``); defaults: a small direct-drive
+    camera pan-tilt axis.
+
+    With them the axis accelerates at up to ~1230 rad/s^2, so it follows a 1 kHz CSP trajectory of
+    3 rad/s and 100 rad/s^2 with a following error of at most ~5 counts (2.4e-4 rad).  A
+    ``sim+can://`` head takes ``counts_per_rev``, ``gear_ratio`` and the initial position from the
+    rig's ``view.pan.drive`` / ``view.tilt.drive`` and the head's start pose instead.
+    """
+
+    inertia_kg_m2: float = field(
+        default=2.0e-4, metadata=_doc("camera, bracket and rotor, reflected to the axis, kg m^2")
+    )
+    viscous_friction_nm_s: float = field(default=2.0e-4, metadata=_doc("viscous friction, N m per rad/s"))
+    coulomb_friction_nm: float = field(default=4.0e-3, metadata=_doc("Coulomb (dry) friction, N m"))
+    torque_limit_nm: float = field(default=0.25, metadata=_doc("torque limit at the axis, N m"))
+    counts_per_rev: int = field(default=131072, metadata=_doc("encoder counts per motor revolution (17 bit)"))
+    gear_ratio: float = field(default=1.0, metadata=_doc("motor revolutions per axis revolution"))
+    control_rate_hz: float = field(default=8000.0, metadata=_doc("the drive's servo loop rate, Hz"))
+    position_gain_per_s: float = field(default=200.0, metadata=_doc("position loop gain Kp, 1/s"))
+    velocity_gain_nm_s: float = field(default=0.2, metadata=_doc("velocity loop gain Kv, N m per rad/s"))
+    velocity_integral_nm: float = field(
+        default=40.0, metadata=_doc("velocity loop integral gain Ki, N m per rad of integrated error")
+    )
+    velocity_filter_hz: float = field(
+        default=1500.0, metadata=_doc("low-pass of the encoder velocity estimate, Hz")
+    )
+    max_velocity_rad_s: float = field(
+        default=20.0, metadata=_doc("the position loop's velocity clamp, rad/s")
+    )
+    negative_limit_rad: float = field(
+        default=-3.0, metadata=_doc("negative limit switch position, rad (-inf: none)")
+    )
+    positive_limit_rad: float = field(
+        default=3.0, metadata=_doc("positive limit switch position, rad (inf: none)")
+    )
+    initial_position_rad: float = field(default=0.0, metadata=_doc("where the axis is at power-on, rad"))
+    standstill_velocity_rad_s: float = field(
+        default=0.02, metadata=_doc("below this (and a demand at rest) the axis has stopped, rad/s")
+    )
+
+    def __post_init__(self) -> None:
+        positive = {
+            "inertia_kg_m2": self.inertia_kg_m2,
+            "torque_limit_nm": self.torque_limit_nm,
+            "counts_per_rev": self.counts_per_rev,
+            "gear_ratio": self.gear_ratio,
+            "control_rate_hz": self.control_rate_hz,
+            "velocity_filter_hz": self.velocity_filter_hz,
+            "max_velocity_rad_s": self.max_velocity_rad_s,
+            "standstill_velocity_rad_s": self.standstill_velocity_rad_s,
+        }
+        for name, value in positive.items():
+            if not value > 0.0:
+                raise ConfigurationError(f"AxisPhysics.{name} must be > 0, got {value}")
+        non_negative = {
+            "viscous_friction_nm_s": self.viscous_friction_nm_s,
+            "coulomb_friction_nm": self.coulomb_friction_nm,
+            "position_gain_per_s": self.position_gain_per_s,
+            "velocity_gain_nm_s": self.velocity_gain_nm_s,
+            "velocity_integral_nm": self.velocity_integral_nm,
+        }
+        for name, value in non_negative.items():
+            if not value >= 0.0:
+                raise ConfigurationError(f"AxisPhysics.{name} must be >= 0, got {value}")
+        if self.coulomb_friction_nm >= self.torque_limit_nm:
+            raise ConfigurationError(
+                "AxisPhysics.torque_limit_nm must exceed coulomb_friction_nm (or nothing moves)"
+            )
+        if not self.negative_limit_rad < self.initial_position_rad < self.positive_limit_rad:
+            raise ConfigurationError(
+                "AxisPhysics.initial_position_rad must lie between the two limit switches"
+            )
+
+    @property
+    def counts_per_rad(self) -> float:
+        """Encoder counts per radian of the axis."""
+        return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
+
+    @property
+    def max_acceleration_rad_s2(self) -> float:
+        """The largest acceleration the torque limit allows against Coulomb friction."""
+        return (self.torque_limit_nm - self.coulomb_friction_nm) / self.inertia_kg_m2
+
+
+@dataclass(frozen=True)
 class SimSettings:
     """Everything the simulated rig needs besides the rig geometry and the seed."""
 
@@ -172,6 +258,12 @@ class SimSettings:
     board: BoardSettings = field(default_factory=BoardSettings, metadata=_doc("the CPV board"))
     heads: HeadDynamicsSettings = field(
         default_factory=HeadDynamicsSettings, metadata=_doc("servo axis dynamics, both heads")
+    )
+    pan_drive: AxisPhysics = field(
+        default_factory=AxisPhysics, metadata=_doc("the pan axes as simulated CAN drives (sim+can:// heads)")
+    )
+    tilt_drive: AxisPhysics = field(
+        default_factory=AxisPhysics, metadata=_doc("the tilt axes as simulated CAN drives (sim+can:// heads)")
     )
 
     def validate(self) -> SimSettings:

@@ -1,0 +1,779 @@
+"""One simulated CiA 402 servo drive: one axis, one CANopen node, on canopen's ``LocalNode``.
+
+From canopen it takes the object dictionary (``gazeloop_sim_drive.eds``), the SDO server, the NMT
+slave with its heartbeat producer (0x1017, on real time) and the EMCY producer.  On top it adds
+what a drive needs: NMT resets that boot again (canopen's slave would stay in INITIALISING), PDOs
+packed and unpacked from its own mapping objects (``pdo``), the power state machine
+(``state_machine``), CSP motion (``motion``, ``physics``), EMCY and error bookkeeping
+(``error_log``) and fault injection (``faults``), all switched through a ``NodePort``.
+
+NMT.  After ``power_on`` (and after reset node / reset communication) the drive sends its boot-up
+message and is pre-operational.  SDO, SYNC and EMCY work in pre-operational and operational, PDOs
+only in operational; in stopped only NMT (and the heartbeat) remain.  Reset communication restores
+0x1000-0x1FFF; reset node restores every object and the state machine (the axis itself stays where
+it is: the encoder is absolute).
+
+Timing contract (CSP).  Motion happens only on SYNC.  On each SYNC the drive first acts on the
+synchronous RPDOs received since the previous SYNC (the latest of each), then advances its physics
+by exactly one interpolation period T = 0x60C2:01 * 10^0x60C2:02 s, in ``ceil(T * control_rate_hz)``
+equal servo steps, the demand running linearly from the previous target to the new 0x607A (after
+the limits of ``motion``), then sends its TPDOs.  Drive time is the sum of the periods of the SYNCs
+processed.  So the motion, the TPDOs and the history are a pure function of the sequence of SYNCs
+and of what the drive received between them (RPDOs, SDO writes, NMT commands), whatever the wall
+clock does; only the heartbeat runs on real time.
+
+Stopping.  Halt (controlword bit 8, per 0x605D), quick stop (per 0x605A: 0 coast at once, 1/5
+profile deceleration 0x6084, 2/6 quick stop deceleration 0x6085, 3/4/7/8 current limit, i.e. the
+axis' torque limit; 1-4 then switch on disabled, 5-8 stay in quick stop active) and the fault
+reaction (0x6085, then the power stage off) ramp the demand to zero velocity, starting from the
+axis' measured position and velocity (not from the demand, which after a following error may be far
+off); decelerations taken from 0x6084 / 0x6085 are capped by 0x60C6.  A stop that finds the axis at
+rest completes at once, otherwise on the SYNC where demand and axis have stopped.
+
+Faults.  Following error (|demand - actual| > 0x6065 for longer than 0x6066 ms, while the power stage
+is on): statusword bit 13, EMCY 0x8611.  Limit switch (axis at a switch position of ``AxisPhysics``,
+0x60FD bit 0/1, while on): EMCY 0x8612 "reference limit", when the switch becomes active or the demand
+moves further into it (so the axis can be driven back off it after a fault reset).  EMCY also for an
+RPDO of the wrong length (0x8210 shorter: ignored, 0x8220 longer: its mapped part used) and for the
+recovery from bus-off (0x8140); these are warnings, not faults.  A rising edge of controlword bit 7
+clears active errors (EMCY error reset, 0x1001 = 0, 0x603F = 0) and leaves fault for switch on
+disabled; 0x1003 keeps the history.
+
+Objects stored for the master but without effect here: 0x6083 (profile acceleration, for profile
+position mode, which this drive does not have).
+
+Statusword bits beyond the state: 9 remote (always: the controlword is processed), 10 target
+reached (CSP: |0x607A - 0x6064| <= 0x6067; halted or quick stop: demand and axis at rest), 11 internal
+limit active (in the last SYNC a target or demand limit acted or the torque saturated, or a limit
+switch is active), 12 drive follows the command value (operation enabled in CSP, not halted),
+13 following error.
+
+Threads.  Callbacks arrive on the network's notifier thread, fault injection and observers on any
+thread; one lock serialises them.  ``on_sync(drive_time_s, position_rad)`` runs on the notifier
+thread after each SYNC's step (keep it short: the bus waits).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any, NamedTuple
+
+import canopen
+import numpy as np
+from canopen import LocalNode
+from canopen.objectdictionary import INTEGER_TYPES, ObjectDictionary, ODVariable
+from canopen.sdo import SdoAbortedError
+
+from sim_backends.cia402 import objects as obj
+from sim_backends.cia402.error_log import ErrorLog
+from sim_backends.cia402.faults import FaultSettings, TpdoFaults
+from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment
+from sim_backends.cia402.pdo import PDO_NOT_VALID, PdoChannel, check_write, is_pdo_object, read_channel
+from sim_backends.cia402.physics import (
+    NEGATIVE_LIMIT_BIT,
+    POSITIVE_LIMIT_BIT,
+    Axis,
+    FollowingErrorMonitor,
+)
+from sim_backends.cia402.port import NodePort
+from sim_backends.cia402.state_machine import HALT_BIT, Command, PowerState, PowerStateMachine
+from sim_backends.noise import rng_stream
+from sim_backends.settings import AxisPhysics
+
+SW_REMOTE = 1 << 9
+SW_TARGET_REACHED = 1 << 10
+SW_INTERNAL_LIMIT = 1 << 11
+SW_FOLLOWS_COMMAND = 1 << 12
+SW_FOLLOWING_ERROR = 1 << 13
+
+_NMT_START = 0x01
+_NMT_STOP = 0x02
+_NMT_PRE_OPERATIONAL = 0x80
+_NMT_RESET_NODE = 0x81
+_NMT_RESET_COMMUNICATION = 0x82
+_EMCY_NMT_STATES = ("PRE-OPERATIONAL", "OPERATIONAL")
+_PERIOD_RANGE_S = (1e-4, 1.0)  # interpolation periods the drive accepts
+
+
+class SyncSample(NamedTuple):
+    """Where the axis was at the end of one SYNC's step (true position, not the encoder's)."""
+
+    drive_time_s: float
+    position_rad: float
+    velocity_rad_s: float
+
+
+def _int32(value: int) -> int:
+    return (value + (1 << 31)) % (1 << 32) - (1 << 31)
+
+
+class _DriveNode(LocalNode):
+    """A ``LocalNode`` that also reports each value after storing it.
+
+    ``LocalNode.set_data`` runs its write callbacks before it stores the value; the drive needs to
+    act on the stored state too (rebuild its PDOs from the mapping just written).
+    """
+
+    def __init__(self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int], None]) -> None:
+        super().__init__(node_id, od)
+        self._on_stored = on_stored
+
+    def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
+        super().set_data(index, subindex, data, check_writable)
+        self._on_stored(index, subindex)
+
+
+class SimDrive:
+    """A simulated CiA 402 drive on node ``node_id``; see the module docstring for its behaviour.
+
+    Life cycle: ``connect(network)``, ``power_on()`` (boot-up), then ``close()``.
+    """
+
+    def __init__(
+        self,
+        node_id: int,
+        physics: AxisPhysics | None = None,
+        *,
+        faults: FaultSettings | None = None,
+        serial_number: int | None = None,
+        history_length: int = 10_000,
+        on_sync: Callable[[float, float], None] | None = None,
+    ) -> None:
+        if not 1 <= node_id <= 127:
+            raise ValueError(f"a CANopen node id is 1..127, got {node_id}")
+        self.node_id = node_id
+        self.physics = physics or AxisPhysics()
+        self.serial_number = node_id if serial_number is None else serial_number
+        self.on_sync = on_sync
+        self._lock = threading.RLock()
+        self._counts_per_rad = self.physics.counts_per_rad
+        # the drive's own state (the node's read callbacks report it)
+        self._axis = Axis(self.physics)
+        self._demand = DemandGenerator(self.physics.initial_position_rad)
+        self._machine = PowerStateMachine()
+        self._errors = ErrorLog()
+        self._monitor = FollowingErrorMonitor()
+        self._halted = False
+        self._stopping = False  # a stop ramp has begun (and been placed at the axis)
+        self._internal_limit = False
+        self._following_error = False
+        self._inputs = self._axis.limit_switches
+        self._sync_count = 0
+        self._time_s = 0.0
+        self._history: deque[SyncSample] = deque(maxlen=history_length)
+        self._faults = faults or FaultSettings()
+        self._tpdo_faults: TpdoFaults[tuple[int, bytes]] = TpdoFaults(self._drop_rng(self._faults.seed))
+        # communication, as the stored objects configure it (``_apply_communication``)
+        self._port: NodePort | None = None
+        self._powered_on = False
+        self._sync_cob_id: int | None = None
+        self._emcy_enabled = True
+        self._rpdos: dict[int, PdoChannel] = {}  # by number, valid ones only
+        self._rpdo_cob_ids: set[int] = set()  # COB-IDs subscribed for them
+        self._tpdos: dict[int, PdoChannel] = {}
+        self._pending_rpdos: dict[int, bytes] = {}  # synchronous RPDO data waiting for SYNC
+        self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
+        self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
+        self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+        self._readers: dict[int, Callable[[int], int | None]] = {
+            obj.ERROR_REGISTER: lambda _: self._errors.register,
+            obj.PREDEFINED_ERROR_FIELD: self._error_field,
+            obj.IDENTITY: self._identity,
+            obj.ERROR_CODE: lambda _: self._errors.error_code,
+            obj.STATUSWORD: lambda _: self._statusword(),
+            obj.MODES_OF_OPERATION_DISPLAY: lambda _: self._value(obj.MODES_OF_OPERATION),
+            obj.POSITION_DEMAND: lambda _: _int32(round(self._demand_counts())),
+            obj.POSITION_ACTUAL: lambda _: _int32(self._axis.position_counts),
+            obj.VELOCITY_ACTUAL: lambda _: self._velocity_counts(),
+            obj.FOLLOWING_ERROR_ACTUAL: lambda _: _int32(round(self._following_error_counts())),
+            obj.DIGITAL_INPUTS: lambda _: self._axis.limit_switches,
+        }
+
+    # ------------------------------------------------------------------ life cycle
+
+    def connect(self, network: canopen.Network) -> None:
+        """Attach the node to ``network`` (connected or not yet); it stays silent until ``power_on``."""
+        with self._lock:
+            if self._port is not None:
+                raise RuntimeError(f"drive {self.node_id} is already connected")
+            self._port = NodePort(network, self._accepts)
+            self._port.periodic_muted = self._faults.heartbeat_lost
+            self._port.bus_off = self._faults.bus_off
+            # canopen's LocalNode talks to the port as to a Network (duck typing: the port has
+            # the four methods it uses).
+            self.node.associate_network(self._port)  # type: ignore[arg-type]
+            # LocalNode's NmtSlave.on_command leaves the node in INITIALISING after a reset command
+            # (no boot-up, no pre-operational); the drive handles NMT commands itself and drives
+            # NmtSlave.send_command, which does both.
+            self._port.unsubscribe(0, self.node.nmt.on_command)
+            self._port.subscribe(0, self._on_nmt)
+            self._apply_communication()
+
+    def power_on(self) -> None:
+        """Power-on: self-test, boot-up message, pre-operational, heartbeat per 0x1017."""
+        with self._lock:
+            if self._port is None:
+                raise RuntimeError(f"drive {self.node_id} is not connected to a network")
+            if self._powered_on:
+                raise RuntimeError(f"drive {self.node_id} is already powered on")
+            self._powered_on = True
+            self._boot(_NMT_RESET_NODE)
+
+    def close(self) -> None:
+        """Stop the heartbeat and leave the network (idempotent)."""
+        with self._lock:
+            port, self._port = self._port, None
+            if port is None:
+                return
+            self.node.nmt.stop_heartbeat()
+            port.close()
+            self.node.remove_network()
+            self._powered_on = False
+
+    # ------------------------------------------------------------------ observers
+
+    @property
+    def state(self) -> PowerState:
+        """The CiA 402 power state."""
+        with self._lock:
+            return self._machine.state
+
+    @property
+    def nmt_state(self) -> str:
+        """The NMT state, as canopen names it ('PRE-OPERATIONAL', 'OPERATIONAL', ...)."""
+        return self.node.nmt.state
+
+    @property
+    def statusword(self) -> int:
+        """0x6041 as a master would read it now."""
+        with self._lock:
+            return self._statusword()
+
+    @property
+    def position_rad(self) -> float:
+        """True axis position."""
+        with self._lock:
+            return self._axis.position_rad
+
+    @property
+    def velocity_rad_s(self) -> float:
+        """True axis velocity."""
+        with self._lock:
+            return self._axis.velocity_rad_s
+
+    @property
+    def drive_time_s(self) -> float:
+        """Physics time: the sum of the interpolation periods of the SYNCs processed."""
+        with self._lock:
+            return self._time_s
+
+    @property
+    def sync_count(self) -> int:
+        """SYNCs processed since power-on."""
+        with self._lock:
+            return self._sync_count
+
+    @property
+    def history(self) -> tuple[SyncSample, ...]:
+        """The last ``history_length`` SYNCs, oldest first."""
+        with self._lock:
+            return tuple(self._history)
+
+    @property
+    def tpdos_dropped(self) -> int:
+        """TPDOs lost to the drop fault so far."""
+        with self._lock:
+            return self._tpdo_faults.dropped
+
+    # ------------------------------------------------------------------ fault injection
+
+    @property
+    def faults(self) -> FaultSettings:
+        """The standing faults now in force."""
+        with self._lock:
+            return self._faults
+
+    def set_faults(self, faults: FaultSettings) -> None:
+        """Put ``faults`` in force.  Leaving bus-off sends EMCY 0x8140 (recovered from bus off)."""
+        with self._lock:
+            old, self._faults = self._faults, faults
+            if faults.seed != old.seed:
+                self._tpdo_faults.reseed(self._drop_rng(faults.seed))
+            if self._port is not None:
+                self._port.periodic_muted = faults.heartbeat_lost
+                self._port.bus_off = faults.bus_off
+            if faults.bus_off and not old.bus_off:
+                self._tpdo_faults.clear()  # the transmit queue is lost with the bus
+                self._pending_rpdos.clear()
+            elif old.bus_off and not faults.bus_off:
+                self._warn(obj.EMCY_BUS_OFF_RECOVERED)
+
+    def update_faults(self, **changes: Any) -> None:
+        """``set_faults`` with some fields changed, e.g. ``update_faults(heartbeat_lost=True)``."""
+        with self._lock:
+            self.set_faults(replace(self._faults, **changes))
+
+    def emit_emcy(self, code: int, data: bytes = b"", *, fault: bool = False) -> None:
+        """Send EMCY ``code`` now (recorded in 0x1001 / 0x1003); with ``fault`` the drive also faults."""
+        with self._lock:
+            if fault:
+                self._fault(code, data)
+                self._after_change()
+            else:
+                self._warn(code, data)
+
+    def force_following_error(self) -> None:
+        """Trip the following-error fault now, whatever the error is (EMCY 0x8611, bit 13)."""
+        with self._lock:
+            self._following_error = True
+            self._fault(obj.EMCY_FOLLOWING_ERROR)
+            self._after_change()
+
+    # ------------------------------------------------------------------ NMT
+
+    def _accepts(self, can_id: int) -> bool:
+        state = self.node.nmt.state
+        if state == "STOPPED":
+            return can_id == 0
+        return state != "INITIALISING"
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 2 or data[1] not in (0, self.node_id):
+            return
+        command = data[0]
+        with self._lock:
+            if self._port is None:
+                return
+            if command in (_NMT_RESET_NODE, _NMT_RESET_COMMUNICATION):
+                self._boot(command)
+            elif command in (_NMT_START, _NMT_STOP, _NMT_PRE_OPERATIONAL):
+                was_operational = self.nmt_state == "OPERATIONAL"
+                self.node.nmt.send_command(command)
+                if (self.nmt_state == "OPERATIONAL") != was_operational:
+                    self._pdo_traffic_reset()
+                if self.nmt_state == "OPERATIONAL":
+                    self._event_tpdos()
+
+    def _boot(self, reset: int) -> None:
+        """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
+        self.node.nmt.stop_heartbeat()
+        if reset == _NMT_RESET_NODE:
+            self.node.data_store.clear()
+            self._errors = ErrorLog()
+            self._machine = PowerStateMachine()
+            self._machine.initialised()
+            self._halted = False
+            self._following_error = False
+            self._internal_limit = False
+            self._power_off()
+        else:
+            for index in [i for i in self.node.data_store if i < 0x2000]:
+                del self.node.data_store[index]
+        self._pdo_traffic_reset()
+        self._apply_communication()
+        self.node.nmt.send_command(reset)  # INITIALISING: sends the boot-up message
+        self.node.nmt.send_command(_NMT_PRE_OPERATIONAL)  # starts the heartbeat per 0x1017
+
+    def _pdo_traffic_reset(self) -> None:
+        self._pending_rpdos.clear()
+        self._tpdo_counts.clear()
+        self._tpdo_last.clear()
+        self._tpdo_faults.clear()
+
+    # ------------------------------------------------------------------ object dictionary
+
+    def _value(self, index: int, subindex: int = 0) -> Any:
+        entry = self.node.object_dictionary[index]
+        var = entry if isinstance(entry, ODVariable) else entry[subindex]
+        return var.decode_raw(self.node.get_data(index, subindex))
+
+    def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
+        reader = self._readers.get(index)
+        if reader is None:
+            return None
+        with self._lock:
+            return reader(subindex)
+
+    def _error_field(self, subindex: int) -> int:
+        history = self._errors.history
+        if subindex == 0:
+            return len(history)
+        if subindex > len(history):
+            raise SdoAbortedError(obj.ABORT_NO_DATA)
+        return history[subindex - 1]
+
+    def _identity(self, subindex: int) -> int | None:
+        return self.serial_number if subindex == 4 else None
+
+    def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        """Before a value is stored: refuse it (SdoAbortedError) or act on it."""
+        with self._lock:
+            value = od.decode_raw(data)
+            if od.data_type in INTEGER_TYPES:
+                if od.max is not None and value > od.max:
+                    raise SdoAbortedError(obj.ABORT_VALUE_TOO_HIGH)
+                if od.min is not None and value < od.min:
+                    raise SdoAbortedError(obj.ABORT_VALUE_TOO_LOW)
+            check_write(self.node, index, subindex, data)
+            if index == obj.PREDEFINED_ERROR_FIELD:
+                if value != 0:
+                    raise SdoAbortedError(obj.ABORT_INVALID_VALUE)
+                self._errors.clear_history()
+            elif index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY):
+                # 29-bit COB-IDs are not supported, nor producing SYNC (0x1005 bit 30)
+                if value & (1 << 29) or (index == obj.COB_ID_SYNC and value & (1 << 30)):
+                    raise SdoAbortedError(obj.ABORT_INVALID_VALUE)
+            elif index == obj.MODES_OF_OPERATION:
+                if value not in obj.SUPPORTED_MODES:
+                    raise SdoAbortedError(obj.ABORT_INVALID_VALUE)
+            elif index == obj.INTERPOLATION_TIME_PERIOD:
+                base = value if subindex == 1 else self._value(index, 1)
+                exponent = value if subindex == 2 else self._value(index, 2)
+                if not _PERIOD_RANGE_S[0] <= base * 10.0**exponent <= _PERIOD_RANGE_S[1]:
+                    raise SdoAbortedError(obj.ABORT_INVALID_VALUE)
+            elif index == obj.CONTROLWORD:
+                self._controlword(value)
+
+    def _on_stored(self, index: int, subindex: int) -> None:
+        with self._lock:
+            if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
+                self._apply_communication()
+            if index == obj.CONTROLWORD:
+                self._after_change()
+
+    def _apply_communication(self) -> None:
+        """Act on the stored SYNC, EMCY and PDO objects (after a write or a reset)."""
+        if self._port is None:
+            return
+        sync_cob_id = self._value(obj.COB_ID_SYNC) & 0x7FF
+        if sync_cob_id != self._sync_cob_id:
+            if self._sync_cob_id is not None:
+                self._port.unsubscribe(self._sync_cob_id, self._on_sync)
+            self._port.subscribe(sync_cob_id, self._on_sync)
+            self._sync_cob_id = sync_cob_id
+        emcy = self._value(obj.COB_ID_EMCY)
+        self.node.emcy.cob_id = emcy & 0x7FF
+        self._emcy_enabled = not emcy & PDO_NOT_VALID
+        rpdos = {n: read_channel(self.node, n, receive=True) for n in range(1, obj.PDO_CHANNELS + 1)}
+        tpdos = {n: read_channel(self.node, n, receive=False) for n in range(1, obj.PDO_CHANNELS + 1)}
+        old_rpdos, self._rpdos = self._rpdos, {n: ch for n, ch in rpdos.items() if ch.valid}
+        cob_ids = {ch.cob_id for ch in self._rpdos.values()}
+        for cob_id in self._rpdo_cob_ids - cob_ids:
+            self._port.unsubscribe(cob_id, self._on_rpdo)
+        for cob_id in cob_ids - self._rpdo_cob_ids:
+            self._port.subscribe(cob_id, self._on_rpdo)
+        self._rpdo_cob_ids = cob_ids
+        # data waiting for SYNC is only good for the mapping it was received with
+        self._pending_rpdos = {
+            n: data for n, data in self._pending_rpdos.items() if old_rpdos.get(n) == self._rpdos.get(n)
+        }
+        new_tpdos = {n: ch for n, ch in tpdos.items() if ch.valid}
+        for number in set(self._tpdos) | set(new_tpdos):
+            if self._tpdos.get(number) != new_tpdos.get(number):
+                self._tpdo_counts.pop(number, None)
+                self._tpdo_last.pop(number, None)
+        self._tpdos = new_tpdos
+
+    # ------------------------------------------------------------------ PDOs
+
+    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            if self._port is None or self.nmt_state != "OPERATIONAL":
+                return
+            for number, channel in self._rpdos.items():
+                if channel.cob_id != can_id:
+                    continue
+                if len(data) < channel.size:
+                    self._warn(obj.EMCY_PDO_LENGTH_ERROR)
+                    continue
+                if len(data) > channel.size:
+                    self._warn(obj.EMCY_PDO_LENGTH_EXCEEDED)
+                if channel.synchronous:
+                    self._pending_rpdos[number] = bytes(data)
+                else:
+                    self._write_rpdo(channel, bytes(data))
+                    self._event_tpdos()
+
+    def _write_rpdo(self, channel: PdoChannel, data: bytes) -> None:
+        for index, subindex, value in channel.unpack(data):
+            # a value the drive refuses (e.g. an unsupported mode) is ignored, as over SDO
+            with contextlib.suppress(SdoAbortedError):
+                self.node.set_data(index, subindex, value)
+
+    def _sync_tpdos(self) -> list[tuple[int, bytes]]:
+        """The TPDOs due at this SYNC: types 1-240 every n-th SYNC, 0 and 254/255 if their data changed."""
+        frames = []
+        for number, channel in self._tpdos.items():
+            tt = channel.transmission_type
+            if 1 <= tt <= 240:
+                count = self._tpdo_counts.get(number, 0) + 1
+                self._tpdo_counts[number] = count % tt
+                if count == tt:
+                    frames.append(self._tpdo_frame(number, channel))
+            else:
+                frames.extend(self._changed_tpdo(number, channel))
+        return frames
+
+    def _tpdo_frame(self, number: int, channel: PdoChannel) -> tuple[int, bytes]:
+        data = channel.pack(self.node.get_data)
+        self._tpdo_last[number] = data
+        return channel.cob_id, data
+
+    def _changed_tpdo(self, number: int, channel: PdoChannel) -> list[tuple[int, bytes]]:
+        data = channel.pack(self.node.get_data)
+        if self._tpdo_last.get(number) == data:
+            return []
+        self._tpdo_last[number] = data
+        return [(channel.cob_id, data)]
+
+    def _event_tpdos(self) -> None:
+        """Send the event-driven TPDOs (254/255) whose data changed."""
+        if self.nmt_state != "OPERATIONAL" or self._port is None:
+            return
+        frames = []
+        for number, channel in self._tpdos.items():
+            if channel.transmission_type >= 254:
+                frames.extend(self._changed_tpdo(number, channel))
+        self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
+
+    def _send_tpdos(self, frames: list[tuple[int, bytes]]) -> None:
+        assert self._port is not None
+        for cob_id, data in frames:
+            self._port.send_message(cob_id, data)
+
+    # ------------------------------------------------------------------ EMCY
+
+    def _emcy(self, code: int, register: int, data: bytes = b"") -> None:
+        if self._emcy_enabled and self._port is not None and self.nmt_state in _EMCY_NMT_STATES:
+            self.node.emcy.send(code, register, data[:5].ljust(5, b"\0"))
+
+    def _warn(self, code: int, data: bytes = b"") -> None:
+        self._emcy(code, self._errors.occurred(code, fault=False), data)
+
+    def _fault(self, code: int, data: bytes = b"") -> None:
+        powered = self._machine.state.torque_on
+        self._machine.fault()
+        if not powered:  # nothing to react with: no power stage to brake the axis
+            self._machine.stopped(self._value(obj.QUICK_STOP_OPTION))
+        self._emcy(code, self._errors.occurred(code, fault=True), data)
+
+    # ------------------------------------------------------------------ state machine
+
+    def _controlword(self, controlword: int) -> None:
+        before = self._machine.state
+        command = self._machine.controlword(controlword, self._value(obj.QUICK_STOP_OPTION))
+        self._halted = bool(controlword & HALT_BIT)
+        if command is Command.FAULT_RESET and before is not PowerState.FAULT_REACTION_ACTIVE:
+            self._following_error = False
+            self._monitor.reset()
+            if self._errors.reset():
+                self._emcy(obj.EMCY_ERROR_RESET, 0)
+        after = self._machine.state
+        if after.torque_on and not before.torque_on:
+            self._enable()
+        elif before.torque_on and not after.torque_on:
+            self._power_off()
+
+    def _enable(self) -> None:
+        """Power stage on: the demand starts where the encoder says the axis is."""
+        self._place_demand_at_axis(moving=False)
+        self._axis.reset_controller()
+        self._monitor.reset()
+
+    def _power_off(self) -> None:
+        self._place_demand_at_axis(moving=False)
+
+    def _place_demand_at_axis(self, *, moving: bool) -> None:
+        """The demand where the encoder says the axis is (and, ``moving``, as fast as it goes)."""
+        velocity = self._axis.velocity_counts_s / self._counts_per_rad if moving else 0.0
+        self._demand.place(self._axis.position_counts / self._counts_per_rad, velocity)
+        self._stopping = moving
+
+    def _after_change(self) -> None:
+        """After a state change outside SYNC: finish stops that need no motion, send event TPDOs."""
+        self._finish_stop()
+        self._event_tpdos()
+
+    def _finish_stop(self) -> None:
+        state = self._machine.state
+        ramping = state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE)
+        if ramping and self._demand.at_rest and self._axis.at_standstill():
+            self._machine.stopped(self._value(obj.QUICK_STOP_OPTION))
+            if not self._machine.state.torque_on:
+                self._power_off()
+
+    def _statusword(self) -> int:
+        state = self._machine.state
+        word = state.statusword_bits | SW_REMOTE
+        following = self._follows_command()
+        if following:
+            word |= SW_FOLLOWS_COMMAND
+        if state in (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE):
+            if following:
+                window = self._value(obj.POSITION_WINDOW)
+                reached = abs(self._value(obj.TARGET_POSITION) - _int32(self._axis.position_counts)) <= window
+            else:
+                reached = self._demand.at_rest and self._axis.at_standstill()
+            if reached:
+                word |= SW_TARGET_REACHED
+        if self._internal_limit or self._axis.limit_switches:
+            word |= SW_INTERNAL_LIMIT
+        if self._following_error:
+            word |= SW_FOLLOWING_ERROR
+        return word
+
+    def _follows_command(self) -> bool:
+        return (
+            self._machine.state is PowerState.OPERATION_ENABLED
+            and self._value(obj.MODES_OF_OPERATION) == obj.MODE_CSP
+            and not self._halted
+        )
+
+    # ------------------------------------------------------------------ motion
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            if self._port is None or self.nmt_state not in ("PRE-OPERATIONAL", "OPERATIONAL"):
+                return
+            self._sync_count += 1
+            for number in sorted(self._pending_rpdos):
+                self._write_rpdo(self._rpdos[number], self._pending_rpdos[number])
+            self._pending_rpdos.clear()
+            period = self._value(obj.INTERPOLATION_TIME_PERIOD, 1) * 10.0 ** self._value(
+                obj.INTERPOLATION_TIME_PERIOD, 2
+            )
+            self._advance(period)
+            self._time_s += period
+            sample = SyncSample(self._time_s, self._axis.position_rad, self._axis.velocity_rad_s)
+            self._history.append(sample)
+            if self.nmt_state == "OPERATIONAL":
+                frames = self._sync_tpdos()
+                self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
+            callback = self.on_sync
+        if callback is not None:
+            callback(sample.drive_time_s, sample.position_rad)
+
+    def _advance(self, period: float) -> None:
+        """One interpolation period of servo steps.
+
+        Each servo step samples the encoder and the demand at its start, checks the monitors there,
+        then applies the loops' torque over the step (the drive's one-sample control delay).
+        """
+        steps = max(1, math.ceil(period * self.physics.control_rate_hz - 1e-9))
+        dt = period / steps
+        window = self._value(obj.FOLLOWING_ERROR_WINDOW)
+        timeout_s = self._value(obj.FOLLOWING_ERROR_TIMEOUT) / 1000.0
+        segment, limited = self._segment(period)
+        start = 0.0  # time into the period at which ``segment`` began
+        for i in range(steps):
+            if segment is None:
+                self._axis.step(0.0, 0.0, dt, powered=False)
+                self._inputs = self._axis.limit_switches
+                continue
+            t = i * dt
+            position, velocity = segment.at(t - start)
+            if self._supervise(position, velocity, dt, window, timeout_s):
+                # a fault: the reaction ramps from where the axis is, for the rest of the period
+                self._place_demand_at_axis(moving=True)
+                segment = self._demand.stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period - t)
+                start = t
+                position, velocity = segment.at(0.0)
+            self._axis.step(position, velocity, dt, powered=True)
+            limited = limited or self._axis.torque_saturated
+        if segment is None:
+            self._power_off()
+        self._internal_limit = limited
+        self._finish_stop()
+
+    def _segment(self, period: float) -> tuple[Segment | None, bool]:
+        """This period's demand (None: power stage off) and whether a limit acted on it."""
+        state = self._machine.state
+        if not state.torque_on:
+            return None, False
+        if state is PowerState.OPERATION_ENABLED:
+            if self._follows_command():
+                self._stopping = False
+                target_rad = self._value(obj.TARGET_POSITION) / self._counts_per_rad
+                return self._demand.follow(target_rad, period, self._limits())
+            option = self._value(obj.HALT_OPTION) if self._halted else 1
+            return self._stop(self._stop_deceleration(option), period), False
+        if state is PowerState.QUICK_STOP_ACTIVE:
+            option = self._value(obj.QUICK_STOP_OPTION)
+            option = option if option <= 4 else option - 4  # 5-8 ramp as 1-4
+            return self._stop(self._stop_deceleration(option), period), False
+        return self._stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period), False
+
+    def _stop(self, deceleration: float, period: float) -> Segment:
+        if not self._stopping:
+            self._place_demand_at_axis(moving=True)
+        return self._demand.stop(deceleration, period)
+
+    def _stop_deceleration(self, option: int) -> float:
+        """Deceleration of halt option ``option`` (quick stop options 1-4 mean the same)."""
+        if option == 1:
+            return self._deceleration(obj.PROFILE_DECELERATION)
+        if option == 2:
+            return self._deceleration(obj.QUICK_STOP_DECELERATION)
+        return self.physics.max_acceleration_rad_s2  # 3, 4: current (voltage) limit
+
+    def _deceleration(self, index: int) -> float:
+        counts = min(self._value(index), self._value(obj.MAX_DECELERATION))
+        return max(1, counts) / self._counts_per_rad  # a zero ramp would never end
+
+    def _limits(self) -> DemandLimits:
+        low = self._value(obj.SOFTWARE_POSITION_LIMIT, 1)
+        high = self._value(obj.SOFTWARE_POSITION_LIMIT, 2)
+        scale = self._counts_per_rad
+        return DemandLimits(
+            min_position_rad=low / scale if low <= high else -math.inf,
+            max_position_rad=high / scale if low <= high else math.inf,
+            max_velocity_rad_s=self._value(obj.MAX_PROFILE_VELOCITY) / scale,
+            max_acceleration_rad_s2=self._value(obj.MAX_ACCELERATION) / scale,
+            max_deceleration_rad_s2=self._value(obj.MAX_DECELERATION) / scale,
+        )
+
+    def _supervise(
+        self, demand_rad: float, demand_velocity: float, dt: float, window: int, timeout_s: float
+    ) -> bool:
+        """Following error (0x6065 ``window``, 0x6066 timeout) and limit switches at a servo sample.
+
+        Returns whether the drive faulted.
+        """
+        inputs = self._axis.limit_switches
+        rising = inputs & ~self._inputs
+        self._inputs = inputs
+        if self._machine.state is PowerState.FAULT_REACTION_ACTIVE:
+            return False
+        into = (inputs & POSITIVE_LIMIT_BIT and demand_velocity > 0.0) or (
+            inputs & NEGATIVE_LIMIT_BIT and demand_velocity < 0.0
+        )
+        if rising or into:
+            self._fault(obj.EMCY_REFERENCE_LIMIT)
+            return True
+        error = demand_rad * self._counts_per_rad - self._axis.position_counts
+        if self._monitor.update(error, dt, window, timeout_s):
+            self._following_error = True
+            self._fault(obj.EMCY_FOLLOWING_ERROR)
+            return True
+        return False
+
+    def _velocity_counts(self) -> int:
+        return max(-(1 << 31), min((1 << 31) - 1, round(self._axis.velocity_counts_s)))
+
+    def _demand_counts(self) -> float:
+        return self._demand.position_rad * self._counts_per_rad
+
+    def _following_error_counts(self) -> float:
+        if not self._machine.state.torque_on:
+            return 0.0
+        return self._demand_counts() - self._axis.position_counts
+
+    def _drop_rng(self, seed: int) -> np.random.Generator:
+        return rng_stream(seed, f"cia402 node {self.node_id}", "tpdo drop")
