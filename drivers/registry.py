@@ -5,6 +5,8 @@ An address is URL-like, ``scheme://rest?key=value&...``:
 * ``sim://board/left``, ``sim://head/left``: the simulated devices of the mock rig
 * ``sim+pty://board/left``: the mock rig's board as simulated firmware in a process of
   its own, behind a real pty, read by the real serial driver
+* ``sim+can://head/left``: the mock rig's head as two simulated CiA 402 drives on a virtual
+  CAN bus, commanded by the real CAN head driver
 * ``serial:///dev/ttyACM0?baud=...`` (any pyserial URL after ``serial://``)
 * ``usb://VID:PID[/SERIAL]``, ``can://slcan//dev/ttyACM1?bitrate=1000000``
 
@@ -37,6 +39,9 @@ BOARD_BACKENDS: dict[str, tuple[str, str]] = {
 }
 HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_head"),
+    "can": ("drivers.cia402.head", "open_can_head"),
+    # the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the real driver
+    "sim+can": ("sim_backends.can_heads", "open_sim_can_head"),
 }
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
+from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettings
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.types import AxisLimits
@@ -176,6 +177,9 @@ class AxisSettings:
     max_rad: float = field(default=0.5, metadata=doc("highest position, rad"))
     max_velocity_rad_s: float = field(default=6.0, metadata=doc("speed limit, rad/s"))
     max_acceleration_rad_s2: float = field(default=300.0, metadata=doc("acceleration limit, rad/s^2"))
+    drive: Cia402AxisSettings = field(
+        default_factory=Cia402AxisSettings, metadata=doc("the axis' CiA 402 drive (can:// heads only)")
+    )
 
     def __post_init__(self) -> None:
         if not self.min_rad < self.max_rad:
@@ -212,6 +216,9 @@ class RigConfig:
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings, metadata=doc("real-time runs"))
     tracking: TrackingSettings = field(default_factory=TrackingSettings, metadata=doc("the pipeline"))
     control: ControlSettings = field(default_factory=ControlSettings, metadata=doc("gaze control"))
+    can: CanSettings = field(
+        default_factory=CanSettings, metadata=doc("the CANopen bus of can:// heads: watchdogs, bus load")
+    )
     sim: SimSettings = field(
         default_factory=SimSettings, metadata=doc("the simulated world behind sim:// devices")
     )
@@ -223,8 +230,17 @@ class RigConfig:
             raise ConfigurationError(f"the two views share the name {self.view[0].name!r}")
 
     def uses_sim(self) -> bool:
-        """Whether any device is simulated (then ``[sim]`` is validated and passed to them)."""
-        return any(a.startswith("sim://") for v in self.view for a in (v.board, v.head))
+        """Whether any device is simulated, ``sim://`` or ``sim+...://`` (then ``[sim]`` is validated
+        and passed to them)."""
+        return any(_scheme(a).partition("+")[0] == "sim" for v in self.view for a in (v.board, v.head))
+
+    def can_head(self, view: ViewSettings) -> CanHeadConfig:
+        """The settings a CAN head of ``view`` gets: the bus's and its two drives'."""
+        return CanHeadConfig(self.can, view.pan.drive, view.tilt.drive)
+
+
+def _scheme(address: str) -> str:
+    return address.partition("://")[0].lower()
 
 
 def load_rig(path: str | Path) -> RigConfig:
@@ -267,8 +283,11 @@ def mock_rig() -> RigConfig:
             board=f"sim://board/{name}",
             head=f"sim://head/{name}",
             mount=MountSettings(base_position_m=(x, 0.0, 0.0)),
+            # node ids for when the heads are CAN drives on one bus (sim+can:// or can://)
+            pan=AxisSettings(drive=Cia402AxisSettings(node_id=pan_node)),
+            tilt=AxisSettings(drive=Cia402AxisSettings(node_id=pan_node + 1)),
         )
-        for name, x in (("left", -half_baseline), ("right", half_baseline))
+        for name, x, pan_node in (("left", -half_baseline, 1), ("right", half_baseline, 3))
     )
     return RigConfig(view=views, loop=LoopSettings(clock="virtual"))
 

@@ -13,7 +13,7 @@ import logging
 import math
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, TextIO
 
 import numpy as np
@@ -29,6 +29,9 @@ from runtime.record import DigestRecorder, TruthMetrics
 from runtime.scheduler import Cycle, OverrunPolicy, Scheduler, Task
 
 log = logging.getLogger("gazeloop.session")
+
+CAN_HEAD_SCHEMES = ("can", "sim+can")
+"""Head schemes whose backends take a ``CanHeadConfig`` as ``DeviceContext.settings``."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +131,7 @@ def active_devices(
             context = device_context(rig, view, seed, shared)
             boards[view.name] = open_board(view.board, context)
             opened.append(boards[view.name])
-            heads[view.name] = open_head(view.head, context)
+            heads[view.name] = open_head(view.head, head_context(rig, view, context))
             opened.append(heads[view.name])
         for device in opened:
             device.configure()
@@ -157,6 +160,17 @@ def device_context(rig: RigConfig, view: ViewSettings, seed: int, shared: dict[s
         settings=rig.sim if rig.uses_sim() else {},
         shared=shared,
     )
+
+
+def head_context(rig: RigConfig, view: ViewSettings, context: DeviceContext) -> DeviceContext:
+    """``context`` for ``view``'s head: a CAN head (``can://``, ``sim+can://``) gets the rig's
+    ``CanHeadConfig`` as its settings; the simulated drives of ``sim+can://`` find the ``[sim]``
+    table in ``shared["sim.settings"]``."""
+    scheme = view.head.partition("://")[0].lower()
+    if scheme not in CAN_HEAD_SCHEMES:
+        return context
+    context.shared.setdefault("sim.settings", rig.sim)
+    return replace(context, settings=rig.can_head(view))
 
 
 def _make_clock(rig: RigConfig) -> Clock:

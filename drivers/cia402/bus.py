@@ -1,0 +1,222 @@
+"""One CAN bus shared by the heads whose addresses name it: open once, SYNC once per cycle.
+
+A rig's two heads usually hang on one bus.  ``SharedBus`` is that bus for
+the whole run, kept in ``DeviceContext.shared`` under ``shared_bus_key``:
+
+* Reference-counted: the first ``acquire()`` opens the python-can bus, a
+  ``canopen.Network`` on it and the reader thread; the last ``release()``
+  shuts them down.
+* It knows every head registered on it (for the bus-load check and for node
+  id conflicts) and which of them are active.
+* ``cycle_written(head, time)``: each active head reports its write of the
+  cycle at ``time``; once all of them have written, ONE SYNC goes out.  A
+  cycle some active head did not write in gets no SYNC (counted
+  ``incomplete_cycles``): its drives would act on stale targets.
+* ``sync`` is ``(index, time)`` of the latest SYNC: the reader thread tags
+  every received frame with it, so a TPDO is stamped with the SYNC it
+  answers.  That attribution assumes a drive answers a SYNC before the next
+  one (CiA 301's synchronous window), which the bus-load check keeps
+  plausible.
+
+Reader.  A small thread of its own calls ``bus.recv`` and hands each frame
+to canopen's listener (which dispatches it by COB-ID to the SDO clients,
+NMT masters and the heads' callbacks).  Not ``can.Notifier``: on a bus that
+vanishes it either dies with a traceback (error unhandled) or spins on the
+failing ``recv`` (error handled); this reader stops at the first error and
+keeps it, and the heads raise it as one ``LinkBrokenError``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Protocol
+
+import can
+import canopen
+
+from drivers.cia402.address import CanAddress, open_bus
+from drivers.cia402.busload import BusLoad, bus_load
+from drivers.cia402.dictionary import SYNC_COB_ID
+from drivers.errors import LinkBrokenError
+
+log = logging.getLogger(__name__)
+
+RECV_TIMEOUT_S = 0.05
+"""The reader's wait per ``recv``: bounds how long ``release`` waits for the thread, not the latency."""
+
+
+def shared_bus_key(address: CanAddress) -> str:
+    """The ``DeviceContext.shared`` key of the bus of ``address``."""
+    return f"cia402.bus/{address.key}"
+
+
+class BusUser(Protocol):
+    """What the bus needs to know of a head registered on it."""
+
+    name: str
+
+    @property
+    def node_ids(self) -> tuple[int, ...]: ...
+
+    @property
+    def heartbeat_ms(self) -> tuple[int, ...]: ...
+
+    @property
+    def velocity_pdo(self) -> bool: ...
+
+
+class _Reader:
+    """The thread that receives frames and hands them to canopen's listeners."""
+
+    def __init__(self, bus: can.BusABC, network: canopen.Network, name: str) -> None:
+        self._bus = bus
+        self._listeners = list(network.listeners)
+        self._stop = threading.Event()
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, name=f"cia402 reader {name}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._bus.recv(RECV_TIMEOUT_S)
+            except (can.CanError, OSError, ValueError) as err:
+                self.error = err
+                return
+            if msg is not None:
+                for listener in self._listeners:
+                    listener.on_message_received(msg)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5 * RECV_TIMEOUT_S + 1.0)
+
+
+class SharedBus:
+    """The bus of one ``can://INTERFACE/CHANNEL``; see the module docstring."""
+
+    def __init__(self, address: CanAddress) -> None:
+        self.address = address
+        self.users: list[BusUser] = []
+        self.bus: can.BusABC | None = None
+        self.network: canopen.Network | None = None
+        self._reader: _Reader | None = None
+        self._acquired = 0
+        self._active: set[BusUser] = set()
+        self._written: set[BusUser] = set()
+        self._cycle_time: float | None = None
+        self._sync_msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
+        self.sync: tuple[int, float] = (0, float("-inf"))
+        self.syncs = 0
+        self.incomplete_cycles = 0
+
+    # -- membership ---------------------------------------------------------------------------------
+
+    def register(self, user: BusUser) -> None:
+        """Count ``user`` on this bus; ``ValueError`` naming the head that already has one of its ids."""
+        for other in self.users:
+            taken = set(other.node_ids) & set(user.node_ids)
+            if taken:
+                raise ValueError(
+                    f"node id {min(taken)} of {user.name} is taken on {self.address.key} by {other.name}"
+                )
+        self.users.append(user)
+
+    def unregister(self, user: BusUser) -> None:
+        if user in self.users:
+            self.users.remove(user)
+        self.set_active(user, False)
+
+    def load(self, period: float) -> BusLoad:
+        """The worst-case load of every registered head's traffic at ``period``."""
+        heartbeats = [ms for user in self.users for ms in user.heartbeat_ms]
+        velocity = any(user.velocity_pdo for user in self.users)
+        return bus_load(self.address.bitrate, period, heartbeats, velocity_pdo=velocity)
+
+    def set_active(self, user: BusUser, active: bool) -> None:
+        """Whether the SYNC of a cycle waits for ``user``'s write."""
+        if active:
+            self._active.add(user)
+        else:
+            self._active.discard(user)
+            self._written.discard(user)
+
+    # -- lifetime -----------------------------------------------------------------------------------
+
+    def acquire(self) -> canopen.Network:
+        """The network on the open bus; the first call opens it (errors of ``address.open_bus``)."""
+        if self._acquired == 0:
+            bus = open_bus(self.address)
+            network = canopen.Network(bus)
+            self.bus, self.network = bus, network
+            self._reader = _Reader(bus, network, self.address.key)
+            self.sync = (0, float("-inf"))
+        self._acquired += 1
+        assert self.network is not None
+        return self.network
+
+    def release(self) -> None:
+        """Undo one ``acquire``; the last one stops the reader and shuts the bus down.  Never raises."""
+        if self._acquired == 0:
+            return
+        self._acquired -= 1
+        if self._acquired:
+            return
+        reader, bus = self._reader, self.bus
+        self._reader, self.network, self.bus = None, None, None
+        if reader is not None:
+            reader.stop()
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except Exception as err:  # a vanished bus may fail its shutdown too; release never raises
+                log.debug("%s: shutdown: %s", self.address.key, err)
+
+    @property
+    def error(self) -> Exception | None:
+        """The error that stopped the reader (the bus went away), or None."""
+        return self._reader.error if self._reader is not None else None
+
+    def check(self) -> None:
+        """Raise ``LinkBrokenError`` if the bus went away underneath."""
+        error = self.error
+        if error is not None:
+            raise LinkBrokenError(f"CAN bus {self.address.key} broke: {error}")
+
+    # -- the cycle ----------------------------------------------------------------------------------
+
+    def send(self, msg: can.Message) -> None:
+        """Send one frame now (python-can's non-blocking default); ``LinkBrokenError`` if it fails."""
+        bus, network = self.bus, self.network
+        if bus is None or network is None:
+            raise LinkBrokenError(f"CAN bus {self.address.key} is closed")
+        try:
+            with network.send_lock:
+                bus.send(msg)
+        except (can.CanError, OSError) as err:
+            raise LinkBrokenError(f"CAN bus {self.address.key}: cannot send: {err}") from None
+
+    def send_sync(self) -> None:
+        """A SYNC outside the cycle (a stop in progress: CSP drives may run their ramps on SYNC).
+
+        It leaves ``sync`` alone: what answers it is not a sample of the loop.
+        """
+        self.send(self._sync_msg)
+
+    def cycle_written(self, user: BusUser, time: float) -> None:
+        """``user`` wrote its RPDOs of the cycle at ``time``; send the SYNC once every active head has."""
+        if time != self._cycle_time:
+            if self._written:
+                self.incomplete_cycles += 1
+            self._written.clear()
+            self._cycle_time = time
+        self._written.add(user)
+        if self._written >= self._active:
+            # Tag first, send second: a TPDO can only answer a SYNC that is already out.
+            self.sync = (self.sync[0] + 1, time)
+            self._written.clear()
+            self._cycle_time = None
+            self.syncs += 1
+            self.send(self._sync_msg)
