@@ -1,0 +1,361 @@
+"""The CiA 402 conformance suite: its catalogue and pure parts, and runs against the simulated drives.
+
+The simulated drives (``sim_backends.cia402.DriveRack``) sit on python-can's in-process ``virtual``
+bus, one fresh channel per test.  A run takes about a second: a 0.4 s trajectory at 200 Hz and 20 ms
+heartbeats.  The drives run in this process, in Python: at 1 kHz a busy machine makes them, not the
+suite, miss a cycle now and then (a few of a thousand TPDOs late), which would fail D7.2; at 200 Hz
+they keep up even with two more such runs on the same two cores.  A healthy drive passes every
+clause; a drive with an injected fault fails the clauses that judge what the fault breaks, and only
+those.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import re
+import subprocess
+import sys
+import uuid
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import canopen
+import pytest
+
+from drivers.errors import ConfigurationError
+from runtime.conformance import cia402
+from runtime.conformance.cia402 import (
+    CyclicRun,
+    SuiteOptions,
+    drive_object_dictionary,
+    estimate_delay,
+    interpolation_period,
+    main,
+    parse_conformance_address,
+    run_cia402_conformance,
+)
+from runtime.conformance.cia402_clauses import CLAUSES, SECTIONS, clause, section_clauses
+from runtime.conformance.report import ConformanceReport, Status, format_table
+from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings, PowerState
+
+REPO = Path(__file__).resolve().parents[1]
+IDS = [c.id for c in CLAUSES]
+OPTIONS = SuiteOptions(period_s=0.005, duration_s=0.4, heartbeat_ms=20)
+FAST_ARGS = ["--period", "0.005", "--duration", "0.4", "--heartbeat-ms", "20"]
+FAULT_CLAUSES = {"D5.7", "D8.1", "D8.2"}
+# Follows a 200-count step within the suite's 10-count following error window: the drive never faults.
+STIFF_AXIS = AxisPhysics(inertia_kg_m2=5e-5, torque_limit_nm=2.0, position_gain_per_s=500.0)
+
+
+@pytest.fixture(autouse=True)
+def quick_notifiers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rack's canopen notifier looks for its stop once per NOTIFIER_CYCLE (1 s): make it 50 ms."""
+    monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)
+
+
+def _channel() -> str:
+    return f"gazeloop-conformance-{uuid.uuid4().hex}"
+
+
+@dataclass
+class Run:
+    """A suite run against one rack, and how the rack's drive 1 was left."""
+
+    report: ConformanceReport
+    state: PowerState
+    nmt_state: str
+    following_error_window: int
+
+
+def _run(
+    faults: FaultSettings | None = None,
+    options: SuiteOptions = OPTIONS,
+    physics: AxisPhysics | None = None,
+    junit: Path | None = None,
+) -> Run:
+    channel = _channel()
+    axes = {1: physics or AxisPhysics()}
+    with DriveRack(
+        axes, interface="virtual", channel=channel, faults={1: faults} if faults else None
+    ) as rack:
+        (report,) = run_cia402_conformance(
+            f"can://virtual/{channel}?node=1", options=options, junit=None if junit is None else str(junit)
+        )
+        drive = rack[1]
+        window = drive.node.sdo[0x6065].raw
+        return Run(report, drive.state, drive.nmt_state, window)
+
+
+def _assert_left_safe(run: Run) -> None:
+    assert run.state is PowerState.SWITCH_ON_DISABLED
+    assert run.nmt_state == "PRE-OPERATIONAL"
+    assert run.following_error_window == 2000  # the EDS default, restored after the provoked fault
+    assert run.report.properties["left in"].startswith("switch on disabled")
+
+
+# ---------------------------------------------------------------- the catalogue and the pure parts
+
+
+def test_catalogue_is_complete_and_every_clause_is_judged_by_the_suite() -> None:
+    assert len(set(IDS)) == len(IDS)
+    assert [c.id.split(".")[0] for c in CLAUSES] == sorted(c.id.split(".")[0] for c in CLAUSES)
+    assert {int(c.id[1]) for c in CLAUSES} == set(SECTIONS)
+    for c in CLAUSES:
+        assert re.fullmatch(r"D\d\.\d", c.id) and c.title and c.text.endswith(".")
+        assert clause(c.id) is c
+    assert sum(len(section_clauses(s)) for s in SECTIONS) == len(CLAUSES)
+    # the suite names exactly the catalogue's clauses: none left without a check, no typo
+    named = set(re.findall(r'"(D\d\.\d)"', Path(cia402.__file__).read_text()))
+    assert named == set(IDS)
+
+
+def test_address_takes_several_nodes_and_passes_the_rest_to_python_can() -> None:
+    address, nodes = parse_conformance_address("can://virtual/gz?node=1&bitrate=500000&node=0x0A")
+    assert nodes == (1, 10)
+    assert address.bus_kwargs() == {"interface": "virtual", "channel": "gz", "bitrate": 500000}
+    _, nodes = parse_conformance_address("can://slcan//dev/pts/5?bitrate=1000000&node=3")
+    assert nodes == (3,)
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("can://virtual/gz", "node=N"),
+        ("can://virtual/gz?node=0", "outside 1..127"),
+        ("can://virtual/gz?node=128", "outside 1..127"),
+        ("can://virtual/gz?node=1&node=1", "twice"),
+        ("can://virtual/gz?node=one", "integer"),
+        ("can://virtual/gz?node=1&speed=3", "no option 'speed'"),
+        ("can://nosuch/x?node=1", "unknown CAN interface"),
+        ("serial:///dev/ttyACM0?node=1", "not a CAN address"),
+    ],
+)
+def test_bad_addresses_are_refused(address: str, message: str) -> None:
+    with pytest.raises(ConfigurationError, match=re.escape(message)):
+        parse_conformance_address(address)
+
+
+def test_interpolation_period_is_exact_or_refused() -> None:
+    assert interpolation_period(0.001) == (1, -3)
+    assert interpolation_period(0.0005) == (5, -4)
+    assert interpolation_period(0.002) == (2, -3)
+    assert interpolation_period(0.0125) == (125, -4)
+    with pytest.raises(ConfigurationError, match="0x60C2"):
+        interpolation_period(1 / 3000)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"period_s": 0.0},
+        {"period_s": 1 / 3000},
+        {"duration_s": 0.005},
+        {"amplitude_counts": 0},
+        {"heartbeat_ms": 0},
+        {"max_following_error_counts": -1},
+        {"max_delay_cycles": 21},
+    ],
+)
+def test_bad_options_are_refused(changes: dict) -> None:
+    with pytest.raises(ConfigurationError, match="--"):
+        SuiteOptions(**changes).validate()
+
+
+def test_tpdos_are_matched_to_the_sync_they_answer() -> None:
+    run = CyclicRun(1.0, sync_at=[0.0, 1.0, 2.0, 3.0])
+    # the answer to SYNC 1 came after SYNC 2 was sent: it moves back; one before the run is dropped
+    frames = [(-0.5, b"old"), (0.2, b"a"), (2.1, b"b"), (2.3, b"c"), (3.2, b"d")]
+    assert [[d for _, d in f] for f in run.answers(frames)] == [[b"a"], [b"b"], [b"c"], [b"d"]]
+    # a lost answer leaves its SYNC empty; nothing moves
+    frames = [(0.2, b"a"), (2.2, b"c"), (3.2, b"d")]
+    assert [[d for _, d in f] for f in run.answers(frames)] == [[b"a"], [], [b"c"], [b"d"]]
+
+
+def test_delay_estimate_finds_the_shift_between_setpoints_and_positions() -> None:
+    targets = [round(1000 * (1 - math.cos(2 * math.pi * k / 50)) / 2) for k in range(50)]
+    positions: list[int | None] = [0] * 5 + [None] * 62
+    for k, target in enumerate(targets):
+        positions[5 + k + 2] = target + 1  # two cycles late, one count short
+    positions[20] = None  # a lost TPDO
+    delay, errors = estimate_delay(targets, positions, start=5)
+    assert delay == 2
+    assert set(errors) == {-1} and len(errors) == len(targets) - 1
+
+
+def test_object_dictionary_gives_canopen_four_pdo_channels_each_way() -> None:
+    node = canopen.RemoteNode(1, drive_object_dictionary())
+    assert sorted(node.tpdo.map) == sorted(node.rpdo.map) == [1, 2, 3, 4]
+    for index in (0x1000, 0x1017, 0x1018, 0x6040, 0x6041, 0x6060, 0x6064, 0x607A, 0x607D, 0x60C2, 0x6502):
+        assert index in node.object_dictionary
+
+
+# ---------------------------------------------------------------- against the simulated drive
+
+
+@pytest.fixture(scope="module")
+def healthy(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Run, Path]]:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)
+        junit = tmp_path_factory.mktemp("junit") / "cia402.xml"
+        yield _run(junit=junit), junit
+
+
+def test_healthy_drive_passes_every_clause(healthy: tuple[Run, Path]) -> None:
+    run, _ = healthy
+    report = run.report
+    assert report.passed, format_table(report)
+    assert [v.clause_id for v in report.verdicts()] == IDS
+    for v in report.verdicts():
+        assert v.status is Status.PASS, (v.clause_id, v.message)
+        assert v.measured  # every clause says what it measured
+    assert "EMCY 0x8611 following error" in report.verdict("D8.1").measured
+    assert "following error at delay 0" in report.verdict("D6.1").measured
+    assert "latency p50" in report.verdict("D7.2").measured
+    assert "0x1017 20 ms: 10 intervals, mean" in report.verdict("D1.2").measured
+    assert report.properties["device type"] == "0x00020192"
+    _assert_left_safe(run)
+
+
+def test_table_has_a_row_per_clause_and_the_verdict(healthy: tuple[Run, Path]) -> None:
+    table = format_table(healthy[0].report)
+    rows = [line.split()[0] for line in table.splitlines() if re.match(r"D\d\.\d ", line)]
+    assert rows == IDS
+    assert table.splitlines()[-1].startswith(f"{len(IDS)} passed, 0 failed")
+    assert table.endswith("PASS")
+
+
+def test_junit_has_one_passing_testcase_per_clause(healthy: tuple[Run, Path]) -> None:
+    root = ET.parse(healthy[1]).getroot()
+    assert root.tag == "testsuite" and root.get("name") == "cia402-conformance"
+    cases = root.findall("testcase")
+    assert [c.get("name", "").split()[0] for c in cases] == IDS
+    assert (root.get("tests"), root.get("failures"), root.get("errors"), root.get("skipped")) == (
+        str(len(IDS)),
+        "0",
+        "0",
+        "0",
+    )
+    d62 = next(c for c in cases if c.get("name", "").startswith("D6.2 "))
+    assert "cycles" in (d62.findtext("system-out") or "")
+
+
+@pytest.mark.parametrize(
+    ("faults", "changes", "failing"),
+    [
+        (FaultSettings(heartbeat_lost=True), {}, {"D1.2", "D1.3"}),
+        (FaultSettings(tpdo_drop_probability=0.2, seed=1), {}, {"D4.3", "D7.1"}),
+        # the simulated drive's positions follow at once; a TPDO a SYNC late shows as a delay of 1
+        (FaultSettings(tpdo_delay_syncs=1), {"max_delay_cycles": 0}, {"D4.3", "D6.2"}),
+    ],
+    ids=["heartbeat lost", "TPDOs dropped", "TPDOs a SYNC late"],
+)
+def test_injected_fault_fails_exactly_its_clauses(
+    faults: FaultSettings, changes: dict, failing: set[str]
+) -> None:
+    run = _run(faults, replace(OPTIONS, **changes))
+    report = run.report
+    assert set(report.failed_clauses()) == failing, format_table(report)
+    for v in report.verdicts():
+        if v.clause_id not in failing:
+            assert v.status is Status.PASS, (v.clause_id, v.message)
+    _assert_left_safe(run)
+
+
+def test_drive_that_does_not_fault_makes_the_fault_clauses_not_testable() -> None:
+    run = _run(physics=STIFF_AXIS)
+    report = run.report
+    assert report.passed, format_table(report)
+    for cid in FAULT_CLAUSES:
+        v = report.verdict(cid)
+        assert v.status is Status.NOT_TESTABLE
+        assert "without a fault" in v.reason
+    _assert_left_safe(run)
+
+
+def test_drive_that_goes_silent_mid_run_gives_a_report_and_is_left_alone() -> None:
+    channel = _channel()
+    with DriveRack([1], interface="virtual", channel=channel) as rack:
+        drive = rack[1]
+
+        def bus_off_once_enabled(drive_time_s: float, position_rad: float) -> None:
+            if drive.nmt_state == "OPERATIONAL" and drive.state is PowerState.OPERATION_ENABLED:
+                drive.update_faults(bus_off=True)
+
+        drive.on_sync = bus_off_once_enabled
+        (report,) = run_cia402_conformance(f"can://virtual/{channel}?node=1", options=OPTIONS)
+    assert "stopped answering SDO" in report.fatal
+    assert not report.passed
+    assert [v.clause_id for v in report.verdicts()] == IDS  # still one verdict per clause
+    assert report.verdict("D1.1").status is Status.PASS
+    assert "failed" in report.properties["left in"]
+
+
+def test_cli_tests_every_node_and_writes_one_junit_suite_per_node(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    channel, junit = _channel(), tmp_path / "two.xml"
+    faults = {2: FaultSettings(heartbeat_lost=True)}
+    with DriveRack([1, 2], interface="virtual", channel=channel, faults=faults):
+        status = main([f"can://virtual/{channel}?node=1&node=2", "--junit", str(junit), *FAST_ARGS])
+    out = capsys.readouterr().out
+    assert status == 1, out  # node 2 fails
+    assert "cia402-conformance.node1 against" in out and "cia402-conformance.node2 against" in out
+    assert out.count("D1.2    PASS") == 1 and out.count("D1.2    FAIL") == 1
+    root = ET.parse(junit).getroot()
+    assert root.tag == "testsuites"
+    suites = root.findall("testsuite")
+    assert [s.get("name") for s in suites] == ["cia402-conformance.node1", "cia402-conformance.node2"]
+    assert all(len(s.findall("testcase")) == len(IDS) for s in suites)
+    assert [s.get("failures") for s in suites] == ["0", "2"]
+    failed = [
+        c.get("name", "").split()[0] for c in suites[1].findall("testcase") if c.find("failure") is not None
+    ]
+    assert failed == ["D1.2", "D1.3"]
+
+
+def test_nothing_at_the_address_is_exit_2_and_one_line_even_with_logging_on() -> None:
+    # as the gazeloop command runs it: logging configured, so a stray library log line would show
+    code = (
+        "import logging, sys\n"
+        "logging.basicConfig(level=logging.WARNING)\n"
+        "from runtime.conformance.cia402 import main\n"
+        f"sys.exit(main(['can://virtual/{_channel()}?node=5']))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30, check=False
+    )
+    assert done.returncode == 2
+    assert done.stdout == ""
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert done.stderr.startswith("gazeloop conformance: ") and "no CANopen node 5 answers" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("rack", "args", "message"),
+    [
+        (True, ["can://virtual/{channel}?node=1"], "no CANopen node 1 answers"),
+        (False, ["can://virtual/{channel}"], "node=N"),
+        (False, ["can://virtual/{channel}?node=1", "--period", "0.0003333"], "0x60C2"),
+    ],
+    ids=["bus-off drive", "no node", "bad period"],
+)
+def test_cli_exit_status_2_with_one_line(
+    rack: bool, args: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    channel = _channel()
+    argv = [a.format(channel=channel) for a in args]
+    bus_off = {1: FaultSettings(bus_off=True)}
+    with (
+        DriveRack([1], interface="virtual", channel=channel, faults=bus_off)
+        if rack
+        else contextlib.nullcontext()
+    ):
+        status = main(argv)
+    captured = capsys.readouterr()
+    assert status == 2
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gazeloop conformance: ") and message in lines[0]
