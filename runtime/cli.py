@@ -4,7 +4,8 @@
                                     [--seed N] [--scenario NAME] [--json]
     gazeloop config --mock | RIG.toml
     gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...]
-    gazeloop conformance DEVICE [--junit FILE] [--duration S]
+    gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
+    gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
 
@@ -76,9 +77,15 @@ def _parser() -> argparse.ArgumentParser:
         "cpv", help="a simulated CPV board on a pty or TCP port (see --help)", add_help=False
     )
     cpv.set_defaults(takes_own_arguments=True)
+    pantilt = simulated.add_parser(
+        "pantilt", help="simulated CiA 402 drives behind an slcan pty (see --help)", add_help=False
+    )
+    pantilt.set_defaults(takes_own_arguments=True)
 
     conformance = sub.add_parser(
-        "conformance", help="check a board against SPEC.md's clauses (see --help)", add_help=False
+        "conformance",
+        help="check a board against SPEC.md's clauses, or a CAN drive (can://...) (see --help)",
+        add_help=False,
     )
     conformance.set_defaults(takes_own_arguments=True)
 
@@ -143,12 +150,21 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
+    if args.device == "pantilt":
+        from sim_backends.pantilt_server import serve as serve_pantilt
+
+        return serve_pantilt(args.device_args)
     from sim_backends.cpv_firmware import serve
 
     return serve(args.device_args)
 
 
 def _cmd_conformance(args: argparse.Namespace) -> int:
+    # A can:// address is a drive; anything else a CPV board.
+    if any(a.lower().startswith("can://") for a in args.device_args):
+        from runtime.conformance.cia402 import main as drive_conformance_main
+
+        return drive_conformance_main(args.device_args)
     from runtime.conformance.cpv import main as conformance_main
 
     return conformance_main(args.device_args)

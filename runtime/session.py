@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from drivers.errors import GazeloopError
+from drivers.errors import ConfigurationError, GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
 from drivers.registry import DeviceContext, open_board, open_head
 from runtime.clock import Clock, RealTimeClock, VirtualClock
@@ -32,6 +32,8 @@ log = logging.getLogger("gazeloop.session")
 
 CAN_HEAD_SCHEMES = ("can", "sim+can")
 """Head schemes whose backends take a ``CanHeadConfig`` as ``DeviceContext.settings``."""
+THREADED_HEAD_SCHEMES = ("sim+can",)
+"""Simulated heads that run on their own threads and clocks: a virtual clock would outrun them."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,12 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     with the figures of the cycles that ran.
     """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
+    threaded = [v.head for v in rig.view if v.head.partition("://")[0].lower() in THREADED_HEAD_SCHEMES]
+    if threaded and rig.loop.clock == "virtual":
+        raise ConfigurationError(
+            f"{threaded[0]}: simulated CAN drives answer on their own threads in real time;"
+            " run this rig with --clock realtime"
+        )
     clock = _make_clock(rig)
     progress = None
     if options.progress is not None:

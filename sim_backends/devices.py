@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,14 @@ from sim_backends.scene import Scene
 from sim_backends.settings import SimSettings
 
 WORLD_KEY = "sim.world"
+
+
+class AngleSource(Protocol):
+    """Where a view's head is, when something other than the axis model moves it."""
+
+    def angles_at(self, time: float) -> tuple[float, float]:
+        """(pan, tilt) at ``time``, rad."""
+        ...
 
 
 class SimView:
@@ -94,6 +102,7 @@ class SimView:
         self._ray_mount = HeadMount(
             mount.base, Pose(hand_eye.rotation @ intrinsics.inverse_matrix(), hand_eye.translation)
         )
+        self.external: AngleSource | None = None
 
     def camera_pose_at(self, time: float) -> Pose:
         """``T_rig<-cam`` at ``time`` from the axis angles interpolated at that time."""
@@ -105,7 +114,17 @@ class SimView:
 
     def angles_at(self, time: float) -> tuple[float, float]:
         """(pan, tilt) of the head at ``time``, interpolated."""
+        if self.external is not None:
+            return self.external.angles_at(time)
         return self.pan.state_at(time).position, self.tilt.state_at(time).position
+
+    def follow(self, source: AngleSource) -> None:
+        """See the head through ``source`` (e.g. simulated CAN drives) instead of the axis model.
+
+        From now on ``angles_at`` asks ``source``; the world stops integrating this view's
+        model axes (nothing commands them any more).
+        """
+        self.external = source
 
 
 class SimWorld:
@@ -148,8 +167,9 @@ class SimWorld:
             return
         self._time = time
         for view in self.views.values():
-            view.pan.advance_to(time)
-            view.tilt.advance_to(time)
+            if view.external is None:
+                view.pan.advance_to(time)
+                view.tilt.advance_to(time)
         for name, sink in self.angle_sinks.items():
             sink(time, *self.views[name].angles_at(time))
 

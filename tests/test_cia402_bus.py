@@ -22,6 +22,10 @@ class User:
     heartbeat_ms: tuple[int, ...] = (100, 100)
     velocity_pdo: bool = False
 
+    @property
+    def drive_labels(self) -> tuple[str, ...]:
+        return tuple(f"{self.name} node {n}" for n in self.node_ids)
+
 
 @pytest.fixture
 def channel() -> str:
@@ -103,7 +107,8 @@ def test_one_sync_per_cycle_after_every_active_writer(shared: SharedBus, sniffer
     assert shared.sync == (3, 0.003)
 
 
-def test_a_vanished_bus_is_one_link_broken_error(shared: SharedBus) -> None:
+def test_a_vanished_bus_is_one_link_broken_error_naming_the_drives_lost(shared: SharedBus) -> None:
+    shared.register(User("left", (1, 2)))
     shared.acquire()
     assert shared.bus is not None
     shared.bus.shutdown()  # the interface goes away underneath: recv and send fail
@@ -113,5 +118,8 @@ def test_a_vanished_bus_is_one_link_broken_error(shared: SharedBus) -> None:
     deadline = time.monotonic() + 5.0  # the reader sees it at its next recv (a bounded poll)
     while shared.error is None and time.monotonic() < deadline:
         time.sleep(0.005)
-    with pytest.raises(LinkBrokenError, match=r"CAN bus virtual/.* broke: Cannot operate on a closed bus"):
+    with pytest.raises(
+        LinkBrokenError,
+        match=r"CAN bus virtual/.* broke \(Cannot operate on a closed bus\): lost left node 1, left node 2$",
+    ):
         shared.check()

@@ -158,6 +158,12 @@ def open_bus(address: CanAddress) -> can.BusABC:
     """Open the bus of ``address``, translating python-can's and the vendors' errors (see module doc)."""
     where = f"CAN bus {address.text or address.key}"
     try:
+        if address.interface == "slcan":  # python-can's slcan, reading in bulk (see drivers.cia402.slcan)
+            from drivers.cia402.slcan import BufferedSlcanBus
+
+            kwargs = address.bus_kwargs()
+            del kwargs["interface"]
+            return BufferedSlcanBus(**kwargs)
         return can.Bus(**address.bus_kwargs())
     except can.CanInterfaceNotImplementedError as err:
         raise BackendUnavailableError(f"{where}: interface unavailable: {err}") from None

@@ -65,6 +65,9 @@ class BusUser(Protocol):
     @property
     def velocity_pdo(self) -> bool: ...
 
+    @property
+    def drive_labels(self) -> tuple[str, ...]: ...
+
 
 class _Reader:
     """The thread that receives frames and hands them to canopen's listeners."""
@@ -183,7 +186,12 @@ class SharedBus:
         """Raise ``LinkBrokenError`` if the bus went away underneath."""
         error = self.error
         if error is not None:
-            raise LinkBrokenError(f"CAN bus {self.address.key} broke: {error}")
+            raise self._broken(f"broke ({error})")
+
+    def _broken(self, what: str) -> LinkBrokenError:
+        """The error for a bus gone away: what happened and every drive lost with it."""
+        lost = ", ".join(label for user in self.users for label in user.drive_labels)
+        return LinkBrokenError(f"CAN bus {self.address.key} {what}: lost {lost}")
 
     # -- the cycle ----------------------------------------------------------------------------------
 
@@ -196,7 +204,7 @@ class SharedBus:
             with network.send_lock:
                 bus.send(msg)
         except (can.CanError, OSError) as err:
-            raise LinkBrokenError(f"CAN bus {self.address.key}: cannot send: {err}") from None
+            raise self._broken(f"cannot send ({err})") from None
 
     def send_sync(self) -> None:
         """A SYNC outside the cycle (a stop in progress: CSP drives may run their ramps on SYNC).

@@ -216,6 +216,11 @@ class Cia402Head(PanTiltHead):
         return self.config.can.velocity_pdo
 
     @property
+    def drive_labels(self) -> tuple[str, ...]:
+        """Each drive as errors name it: "left pan (node 1)"."""
+        return tuple(axis.label for axis in self._axes)
+
+    @property
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self._limits
 

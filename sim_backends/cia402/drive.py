@@ -108,6 +108,9 @@ class SyncSample(NamedTuple):
     velocity_rad_s: float
 
 
+_UNCACHED = object()
+
+
 def _int32(value: int) -> int:
     return (value + (1 << 31)) % (1 << 32) - (1 << 31)
 
@@ -179,6 +182,7 @@ class SimDrive:
         self._pending_rpdos: dict[int, bytes] = {}  # synchronous RPDO data waiting for SYNC
         self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
         self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
+        self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
         self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
@@ -364,6 +368,7 @@ class SimDrive:
     def _boot(self, reset: int) -> None:
         """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
         self.node.nmt.stop_heartbeat()
+        self._stored_values.clear()
         if reset == _NMT_RESET_NODE:
             self.node.data_store.clear()
             self._errors = ErrorLog()
@@ -390,9 +395,17 @@ class SimDrive:
     # ------------------------------------------------------------------ object dictionary
 
     def _value(self, index: int, subindex: int = 0) -> Any:
-        entry = self.node.object_dictionary[index]
-        var = entry if isinstance(entry, ODVariable) else entry[subindex]
-        return var.decode_raw(self.node.get_data(index, subindex))
+        # A stored value is decoded once and kept until the next store or reset: every SYNC reads
+        # a dozen objects, and canopen's get_data + decode cost ~4 us each, most of a SYNC's time.
+        key = (index, subindex)
+        value = self._stored_values.get(key, _UNCACHED)
+        if value is _UNCACHED:
+            entry = self.node.object_dictionary[index]
+            var = entry if isinstance(entry, ODVariable) else entry[subindex]
+            value = var.decode_raw(self.node.get_data(index, subindex))
+            if index not in self._readers:  # computed on every read (statusword, positions): never kept
+                self._stored_values[key] = value
+        return value
 
     def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
         reader = self._readers.get(index)
@@ -443,6 +456,7 @@ class SimDrive:
 
     def _on_stored(self, index: int, subindex: int) -> None:
         with self._lock:
+            self._stored_values.pop((index, subindex), None)
             if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
                 self._apply_communication()
             if index == obj.CONTROLWORD:

@@ -1,0 +1,53 @@
+"""python-can's slcan driver, reading whatever the serial port holds in one call and never
+waiting for the port to drain.
+
+Two changes to python-can 4.6.1's ``slcanBus``, nothing else:
+
+* ``_read`` took the port's bytes one ``read(1)`` at a time: a syscall per byte, ~20 per
+  frame, each also handing the GIL back and forth with the control loop, so at 1 kHz the
+  reader fell behind (90 % of the TPDOs in their cycle over a pty).  Here it reads every
+  waiting byte at once, as upstream does since python-can issue #2027 / pull request #2028
+  (merged February 2026, in no release yet).  Measured 64 -> 13 us of CPU per received frame
+  (``benchmarks/slcan_rtt.py``).
+* ``_write`` flushed after every command: ``tcdrain``, which blocks until the adapter has
+  taken the bytes (on a pty, until the other process has read them; on USB CDC, a transfer).
+  A control loop sending a SYNC and two RPDOs a cycle must not wait on the adapter: the
+  kernel sends the bytes as soon as it can either way.
+
+Drop ``_read`` once a python-can release carries the upstream fix.
+"""
+
+from __future__ import annotations
+
+import serial
+from can.exceptions import error_check
+from can.interfaces.slcan import slcanBus
+
+_TERMINATORS = (slcanBus._OK[0], slcanBus._ERROR[0])  # CR ends an answer or a frame, BEL an error
+
+
+class BufferedSlcanBus(slcanBus):
+    """``slcanBus`` reading every byte the port holds per call, writing without ``tcdrain``."""
+
+    def _write(self, string: str) -> None:
+        with error_check("Could not write to serial device"):
+            self.serialPortOrig.write(string.encode() + self.LINE_TERMINATOR)
+
+    def _read(self, timeout: float | None) -> str | None:
+        """The next answer or frame, terminator included, or None after ``timeout`` s."""
+        deadline = serial.Timeout(timeout)
+        buffer = self._buffer
+        port = self.serialPortOrig
+        with error_check("Could not read from serial device"):
+            while True:
+                end = next((i for i, b in enumerate(buffer) if b in _TERMINATORS), -1)
+                if end >= 0:
+                    line = buffer[: end + 1].decode()
+                    del buffer[: end + 1]
+                    return line
+                # in_waiting bytes at once; with none waiting, read(1) waits up to the port's timeout
+                chunk = port.read(max(1, port.in_waiting))
+                if chunk:
+                    buffer.extend(chunk)
+                elif deadline.expired():
+                    return None
