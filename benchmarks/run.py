@@ -13,7 +13,9 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
 3. the virtual clock's speed on the full mock rig (simulated s per wall s);
 4. the wire protocol's codec against the link's physical rate;
 5. a feature frame's latency from the simulated board's send to the driver's
-   ``read()`` over a real pty.
+   ``read()`` over a real pty;
+6. a CAN head's host cost per cycle and its setpoint -> TPDO round trip, on
+   the virtual bus and over the slcan pty.
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -31,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import loop_lateness, protocol_codec, pty_latency, stages, virtual_speed
+from benchmarks import can_cycle, loop_lateness, protocol_codec, pty_latency, stages, virtual_speed
 
 
 def main() -> int:
@@ -47,6 +49,7 @@ def main() -> int:
         "virtual": virtual_speed.run(),
         "protocol": protocol_codec.run(),
         "pty_latency": pty_latency.run(args.seconds),
+        "can_cycle": can_cycle.run(),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
@@ -57,6 +60,8 @@ def main() -> int:
     print(protocol_codec.table(results["protocol"]))
     print()
     print(pty_latency.table(results["pty_latency"]))
+    print()
+    print(can_cycle.table(results["can_cycle"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))

@@ -21,13 +21,15 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 from urllib.parse import parse_qsl
 
 from drivers.errors import BackendUnavailableError, ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount
 from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.types import AxisLimits
+
+_Settings = TypeVar("_Settings")
 
 # scheme -> (module, factory).  A factory takes (DeviceAddress, DeviceContext).
 BOARD_BACKENDS: dict[str, tuple[str, str]] = {
@@ -87,6 +89,20 @@ class DeviceContext:
     seed: int
     settings: Any = field(default_factory=dict)
     shared: dict[str, Any] = field(default_factory=dict)
+
+    def settings_as(self, kind: type[_Settings], scheme: str) -> _Settings:
+        """``settings`` as a ``kind`` (an empty mapping, i.e. none given: ``kind()``'s defaults).
+
+        ``ConfigurationError`` naming ``scheme`` when the runtime passed something else.
+        """
+        settings: Any = self.settings
+        if isinstance(settings, kind):
+            return settings
+        if isinstance(settings, Mapping) and not settings:
+            return kind()
+        raise ConfigurationError(
+            f"{self.name}: {scheme}:// devices need a {kind.__name__}, got {type(settings).__name__}"
+        )
 
 
 def _load(table: Mapping[str, tuple[str, str]], kind: str, address: DeviceAddress) -> Any:

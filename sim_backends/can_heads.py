@@ -184,9 +184,7 @@ def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanH
     what, _, view_name = address.target.partition("/")
     if what != "head" or view_name != context.name or address.options:
         raise ConfigurationError(f"{address.text!r}: expected sim+can://head/{context.name} (no options)")
-    config = context.settings
-    if not isinstance(config, CanHeadConfig):
-        raise ConfigurationError(f"{context.name}: sim+can:// heads need the rig's CAN settings")
+    config = context.settings_as(CanHeadConfig, "sim+can")
     sim = context.shared.get("sim.settings")
     sim = sim if isinstance(sim, SimSettings) else SimSettings()
     world = context.shared.get(WORLD_KEY)

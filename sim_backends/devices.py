@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -353,19 +353,8 @@ class SimHead(_SimDevice, PanTiltHead):
             self._counts["clamped_setpoints"] += 1
 
 
-def _settings_of(context: DeviceContext) -> SimSettings:
-    settings: Any = context.settings
-    if isinstance(settings, SimSettings):
-        return settings
-    if isinstance(settings, Mapping) and not settings:
-        return SimSettings()
-    raise ConfigurationError(
-        f"{context.name}: sim:// devices need a SimSettings, got {type(settings).__name__}"
-    )
-
-
 def _world_of(context: DeviceContext) -> SimWorld:
-    settings = _settings_of(context)
+    settings = context.settings_as(SimSettings, "sim")
     world = context.shared.get(WORLD_KEY)
     if world is None:
         world = SimWorld(settings, context.seed)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks import loop_lateness, pty_latency, stages, virtual_speed
+from benchmarks import can_cycle, loop_lateness, pty_latency, stages, virtual_speed
 
 
 def test_benchmarks_produce_their_tables() -> None:
@@ -20,3 +20,9 @@ def test_pty_latency_benchmark_streams_frames_over_a_real_pty() -> None:
     result = pty_latency.run(0.5)
     assert result["frames"] > 0  # frames went board -> pty -> driver; their latency is not asserted
     assert "CpvBoard.read()" in pty_latency.table(result)
+
+
+def test_can_cycle_benchmark_drives_a_head_over_both_transports() -> None:
+    result = can_cycle.run(cycles=50)
+    assert set(result) == {"virtual bus, drives in process", "slcan pty, drives in a child"}
+    assert "round trip" in can_cycle.table(result)  # the figures themselves are not asserted

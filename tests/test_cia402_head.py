@@ -84,6 +84,16 @@ def wait_until(predicate: Callable[[], bool], timeout: float) -> bool:
     return True
 
 
+def answered(head: Cia402Head, before: int) -> bool:
+    """Whether both drives of ``head`` answered the last SYNC (received ``before`` TPDOs until then).
+
+    While the head is active frames are received only when the bus is polled (the loop's read
+    does it); the test polls here, as the next read would.
+    """
+    head._bus.poll()
+    return head.counters()["tpdos_received"] >= before + 2 * (1 + head.config.can.velocity_pdo)
+
+
 class Loop:
     """Cycles of the scheduler's read and write phases over some heads, test time k * PERIOD."""
 
@@ -99,11 +109,7 @@ class Loop:
             h.write(t, PERIOD, setpoint(t))
         if wait:  # each drive answers each SYNC with TPDO1 (and TPDO2 with can.velocity_pdo)
             wait_until(
-                lambda: all(
-                    h.counters()["tpdos_received"] >= n + 2 * (1 + h.config.can.velocity_pdo)
-                    for h, n in zip(self.heads, before, strict=True)
-                ),
-                TPDO_WAIT_S,
+                lambda: all(answered(h, n) for h, n in zip(self.heads, before, strict=True)), TPDO_WAIT_S
             )
         self.k += 1
         return states
@@ -280,9 +286,9 @@ def test_a_vanished_bus_is_a_link_broken_error_and_cleanup_still_works(head: Cia
     with pytest.raises(LinkBrokenError) as info:
         head.write(loop.k * PERIOD, PERIOD, still(0.0))
     assert "\n" not in str(info.value)
-    assert wait_until(lambda: head._bus.error is not None, 2.0)
-    with pytest.raises(LinkBrokenError, match="broke"):
+    with pytest.raises(LinkBrokenError, match="broke"):  # the read's poll meets the dead bus
         head.read(loop.k * PERIOD, PERIOD)
+    assert head._bus.error is not None
     head.deactivate()  # does not raise on a broken link
     head.close()
     head.close()  # idempotent

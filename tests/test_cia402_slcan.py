@@ -4,6 +4,7 @@ simulated slcan adapter on a real pty (an EchoNode answers every frame at id + 1
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,3 +79,15 @@ def test_an_error_answer_among_frames_is_skipped(bus: can.BusABC, adapter_path: 
     reply = bus.recv(5.0)
     assert reply is not None and reply.arbitration_id == 0x301
     assert os.path.exists(adapter_path)
+
+
+def test_one_drain_with_recv_0_takes_every_waiting_frame(bus: can.BusABC) -> None:
+    # Each sent frame is acknowledged ("z") before its echo comes back; recv(0) must read past
+    # the acknowledgements, or a loop draining the bus once a cycle would fall behind.
+    for i in range(10):
+        bus.send(can.Message(arbitration_id=0x400, data=bytes([i]), is_extended_id=False))
+    time.sleep(0.3)  # the echoes are in the pty well before this (round trip ~0.4 ms)
+    drained = []
+    while (msg := bus.recv(0.0)) is not None:
+        drained.append(msg.data[0])
+    assert drained == list(range(10))

@@ -18,12 +18,23 @@ the whole run, kept in ``DeviceContext.shared`` under ``shared_bus_key``:
   one (CiA 301's synchronous window), which the bus-load check keeps
   plausible.
 
-Reader.  A small thread of its own calls ``bus.recv`` and hands each frame
-to canopen's listener (which dispatches it by COB-ID to the SDO clients,
-NMT masters and the heads' callbacks).  Not ``can.Notifier``: on a bus that
-vanishes it either dies with a traceback (error unhandled) or spins on the
-failing ``recv`` (error handled); this reader stops at the first error and
-keeps it, and the heads raise it as one ``LinkBrokenError``.
+Reception.  Frames go to canopen's listener (which dispatches them by COB-ID
+to the SDO clients, NMT masters and the heads' callbacks) from one of two
+places, never both at once:
+
+* while the heads configure, activate or stop the drives (SDO traffic that
+  blocks its caller until the answer comes), from a small reader thread of
+  the bus's own (``use_reader``);
+* while the loop cycles, from ``poll()``, which each head's ``read()`` calls:
+  every frame waiting is received in the loop's own thread (``use_polling``,
+  at the end of ``activate``).  A reader thread in the loop's process would
+  fight the busy-waiting loop for the GIL, and each handover costs up to the
+  switch interval: measured, it tripled the board phase of a cycle.
+
+Not ``can.Notifier``: on a bus that vanishes it either dies with a traceback
+(error unhandled) or spins on the failing ``recv`` (error handled); the
+reader and ``poll`` stop at the first error and keep it, and the heads raise
+it as one ``LinkBrokenError``.
 """
 
 from __future__ import annotations
@@ -106,6 +117,8 @@ class SharedBus:
         self.bus: can.BusABC | None = None
         self.network: canopen.Network | None = None
         self._reader: _Reader | None = None
+        self._listeners: list[can.Listener] = []
+        self._error: Exception | None = None  # what stopped reception, once the reader is gone
         self._acquired = 0
         self._active: set[BusUser] = set()
         self._written: set[BusUser] = set()
@@ -154,6 +167,8 @@ class SharedBus:
             bus = open_bus(self.address)
             network = canopen.Network(bus)
             self.bus, self.network = bus, network
+            self._listeners = list(network.listeners)
+            self._error = None
             self._reader = _Reader(bus, network, self.address.key)
             self.sync = (0, float("-inf"))
         self._acquired += 1
@@ -169,6 +184,7 @@ class SharedBus:
             return
         reader, bus = self._reader, self.bus
         self._reader, self.network, self.bus = None, None, None
+        self._listeners = []
         if reader is not None:
             reader.stop()
         if bus is not None:
@@ -179,8 +195,39 @@ class SharedBus:
 
     @property
     def error(self) -> Exception | None:
-        """The error that stopped the reader (the bus went away), or None."""
-        return self._reader.error if self._reader is not None else None
+        """The error that stopped reception (the bus went away), or None."""
+        if self._reader is not None and self._reader.error is not None:
+            return self._reader.error
+        return self._error
+
+    # -- reception ----------------------------------------------------------------------------------
+
+    def use_reader(self) -> None:
+        """Receive on the reader thread from now on (before SDO traffic, which waits for answers)."""
+        if self._reader is None and self.bus is not None and self.network is not None and self._error is None:
+            self._reader = _Reader(self.bus, self.network, self.address.key)
+
+    def use_polling(self) -> None:
+        """Receive only in ``poll()`` from now on: stops the reader thread (waits up to its recv timeout)."""
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.stop()
+            self._error = self._error or reader.error
+
+    def poll(self) -> None:
+        """Hand every frame waiting on the bus to the listeners, now, in this thread; never blocks.
+
+        A no-op while the reader thread receives.  A failing bus is kept as ``error``.
+        """
+        bus = self.bus
+        if self._reader is not None or bus is None or self._error is not None:
+            return
+        try:
+            while (msg := bus.recv(0.0)) is not None:
+                for listener in self._listeners:
+                    listener.on_message_received(msg)
+        except (can.CanError, OSError, ValueError) as err:
+            self._error = err
 
     def check(self) -> None:
         """Raise ``LinkBrokenError`` if the bus went away underneath."""

@@ -21,8 +21,10 @@ Lifecycle (``drivers.interfaces``):
   jump), then walks its state machine to operation enabled by SDO (bounded by
   ``can.state_timeout_s``; the error names the state it stuck in).  If the
   second drive fails, the first is stopped again.
-* ``read(time, period)`` never blocks: it drains the frames the reader
-  thread queued (TPDOs, heartbeats, EMCYs), newest TPDO per drive wins
+* ``read(time, period)`` never blocks: it receives every frame waiting on
+  the bus (``SharedBus.poll``, in the loop's thread: no reader thread runs
+  while the head is active), takes the TPDOs, heartbeats and EMCYs among
+  them, newest TPDO per drive wins
   (older ones counted ``superseded_tpdos``), and runs the watchdogs on the
   ``time`` it is given.  ``HeadState.stamp`` is the time of the SYNC the
   older of the two axes' samples answers (before the first TPDO: the read's
@@ -59,7 +61,6 @@ import math
 import struct
 from collections import deque
 from collections.abc import Callable, Mapping
-from typing import Any
 
 import can
 import canopen
@@ -276,6 +277,7 @@ class Cia402Head(PanTiltHead):
         """Target = actual position, then walk both drives to operation enabled."""
         if self._state != "configured":
             raise RuntimeError(f"{self.name}: activate() needs a configured head, state is {self._state!r}")
+        self._bus.use_reader()  # SDO from here on: answers come on the reader thread
         sync_index = self._bus.sync[0]
         started: list[_Axis] = []
         for axis in self._axes:
@@ -295,6 +297,7 @@ class Cia402Head(PanTiltHead):
         self._drop_stale_events()
         self._fault = None
         self._bus.set_active(self, True)
+        self._bus.use_polling()  # the cycle receives in read(), on the loop's thread
         self._state = "active"
 
     def deactivate(self) -> None:
@@ -303,6 +306,7 @@ class Cia402Head(PanTiltHead):
             return
         self._state = "configured"
         self._bus.set_active(self, False)
+        self._bus.use_reader()  # the stop below waits for SDO answers
         if self._bus.error is not None:
             log.warning(
                 "%s: the CAN bus broke (%s): the drives were not stopped by the host",
@@ -343,6 +347,7 @@ class Cia402Head(PanTiltHead):
     def read(self, time: float, period: float) -> HeadState:
         """The newest measured state and the watchdogs' verdict; never blocks."""
         self._require_active("read")
+        self._bus.poll()
         self._bus.check()
         events = self._events
         while events:
@@ -685,17 +690,6 @@ def _statusword_text(statusword: int) -> str:
     return f"the drive left 'operation enabled' for {shown} (statusword 0x{statusword:04X})"
 
 
-def _config_of(context: DeviceContext) -> CanHeadConfig:
-    settings: Any = context.settings
-    if isinstance(settings, CanHeadConfig):
-        return settings
-    if isinstance(settings, Mapping) and not settings:
-        return CanHeadConfig()
-    raise ConfigurationError(
-        f"{context.name}: can:// heads need a CanHeadConfig, got {type(settings).__name__}"
-    )
-
-
 def _check_drive_limits(view: str, config: CanHeadConfig, limits: tuple[AxisLimits, AxisLimits]) -> None:
     """The drives' own limits must not be tighter than the rig's (see ``settings``)."""
     for name, axis, rig in (("pan", config.pan, limits[0]), ("tilt", config.tilt, limits[1])):
@@ -713,7 +707,7 @@ def _check_drive_limits(view: str, config: CanHeadConfig, limits: tuple[AxisLimi
 def open_can_head(address: DeviceAddress, context: DeviceContext) -> Cia402Head:
     """The registry factory for ``can://INTERFACE/CHANNEL?...``: parse and check, no I/O yet."""
     can_address = parse_can_address(address)
-    config = _config_of(context)
+    config = context.settings_as(CanHeadConfig, "can")
     try:
         config.validate()
     except ConfigurationError as err:

@@ -1,7 +1,7 @@
 """python-can's slcan driver, reading whatever the serial port holds in one call and never
 waiting for the port to drain.
 
-Two changes to python-can 4.6.1's ``slcanBus``, nothing else:
+Three changes to python-can 4.6.1's ``slcanBus``, nothing else:
 
 * ``_read`` took the port's bytes one ``read(1)`` at a time: a syscall per byte, ~20 per
   frame, each also handing the GIL back and forth with the control loop, so at 1 kHz the
@@ -9,6 +9,10 @@ Two changes to python-can 4.6.1's ``slcanBus``, nothing else:
   waiting byte at once, as upstream does since python-can issue #2027 / pull request #2028
   (merged February 2026, in no release yet).  Measured 64 -> 13 us of CPU per received frame
   (``benchmarks/slcan_rtt.py``).
+* ``_recv_internal`` returned "no message" for every line that is not a frame (the
+  adapter's "z" acknowledgement of each sent frame, the answers to the open commands), so a
+  ``recv(0)`` loop draining the bus once a cycle stopped at the first one with frames still
+  waiting.  Here it reads on while a complete line is buffered or bytes are waiting.
 * ``_write`` flushed after every command: ``tcdrain``, which blocks until the adapter has
   taken the bytes (on a pty, until the other process has read them; on USB CDC, a transfer).
   A control loop sending a SYNC and two RPDOs a cycle must not wait on the adapter: the
@@ -19,6 +23,7 @@ Drop ``_read`` once a python-can release carries the upstream fix.
 
 from __future__ import annotations
 
+import can
 import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
@@ -28,6 +33,17 @@ _TERMINATORS = (slcanBus._OK[0], slcanBus._ERROR[0])  # CR ends an answer or a f
 
 class BufferedSlcanBus(slcanBus):
     """``slcanBus`` reading every byte the port holds per call, writing without ``tcdrain``."""
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        while True:
+            msg, filtered = super()._recv_internal(timeout)
+            if msg is not None or not self._line_waiting():
+                return msg, filtered
+
+    def _line_waiting(self) -> bool:
+        """Whether another line can be read without waiting: queued, buffered whole, or bytes in."""
+        buffered = any(b in _TERMINATORS for b in self._buffer)
+        return bool(self._queue.qsize()) or buffered or self.serialPortOrig.in_waiting > 0
 
     def _write(self, string: str) -> None:
         with error_check("Could not write to serial device"):
@@ -45,8 +61,11 @@ class BufferedSlcanBus(slcanBus):
                     line = buffer[: end + 1].decode()
                     del buffer[: end + 1]
                     return line
-                # in_waiting bytes at once; with none waiting, read(1) waits up to the port's timeout
-                chunk = port.read(max(1, port.in_waiting))
+                waiting = port.in_waiting
+                if not waiting and deadline.expired():
+                    return None  # recv(0): nothing waiting, and no waiting for it
+                # every waiting byte at once; with none waiting, read(1) waits up to the port's timeout
+                chunk = port.read(max(1, waiting))
                 if chunk:
                     buffer.extend(chunk)
                 elif deadline.expired():
