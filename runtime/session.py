@@ -33,7 +33,7 @@ log = logging.getLogger("gazeloop.session")
 CAN_HEAD_SCHEMES = ("can", "sim+can")
 """Head schemes whose backends take a ``CanHeadConfig`` as ``DeviceContext.settings``."""
 THREADED_HEAD_SCHEMES = ("sim+can",)
-"""Simulated heads that run on their own threads and clocks: a virtual clock would outrun them."""
+"""Simulated heads with clocks of their own (heartbeats): a virtual clock would outrun them."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     threaded = [v.head for v in rig.view if v.head.partition("://")[0].lower() in THREADED_HEAD_SCHEMES]
     if threaded and rig.loop.clock == "virtual":
         raise ConfigurationError(
-            f"{threaded[0]}: simulated CAN drives answer on their own threads in real time;"
+            f"{threaded[0]}: simulated CAN drives send their heartbeats in real time;"
             " run this rig with --clock realtime"
         )
     clock = _make_clock(rig)

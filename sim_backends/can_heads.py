@@ -1,11 +1,13 @@
 """``sim+can://head/<view>``: the mock rig's head as two simulated CiA 402 drives behind the real driver.
 
 The head the loop talks to is ``drivers.cia402.head.Cia402Head``, the driver a lab uses with
-real drives, on python-can's ``virtual`` bus; on the other end of that bus a ``DriveRack``
-(``sim_backends.cia402``) simulates the head's pan and tilt drives (CANopen: SDO, NMT,
-heartbeat, PDOs, the CiA 402 state machine, CSP on SYNC over the axis physics).  Each head
-gets a virtual channel of its own, as each head of the lab rig has its own bus: at 1 kHz one
-head's traffic is 52 % of a 1 Mbit/s bus, two heads would be 98 % (``drivers.cia402.busload``).
+real drives; on the other end of its bus a ``DriveRack`` (``sim_backends.cia402``) simulates the
+head's pan and tilt drives (CANopen: SDO, NMT, heartbeat, PDOs, the CiA 402 state machine, CSP
+on SYNC over the axis physics).  The bus is a ``DirectLink``: the drives handle each frame
+inside the driver's ``send``, in the loop's thread, so a SYNC's TPDOs are waiting when the
+next cycle reads (no thread between loop and drives to fight for the GIL).  Each head has a
+bus of its own, as each head of the lab rig has: at 1 kHz one head's traffic is 52 % of a
+1 Mbit/s bus, two heads would be 98 % (``drivers.cia402.busload``).
 
 The simulated camera sees through the drives: each drive reports its position after every
 SYNC (``SimDrive.on_sync``), and the view's ``SimView.follow`` source answers the boards'
@@ -17,8 +19,9 @@ loop time ``t_k + T``, where ``t_k`` is the cycle that sent SYNC ``k`` (recorded
 Settings: ``context.settings`` is the rig's ``CanHeadConfig`` (bus watchdogs, each axis'
 node id, encoder scale, direction, zero offset); the axis physics are the ``[sim]`` table's
 ``pan_drive``/``tilt_drive`` (``context.shared["sim.settings"]``), their encoder scale the
-rig's.  Runs with these heads are not bit-reproducible: the drives answer on the bus's
-notifier thread, so when a TPDO reaches ``read()`` depends on thread timing.
+rig's.  The drives' heartbeats come from their own threads in real time, so these heads
+need the real-time clock (``run_rig`` refuses a virtual one): a virtual run faster than
+real time would see heartbeats late and fault.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ from collections import deque
 from dataclasses import replace
 from typing import Any
 
+from drivers.cia402.address import parse_can_address
+from drivers.cia402.bus import SharedBus, shared_bus_key
 from drivers.cia402.head import Cia402Head, open_can_head
 from drivers.cia402.settings import CanHeadConfig, Cia402AxisSettings
 from drivers.errors import ConfigurationError
@@ -38,6 +43,7 @@ from drivers.interfaces import PanTiltHead
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
 from drivers.types import AxisLimits, HeadSetpoint, HeadState
 from sim_backends.cia402 import AxisPhysics, DriveRack
+from sim_backends.cia402.direct_link import DirectLink
 from sim_backends.devices import WORLD_KEY, SimView
 from sim_backends.settings import SimSettings
 
@@ -124,10 +130,13 @@ class SimCanHead(PanTiltHead):
     be there before ``configure`` talks to them) and shut down by ``close``.
     """
 
-    def __init__(self, name: str, driver: Cia402Head, rack: DriveRack, sync_times: SyncTimes) -> None:
+    def __init__(
+        self, name: str, driver: Cia402Head, rack: DriveRack, link: DirectLink, sync_times: SyncTimes
+    ) -> None:
         super().__init__(name)
         self.driver = driver
         self.rack = rack
+        self.link = link
         self._sync_times = sync_times
 
     @property
@@ -148,6 +157,7 @@ class SimCanHead(PanTiltHead):
             self.driver.close()
         finally:
             self.rack.close()
+            self.link.close()
 
     def read(self, time: float, period: float) -> HeadState:
         return self.driver.read(time, period)
@@ -190,7 +200,6 @@ def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanH
     world = context.shared.get(WORLD_KEY)
     view: SimView | None = world.view(context) if world is not None else None
     initial = view.angles_at(0.0) if view is not None else (0.0, 0.0)
-    channel = f"gazeloop-sim-can-{os.getpid()}-{next(_channels)}"
     sync_times = SyncTimes()
     axes = (config.pan, config.tilt)
     tracks = tuple(AxisTrack(angle) for angle in initial)
@@ -198,14 +207,21 @@ def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanH
         axis.node_id: drive_physics(base, axis, angle)
         for axis, base, angle in zip(axes, (sim.pan_drive, sim.tilt_drive), initial, strict=True)
     }
-    rack = DriveRack(physics, interface="virtual", channel=channel).open()
+    # The host's SharedBus for this head, opening the direct link instead of a python-can bus.
+    bus_address = parse_address(f"can://virtual/gazeloop-sim-can-{os.getpid()}-{next(_channels)}")
+    can_address = parse_can_address(bus_address)
+    link = DirectLink()
+    context.shared[shared_bus_key(can_address)] = SharedBus(can_address, opener=lambda: link.host)
+    rack = DriveRack(physics, bus=link.drives).open()
     try:
+        link.attach(rack.network)
         for axis, track in zip(axes, tracks, strict=True):
             rack[axis.node_id].on_sync = _on_sync(track, sync_times, axis, context.period)
-        driver = open_can_head(parse_address(f"can://virtual/{channel}"), context)
+        driver = open_can_head(bus_address, context)
     except BaseException:
         rack.close()
+        link.close()
         raise
     if view is not None:
         view.follow(DriveAngles(*tracks))
-    return SimCanHead(f"sim can head {context.name}", driver, rack, sync_times)
+    return SimCanHead(f"sim can head {context.name}", driver, rack, link, sync_times)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import can
 import canopen
 import pytest
 
@@ -12,6 +13,8 @@ from drivers.errors import ConfigurationError
 from runtime.config import RigConfig, mock_rig
 from runtime.session import RunOptions, run_rig
 from sim_backends.can_heads import AxisTrack, SyncTimes
+from sim_backends.cia402 import AxisPhysics, DriveRack
+from sim_backends.cia402.direct_link import DirectLink
 from sim_backends.pantilt_server import serve
 
 
@@ -83,3 +86,27 @@ def test_bad_pantilt_options_exit_2_with_one_line(
     assert serve(argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "Traceback" not in err
+
+
+def test_on_the_direct_link_a_syncs_tpdos_are_waiting_when_send_returns() -> None:
+    link = DirectLink()
+    rack = DriveRack({5: AxisPhysics()}, bus=link.drives).open()
+    master = canopen.Network(link.host)
+    master.connect()
+    try:
+        link.attach(rack.network)
+        node = master.add_node(5, rack[5].node.object_dictionary)
+        assert node.sdo[0x1000].raw == 0x00020192  # SDO through the link, answered in send()
+        node.nmt.state = "OPERATIONAL"
+        master.notifier.stop()  # from here the test reads the host end itself
+        while link.host.recv(0.0) is not None:
+            pass
+        link.host.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))  # SYNC
+        answered = []
+        while (msg := link.host.recv(0.0)) is not None:  # no waiting: handled inside send
+            answered.append(msg.arbitration_id)
+        assert 0x185 in answered  # TPDO1 of node 5
+    finally:
+        master.disconnect()
+        rack.close()
+        link.close()

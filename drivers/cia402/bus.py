@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from typing import Protocol
 
 import can
@@ -111,8 +112,10 @@ class _Reader:
 class SharedBus:
     """The bus of one ``can://INTERFACE/CHANNEL``; see the module docstring."""
 
-    def __init__(self, address: CanAddress) -> None:
+    def __init__(self, address: CanAddress, opener: Callable[[], can.BusABC] | None = None) -> None:
+        """``opener`` opens the python-can bus (default: ``open_bus(address)``; a simulator's own link)."""
         self.address = address
+        self._opener = opener or (lambda: open_bus(address))
         self.users: list[BusUser] = []
         self.bus: can.BusABC | None = None
         self.network: canopen.Network | None = None
@@ -164,7 +167,7 @@ class SharedBus:
     def acquire(self) -> canopen.Network:
         """The network on the open bus; the first call opens it (errors of ``address.open_bus``)."""
         if self._acquired == 0:
-            bus = open_bus(self.address)
+            bus = self._opener()
             network = canopen.Network(bus)
             self.bus, self.network = bus, network
             self._listeners = list(network.listeners)
