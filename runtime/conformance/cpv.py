@@ -1825,20 +1825,33 @@ class CpvConformance:
 
 
 def _robust_drift(samples: Sequence[SyncSample]) -> tuple[float, float, int]:
-    """(drift ppm, its standard error ppm, samples used): least squares over the half with the shortest
-    round trips (the error of a sample's midpoint grows with its round trip)."""
+    """(drift ppm, its standard error ppm, samples used) over the half with the shortest round trips
+    (the error of a sample's midpoint grows with its round trip).
+
+    The rate is the Theil-Sen slope, the median of the pairwise slopes: on a bursty link (TCP,
+    a loaded host) one sample whose answer waited in a queue can hold its round trip short
+    and its midpoint late, and over a second of samples least squares followed it by hundreds
+    of ppm while claiming a standard error of a hundred.  The error is that of the residuals
+    about the median line, so a stray sample still widens the tolerance instead of moving it.
+    """
     if len(samples) < 4:
         return math.nan, math.nan, len(samples)
     cut = sorted(x.round_trip_us for x in samples)[len(samples) // 2]
     kept = [x for x in samples if x.round_trip_us <= cut]
     n = len(kept)
     hm = sum(x.host_mid_us for x in kept) / n
-    dm = sum(x.device_mid_us for x in kept) / n
     sxx = sum((x.host_mid_us - hm) ** 2 for x in kept)
-    if n < 4 or sxx <= 0:
+    slopes = [
+        (b.device_mid_us - a.device_mid_us) / (b.host_mid_us - a.host_mid_us)
+        for i, a in enumerate(kept)
+        for b in kept[i + 1 :]
+        if b.host_mid_us != a.host_mid_us
+    ]
+    if n < 4 or sxx <= 0 or not slopes:
         return math.nan, math.nan, n
-    rate = sum((x.host_mid_us - hm) * (x.device_mid_us - dm) for x in kept) / sxx
-    ss = sum((x.device_mid_us - dm - rate * (x.host_mid_us - hm)) ** 2 for x in kept)
+    rate = statistics.median(slopes)
+    offset = statistics.median(x.device_mid_us - rate * x.host_mid_us for x in kept)
+    ss = sum((x.device_mid_us - offset - rate * x.host_mid_us) ** 2 for x in kept)
     sigma = max(math.sqrt(ss / (n - 2)), 1.0) / math.sqrt(sxx)
     return (rate - 1.0) * 1e6, sigma * 1e6, n
 
