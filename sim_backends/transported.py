@@ -14,10 +14,12 @@ its exposure stamp.
 
 A process of its own, because rendering and encoding in this one would
 compete with the loop for the interpreter lock.  The firmware streams on the
-wall clock: run such rigs with ``--clock realtime``, and let the loop sleep
-part of each period (``realtime.spin_us`` well under the period), or the
-driver's reader thread only gets the interpreter lock once per switch
-interval and receives its frames in bursts.  The mock rig's camera geometry
+wall clock: run such rigs with ``--clock realtime``.  The busy-waiting loop
+holds the interpreter lock; the driver's reader thread gets it within
+``realtime.gil_switch_us`` (100 us; CPython's own 5 ms gave frames in
+bursts, one cycle in five).  On a 2-core machine the two firmware processes
+and the spinning loop still compete for the CPUs: measured in
+``docs/benchmarks.md``.  The mock rig's camera geometry
 and the ``[sim]`` settings the firmware's command line takes (scenario,
 obstacle, pixel flips, exposure jitter) are supported; anything else is
 refused when the board is opened, saying what differs.
