@@ -13,7 +13,7 @@ line can change: they are what a gaze loop needs, not what the profile prescribe
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from firmware_protocol.clauses import Clause  # the same shape as SPEC.md's clauses: id, title, text
 
 #: a boot-up message follows an NMT reset communication command within this time, s.
 BOOT_UP_S = 1.0
@@ -46,14 +46,6 @@ FAULT_STEP_COUNTS = 200
 #: the drive reports the fault (statusword bit 3) within this time of the step, and its EMCY
 #: follows the fault within the same time, s.
 FAULT_REPORT_S = 0.2
-
-
-class Clause(NamedTuple):
-    """One clause: ``id`` ("D5.3"), a short ``title`` for tables and its one-line normative ``text``."""
-
-    id: str
-    title: str
-    text: str
 
 
 #: section number -> title, in order.
