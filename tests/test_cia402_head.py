@@ -160,7 +160,8 @@ def test_a_sine_is_followed_and_stamped_with_its_sync(rack: DriveRack, head: Cia
     for k, state in enumerate(states[1:], start=1):
         assert state.fault is None
         assert state.stamp == pytest.approx((k - 1) * PERIOD, abs=1e-12)  # the SYNC of the cycle before
-        wanted = sine(state.stamp)
+        # the position sampled at a SYNC is where the drive got with the target of the SYNC before
+        wanted = sine(state.stamp - PERIOD)
         error = max(abs(state.pan.position - wanted.pan), abs(state.tilt.position - wanted.tilt))
         # The pan sine starts at 2.5 rad/s: the drive's 1000 rad/s^2 limit takes 2.5 ms to get there.
         assert error < 5e-3

@@ -212,7 +212,8 @@ def test_healthy_drive_passes_every_clause(healthy: tuple[Run, Path]) -> None:
         assert v.status is Status.PASS, (v.clause_id, v.message)
         assert v.measured  # every clause says what it measured
     assert "EMCY 0x8611 following error" in report.verdict("D8.1").measured
-    assert "following error at delay 0" in report.verdict("D6.1").measured
+    # TPDOs carry the values sampled at their SYNC: a setpoint shows one cycle later
+    assert "following error at delay 1" in report.verdict("D6.1").measured
     assert "latency p50" in report.verdict("D7.2").measured
     assert "0x1017 20 ms: 10 intervals, mean" in report.verdict("D1.2").measured
     assert report.properties["device type"] == "0x00020192"

@@ -404,7 +404,9 @@ def test_remap_through_the_masters_pdo_api_then_traffic(bench: Bench) -> None:
     node.rpdo[1].transmit()
     bench.sync(2)
     bench.wait_frames(TPDO1, 4)
-    assert bench.frames.count(TPDO4) == 3  # moving: at every SYNC
+    # TPDOs carry the values sampled at the SYNC, before its motion: the first SYNC after the new
+    # target still sees the axis at rest, the second sees it moving
+    assert bench.frames.count(TPDO4) == 2
 
 
 def test_mapping_rules_are_enforced(bench: Bench) -> None:
@@ -607,7 +609,8 @@ def test_csp_follows_a_ramp_with_a_small_following_error(bench: Bench) -> None:
     assert all(v == pytest.approx(3.0, rel=0.1) for v in velocities)
     statusword, position = bench.tpdo1()[-1]
     assert statusword & 0x1000 and not statusword & 0x2000
-    assert position == pytest.approx(start + trapezoid(syncs / 1000.0) * COUNTS_PER_RAD, abs=60)
+    # sampled at the last SYNC, before its step: where the trajectory was one period earlier
+    assert position == pytest.approx(start + trapezoid((syncs - 1) / 1000.0) * COUNTS_PER_RAD, abs=60)
     history = bench.drive.history
     assert [s.drive_time_s for s in history[-3:]] == pytest.approx([0.398, 0.399, 0.4])
     wait_until(lambda: len(seen) >= syncs, "the on_sync callbacks")
@@ -742,15 +745,18 @@ def test_late_tpdos_leave_n_syncs_later_in_order(bench: Bench) -> None:
     for k in range(1, 11):
         bench.sync(target=start + 30 * k)
     bench.wait_frames(TPDO1, 7)
+    # A TPDO carries the position sampled at its SYNC, i.e. where the previous SYNC's step ended
+    # (the first: where the axis stood, ``start``).
     history = bench.drive.history[-10:]
-    expected = [math.floor(s.position_rad * COUNTS_PER_RAD) for s in history[:7]]
+    expected = [start] + [math.floor(s.position_rad * COUNTS_PER_RAD) for s in history[:6]]
     assert [position for _, position in bench.tpdo1()] == expected
     bench.drive.update_faults(tpdo_delay_syncs=0)
     bench.sync(target=start + 300)
     bench.wait_frames(TPDO1, 8)  # the new frame queues behind the three delayed ones: no overtaking
     bench.sync(2, target=start + 300)
     bench.wait_frames(TPDO1, 13)
-    expected = [math.floor(s.position_rad * COUNTS_PER_RAD) for s in bench.drive.history[-13:]]
+    steps = bench.drive.history[-13:-1]
+    expected = [start] + [math.floor(s.position_rad * COUNTS_PER_RAD) for s in steps]
     assert [position for _, position in bench.tpdo1()] == expected
 
 

@@ -14,13 +14,14 @@ only in operational; in stopped only NMT (and the heartbeat) remain.  Reset comm
 it is: the encoder is absolute).
 
 Timing contract (CSP).  Motion happens only on SYNC.  On each SYNC the drive first acts on the
-synchronous RPDOs received since the previous SYNC (the latest of each), then advances its physics
-by exactly one interpolation period T = 0x60C2:01 * 10^0x60C2:02 s, in ``ceil(T * control_rate_hz)``
-equal servo steps, the demand running linearly from the previous target to the new 0x607A (after
-the limits of ``motion``), then sends its TPDOs.  Drive time is the sum of the periods of the SYNCs
-processed.  So the motion, the TPDOs and the history are a pure function of the sequence of SYNCs
-and of what the drive received between them (RPDOs, SDO writes, NMT commands), whatever the wall
-clock does; only the heartbeat runs on real time.
+synchronous RPDOs received since the previous SYNC (the latest of each), sends its TPDOs with the
+actual values sampled at that SYNC, then advances its physics by exactly one interpolation period
+T = 0x60C2:01 * 10^0x60C2:02 s, in ``ceil(T * control_rate_hz)`` equal servo steps, the demand
+running linearly from the previous target to the new 0x607A (after the limits of ``motion``).  So
+a target sent before SYNC k shows in the position of the TPDO after SYNC k + 1.  Drive time is the
+sum of the periods of the SYNCs processed.  So the motion, the TPDOs and the history are a pure
+function of the sequence of SYNCs and of what the drive received between them (RPDOs, SDO writes,
+NMT commands), whatever the wall clock does; only the heartbeat runs on real time.
 
 Stopping.  Halt (controlword bit 8, per 0x605D), quick stop (per 0x605A: 0 coast at once, 1/5
 profile deceleration 0x6084, 2/6 quick stop deceleration 0x6085, 3/4/7/8 current limit, i.e. the
@@ -663,13 +664,15 @@ class SimDrive:
             period = self._value(obj.INTERPOLATION_TIME_PERIOD, 1) * 10.0 ** self._value(
                 obj.INTERPOLATION_TIME_PERIOD, 2
             )
+            if self.nmt_state == "OPERATIONAL":
+                # The actual values as sampled at the SYNC, before this period's motion: a target
+                # received now shows in the TPDO of the next SYNC, as on a real drive.
+                frames = self._sync_tpdos()
+                self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
             self._advance(period)
             self._time_s += period
             sample = SyncSample(self._time_s, self._axis.position_rad, self._axis.velocity_rad_s)
             self._history.append(sample)
-            if self.nmt_state == "OPERATIONAL":
-                frames = self._sync_tpdos()
-                self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
             callback = self.on_sync
         if callback is not None:
             callback(sample.drive_time_s, sample.position_rad)
