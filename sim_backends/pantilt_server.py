@@ -19,12 +19,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 
 import can
 
 from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings
+from sim_backends.cia402.direct_link import DirectLink
 from sim_backends.links.slcan_pty import serve_slcan_pty
 
 DEFAULT_NODES = (1, 2, 3, 4)
@@ -97,6 +98,19 @@ def drive_rack(bus: can.BusABC, nodes: Sequence[int], faults: dict[int, FaultSet
     return DriveRack({n: AxisPhysics() for n in nodes}, bus=bus, faults=faults)
 
 
+@contextlib.contextmanager
+def _drives_on_a_direct_link(nodes: Sequence[int], faults: dict[int, FaultSettings]) -> Iterator[can.BusABC]:
+    """The adapter's internal bus: a ``DirectLink`` whose drives handle each frame in the adapter's
+    own thread (a virtual bus would add a thread hop per frame: a SYNC's TPDOs missed their cycle)."""
+    link = DirectLink()
+    try:
+        with drive_rack(link.drives, nodes, faults) as rack:
+            link.attach(rack.network)
+            yield link.host
+    finally:
+        link.close()
+
+
 def serve(argv: Sequence[str]) -> int:
     """Parse ``argv`` and serve until stopped; the ``gazeloop sim pantilt`` entry point."""
     parser = _parser()
@@ -109,8 +123,6 @@ def serve(argv: Sequence[str]) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
 
-    def on_bus(bus: can.BusABC) -> contextlib.AbstractContextManager[DriveRack]:
-        return drive_rack(bus, ns.nodes, faults)
-
-    serve_slcan_pty(on_bus, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops)
+    with _drives_on_a_direct_link(ns.nodes, faults) as bus:
+        serve_slcan_pty(bus=bus, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops)
     return 0

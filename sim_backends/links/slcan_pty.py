@@ -48,6 +48,7 @@ def serve_slcan_pty(
     on_ready: Callable[[str], None] | None = None,
     stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
     stdin_eof_stops: bool = False,
+    bus: can.BusABC | None = None,
 ) -> None:
     """Serve an slcan adapter on a new pty, ``on_bus``'s nodes on its internal bus, until stopped.
 
@@ -57,11 +58,13 @@ def serve_slcan_pty(
     path on stdout, one line, flushed).  ``stop_signals`` get handlers that
     stop the server (restored on return), so this must run in the main thread
     unless ``stop_signals`` is empty.  ``channel``: see ``virtual_can``;
-    ``link`` (an unplug schedule) and ``symlink``: see ``PtyServer``.
+    ``link`` (an unplug schedule) and ``symlink``: see ``PtyServer``.  ``bus``: the
+    internal bus, already with its nodes, instead of a ``virtual_can`` with ``on_bus``'s.
     Returns normally after a stop; errors of the server or the nodes propagate.
     """
-    with virtual_can(on_bus, channel=channel) as bus:
-        server = SlcanPtyServer(bus, tx_queue_frames=tx_queue_frames, link=link, symlink=symlink)
+    internal = contextlib.nullcontext(bus) if bus is not None else virtual_can(on_bus, channel=channel)
+    with internal as port:
+        server = SlcanPtyServer(port, tx_queue_frames=tx_queue_frames, link=link, symlink=symlink)
         serve_until_stopped(
             server, server.open, on_ready=on_ready, stop_signals=stop_signals, stdin_eof_stops=stdin_eof_stops
         )
