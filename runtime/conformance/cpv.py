@@ -1264,7 +1264,7 @@ class CpvConformance:
         w, h = caps["sensor_width"], caps["sensor_height"]
         row_bytes = -(-w // 8)
         for _ in range(1 + HOST_RETRIES):
-            before = len(s.rx)
+            before, errors_before = len(s.rx), len(s.errors)
             sent = s.send(MessageType.RAW_REQUEST)
 
             def complete(before: int = before) -> bool:
@@ -1280,9 +1280,12 @@ class CpvConformance:
                     break
                 s.pump(0.02)
             s.drain(0.01)
-            # A chunk lost on the link (a seq gap) is C3.3's finding: ask again rather than fail C4.7.
+            # A chunk lost on the link is C3.3's (and C2.2's) finding: ask again rather than fail
+            # C4.7.  Lost shows as a seq gap, or, for the last chunk, which no frame follows within
+            # the window, as a frame the decoder had to throw away.
             window = s.rx[before:]
-            if not any(_seq_gap(a.msg, b.msg) for a, b in itertools.pairwise(window)):
+            damaged = len(s.errors) > errors_before
+            if not damaged and not any(_seq_gap(a.msg, b.msg) for a, b in itertools.pairwise(window)):
                 break
         chunks = [r.msg for r in s.rx[before:] if r.msg.type is MessageType.RAW_CHUNK]
         problems = []
@@ -1825,33 +1828,20 @@ class CpvConformance:
 
 
 def _robust_drift(samples: Sequence[SyncSample]) -> tuple[float, float, int]:
-    """(drift ppm, its standard error ppm, samples used) over the half with the shortest round trips
-    (the error of a sample's midpoint grows with its round trip).
-
-    The rate is the Theil-Sen slope, the median of the pairwise slopes: on a bursty link (TCP,
-    a loaded host) one sample whose answer waited in a queue can hold its round trip short
-    and its midpoint late, and over a second of samples least squares followed it by hundreds
-    of ppm while claiming a standard error of a hundred.  The error is that of the residuals
-    about the median line, so a stray sample still widens the tolerance instead of moving it.
-    """
+    """(drift ppm, its standard error ppm, samples used): least squares over the half with the shortest
+    round trips (the error of a sample's midpoint grows with its round trip)."""
     if len(samples) < 4:
         return math.nan, math.nan, len(samples)
     cut = sorted(x.round_trip_us for x in samples)[len(samples) // 2]
     kept = [x for x in samples if x.round_trip_us <= cut]
     n = len(kept)
     hm = sum(x.host_mid_us for x in kept) / n
+    dm = sum(x.device_mid_us for x in kept) / n
     sxx = sum((x.host_mid_us - hm) ** 2 for x in kept)
-    slopes = [
-        (b.device_mid_us - a.device_mid_us) / (b.host_mid_us - a.host_mid_us)
-        for i, a in enumerate(kept)
-        for b in kept[i + 1 :]
-        if b.host_mid_us != a.host_mid_us
-    ]
-    if n < 4 or sxx <= 0 or not slopes:
+    if n < 4 or sxx <= 0:
         return math.nan, math.nan, n
-    rate = statistics.median(slopes)
-    offset = statistics.median(x.device_mid_us - rate * x.host_mid_us for x in kept)
-    ss = sum((x.device_mid_us - offset - rate * x.host_mid_us) ** 2 for x in kept)
+    rate = sum((x.host_mid_us - hm) * (x.device_mid_us - dm) for x in kept) / sxx
+    ss = sum((x.device_mid_us - dm - rate * (x.host_mid_us - hm)) ** 2 for x in kept)
     sigma = max(math.sqrt(ss / (n - 2)), 1.0) / math.sqrt(sxx)
     return (rate - 1.0) * 1e6, sigma * 1e6, n
 
