@@ -232,14 +232,15 @@ class RigConfig:
     def uses_sim(self) -> bool:
         """Whether any device is simulated, ``sim://`` or ``sim+...://`` (then ``[sim]`` is validated
         and passed to them)."""
-        return any(_scheme(a).partition("+")[0] == "sim" for v in self.view for a in (v.board, v.head))
+        return any(address_scheme(a).partition("+")[0] == "sim" for v in self.view for a in (v.board, v.head))
 
     def can_head(self, view: ViewSettings) -> CanHeadConfig:
         """The settings a CAN head of ``view`` gets: the bus's and its two drives'."""
         return CanHeadConfig(self.can, view.pan.drive, view.tilt.drive)
 
 
-def _scheme(address: str) -> str:
+def address_scheme(address: str) -> str:
+    """The scheme of a device address, lower case: ``"sim+can"`` for ``sim+can://head/left``."""
     return address.partition("://")[0].lower()
 
 

@@ -22,7 +22,7 @@ from drivers.errors import ConfigurationError, GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
 from drivers.registry import DeviceContext, open_board, open_head
 from runtime.clock import Clock, RealTimeClock, VirtualClock
-from runtime.config import RigConfig, ViewSettings
+from runtime.config import RigConfig, ViewSettings, address_scheme
 from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
@@ -94,7 +94,7 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     with the figures of the cycles that ran.
     """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
-    threaded = [v.head for v in rig.view if v.head.partition("://")[0].lower() in THREADED_HEAD_SCHEMES]
+    threaded = [v.head for v in rig.view if address_scheme(v.head) in THREADED_HEAD_SCHEMES]
     if threaded and rig.loop.clock == "virtual":
         raise ConfigurationError(
             f"{threaded[0]}: simulated CAN drives send their heartbeats in real time;"
@@ -174,8 +174,7 @@ def head_context(rig: RigConfig, view: ViewSettings, context: DeviceContext) -> 
     """``context`` for ``view``'s head: a CAN head (``can://``, ``sim+can://``) gets the rig's
     ``CanHeadConfig`` as its settings; the simulated drives of ``sim+can://`` find the ``[sim]``
     table in ``shared["sim.settings"]``."""
-    scheme = view.head.partition("://")[0].lower()
-    if scheme not in CAN_HEAD_SCHEMES:
+    if address_scheme(view.head) not in CAN_HEAD_SCHEMES:
         return context
     context.shared.setdefault("sim.settings", rig.sim)
     return replace(context, settings=rig.can_head(view))

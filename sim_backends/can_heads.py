@@ -29,7 +29,6 @@ from __future__ import annotations
 import bisect
 import itertools
 import os
-import threading
 from collections import deque
 from dataclasses import replace
 from typing import Any
@@ -57,59 +56,57 @@ class SyncTimes:
     """The loop time of every SYNC sent on the simulated bus, by SYNC number (1 = the first).
 
     Heads call ``cycle(time)`` before writing a cycle (a SYNC follows once every head has
-    written); the drives' callbacks look the time up by their SYNC count.  Thread-safe.
+    written); the drives' callbacks look the time up by their SYNC count.  Both happen in the
+    loop's thread: on the ``DirectLink`` the drives handle a SYNC inside the head's ``write``.
     """
 
     def __init__(self, keep: int = HISTORY) -> None:
         self._times: deque[float] = deque(maxlen=keep)
         self._count = 0
-        self._lock = threading.Lock()
 
     def cycle(self, time: float) -> None:
-        with self._lock:
-            if not self._times or time > self._times[-1]:
-                self._times.append(time)
-                self._count += 1
+        if not self._times or time > self._times[-1]:
+            self._times.append(time)
+            self._count += 1
 
     def time_of(self, sync_number: int) -> float | None:
         """Loop time of SYNC ``sync_number``, or None if unknown (too old, or not a loop SYNC)."""
-        with self._lock:
-            back = self._count - sync_number
-            if not 0 <= back < len(self._times):
-                return None
-            return self._times[-1 - back]
+        back = self._count - sync_number
+        if not 0 <= back < len(self._times):
+            return None
+        return self._times[-1 - back]
 
 
 class AxisTrack:
-    """``(loop time, head angle)`` samples of one axis, appended by its drive, interpolated by boards."""
+    """``(loop time, head angle)`` samples of one axis, appended by its drive, interpolated by boards.
+
+    Appended during the head's ``write`` and read during the boards' ``read``: the loop's thread.
+    """
 
     def __init__(self, initial: float, keep: int = HISTORY) -> None:
         self._times: deque[float] = deque(maxlen=keep)
         self._angles: deque[float] = deque(maxlen=keep)
         self._initial = initial
-        self._lock = threading.Lock()
 
     def append(self, time: float, angle: float) -> None:
-        with self._lock:
-            if self._times and time <= self._times[-1]:
-                return  # a repeated or out-of-order sample: keep the history increasing
-            self._times.append(time)
-            self._angles.append(angle)
+        if self._times and time <= self._times[-1]:
+            return  # a repeated or out-of-order sample: keep the history increasing
+        self._times.append(time)
+        self._angles.append(angle)
 
     def at(self, time: float) -> float:
         """The angle at ``time``: interpolated; held before the first and after the last sample."""
-        with self._lock:
-            times, angles = self._times, self._angles
-            if not times:
-                return self._initial
-            i = bisect.bisect_right(times, time)
-            if i == 0:
-                return angles[0]
-            if i == len(times):
-                return angles[-1]
-            t0, t1 = times[i - 1], times[i]
-            a0, a1 = angles[i - 1], angles[i]
-            return a0 + (time - t0) / (t1 - t0) * (a1 - a0)
+        times, angles = self._times, self._angles
+        if not times:
+            return self._initial
+        i = bisect.bisect_right(times, time)
+        if i == 0:
+            return angles[0]
+        if i == len(times):
+            return angles[-1]
+        t0, t1 = times[i - 1], times[i]
+        a0, a1 = angles[i - 1], angles[i]
+        return a0 + (time - t0) / (t1 - t0) * (a1 - a0)
 
 
 class DriveAngles:

@@ -93,18 +93,13 @@ def fault_settings(ns: argparse.Namespace) -> dict[int, FaultSettings]:
     return faults
 
 
-def drive_rack(bus: can.BusABC, nodes: Sequence[int], faults: dict[int, FaultSettings]) -> DriveRack:
-    """The rack the adapter hosts: default physics for each node, the given standing faults."""
-    return DriveRack({n: AxisPhysics() for n in nodes}, bus=bus, faults=faults)
-
-
 @contextlib.contextmanager
 def _drives_on_a_direct_link(nodes: Sequence[int], faults: dict[int, FaultSettings]) -> Iterator[can.BusABC]:
     """The adapter's internal bus: a ``DirectLink`` whose drives handle each frame in the adapter's
     own thread (a virtual bus would add a thread hop per frame: a SYNC's TPDOs missed their cycle)."""
     link = DirectLink()
     try:
-        with drive_rack(link.drives, nodes, faults) as rack:
+        with DriveRack({n: AxisPhysics() for n in nodes}, bus=link.drives, faults=faults) as rack:
             link.attach(rack.network)
             yield link.host
     finally:

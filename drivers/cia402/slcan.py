@@ -28,7 +28,11 @@ import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
 
-_TERMINATORS = (slcanBus._OK[0], slcanBus._ERROR[0])  # CR ends an answer or a frame, BEL an error
+
+def _line_end(buffer: bytearray) -> int:
+    """Index of the first CR (ends an answer or a frame) or BEL (an error) in ``buffer``, or -1."""
+    ends = [i for i in (buffer.find(slcanBus._OK), buffer.find(slcanBus._ERROR)) if i >= 0]
+    return min(ends) if ends else -1
 
 
 class BufferedSlcanBus(slcanBus):
@@ -42,7 +46,7 @@ class BufferedSlcanBus(slcanBus):
 
     def _line_waiting(self) -> bool:
         """Whether another line can be read without waiting: queued, buffered whole, or bytes in."""
-        buffered = any(b in _TERMINATORS for b in self._buffer)
+        buffered = _line_end(self._buffer) >= 0
         return bool(self._queue.qsize()) or buffered or self.serialPortOrig.in_waiting > 0
 
     def _write(self, string: str) -> None:
@@ -56,7 +60,7 @@ class BufferedSlcanBus(slcanBus):
         port = self.serialPortOrig
         with error_check("Could not read from serial device"):
             while True:
-                end = next((i for i, b in enumerate(buffer) if b in _TERMINATORS), -1)
+                end = _line_end(buffer)
                 if end >= 0:
                     line = buffer[: end + 1].decode()
                     del buffer[: end + 1]
