@@ -63,7 +63,9 @@ from drivers.registry import DeviceAddress, DeviceContext
 from drivers.types import BoardRequest, FeatureFrame, Moments, WindowFeatures, WindowFlags
 from firmware_protocol import (
     COUNTERS,
+    NO_POINT,
     PROTOCOL_VERSION,
+    SELF_WINDOW_MODE_NAMES,
     ClockFit,
     Features,
     Message,
@@ -119,7 +121,8 @@ class BoardOptions:
     Address options: ``rate`` (Hz; default ``1 / period`` capped at the
     board's maximum), ``threshold`` (grey level, default 128 or the rig's
     ``[sim.board]`` threshold), ``dilation`` (px, default 2), ``mode``
-    (``none``, ``2d``, ``3d``; default 2d if the board has it, else none),
+    (``none``, ``2d``, ``3d``; default the rig's ``tracking.self_window`` when that is none or 3d,
+    else 2d if the board has it, else none; with a 3d rig only 3d is accepted),
     ``windows`` (``x0,y0,x1,y1;...``; default the whole sensor), ``reply_timeout``
     (s per HELLO/command attempt, default 0.1 per C8.2).
     """
@@ -152,13 +155,18 @@ class BoardOptions:
                 raise ConfigurationError(f"{address.text!r}: {key}={value} is outside {lo}..{hi}")
             return value
 
-        mode: SelfWindowMode | None = None
+        # The rig's tracking.self_window; "2d" (the default) keeps "2d if the board has it, else none".
+        rig_mode = getattr(context, "self_window", "2d")
+        mode: SelfWindowMode | None = None if rig_mode == "2d" else SELF_WINDOW_MODE_NAMES[rig_mode]
         if "mode" in opts:
-            modes = {"none": SelfWindowMode.NONE, "2d": SelfWindowMode.MODE_2D, "3d": SelfWindowMode.MODE_3D}
             try:
-                mode = modes[opts["mode"].lower()]
+                mode = SELF_WINDOW_MODE_NAMES[opts["mode"].lower()]
             except KeyError:
                 raise ConfigurationError(f"{address.text!r}: mode must be none, 2d or 3d") from None
+            if rig_mode == "3d" and mode != SelfWindowMode.MODE_3D:
+                raise ConfigurationError(
+                    f"{address.text!r}: mode={opts['mode']} but the rig's tracking.self_window is 3d"
+                )
         windows = None
         if "windows" in opts:
             try:
@@ -205,14 +213,20 @@ def fit_samples(samples: list[SyncSample]) -> ClockFit:
 
 
 def window_features(msg: Message) -> tuple[WindowFeatures, ...]:
-    """FEATURE_FRAME windows as ``drivers.types`` values (frontier points are not carried over)."""
+    """FEATURE_FRAME windows as ``drivers.types`` values (a frontier with a NO_POINT is None)."""
     return tuple(
         WindowFeatures(
             Moments(w["m00"], w["m10"], w["m01"], w["m20"], w["m11"], w["m02"]),
             WindowFlags(w["flags"] & 0x0F),  # bits 4-7 are reserved (C4.5): ignored
+            _frontier(w),
         )
         for w in msg["windows"]
     )
+
+
+def _frontier(window: Mapping[str, Any]) -> tuple[int, int, int, int] | None:
+    points = (window["f_max_u"], window["f_max_v"], window["f_min_u"], window["f_min_v"])
+    return None if NO_POINT in points else points
 
 
 class _Session:
@@ -374,9 +388,29 @@ class CpvBoard(VisionBoard):
         return FeatureFrame(frame_id, host_s - self._run_offset, windows)
 
     def write(self, time: float, period: float, request: BoardRequest) -> None:
-        """Queue a REACQUIRE (all windows) when asked and the board self-windows.  Never blocks."""
-        if request.reacquire and self._mode != SelfWindowMode.NONE and self._want_active:
+        """Queue a REACQUIRE (all windows) when asked and the board self-windows, and a 3D mask
+        as MASK_UPDATE of window 0 (3D mode; applies as soon as the board has it, C7.7).  Never blocks."""
+        if not self._want_active:
+            return
+        if request.reacquire and self._mode != SelfWindowMode.NONE:
             self._enqueue("REACQUIRE", {"window": 0xFF})
+        mask = request.mask
+        if mask is not None and self._mode == SelfWindowMode.MODE_3D:
+            (a1, b1, c1), (a2, b2, c2) = mask.line1, mask.line2
+            fields = {
+                "window": 0,
+                "applies_from_frame": 0,
+                "epipole_u": mask.epipole[0],
+                "epipole_v": mask.epipole[1],
+                "line1_a": a1,
+                "line1_b": b1,
+                "line1_c": c1,
+                "line2_a": a2,
+                "line2_b": b2,
+                "line2_c": c2,
+                "dilation_px": mask.dilation_px,
+            }
+            self._enqueue("MASK_UPDATE", fields)
 
     def counters(self) -> dict[str, int]:
         """The decoder's counters (summed over sessions) and the driver's.

@@ -78,7 +78,9 @@ class DeviceContext:
     configuration already validated by the runtime (for ``sim://``, the rig
     file's ``[sim]`` table as ``sim_backends.settings.SimSettings``).
     ``shared`` is one dict per run, for backends whose devices share state
-    (the simulated world, one CAN bus for several heads).
+    (the simulated world, one CAN bus for several heads).  ``self_window`` is the
+    rig's ``tracking.self_window`` (one of ``drivers.types.SELF_WINDOW_MODES``):
+    a board configures its chip in that mode or refuses with ``ConfigurationError``.
     """
 
     name: str
@@ -89,6 +91,7 @@ class DeviceContext:
     seed: int
     settings: Any = field(default_factory=dict)
     shared: dict[str, Any] = field(default_factory=dict)
+    self_window: str = "2d"
 
     def settings_as(self, kind: type[_Settings], scheme: str) -> _Settings:
         """``settings`` as a ``kind`` (an empty mapping, i.e. none given: ``kind()``'s defaults).

@@ -12,6 +12,10 @@ from __future__ import annotations
 from enum import IntFlag
 from typing import NamedTuple
 
+#: A rig's choice of self-windowing (``tracking.self_window``), which every board backend honours:
+#: the whole frame, the conventional 2D self-window (section 8), or 3D with epipolar masks (section 9).
+SELF_WINDOW_MODES = ("none", "2d", "3d")
+
 
 class WindowFlags(IntFlag):
     """Per-window status bits a vision board reports with each window's moments."""
@@ -38,10 +42,17 @@ class Moments(NamedTuple):
 
 
 class WindowFeatures(NamedTuple):
-    """The features of one tracking window in one frame."""
+    """The features of one tracking window in one frame.
+
+    ``frontier`` (3D self-windowing, tracking-math section 9 step 2): the window's pixels of
+    largest and smallest angle about the epipole of the mask in force, ``(f_max_u, f_max_v,
+    f_min_u, f_min_v)`` in pixels; None when the board sent none (2D mode, no epipole known
+    yet, an empty window, or the epipole inside the pattern).
+    """
 
     moments: Moments
     flags: WindowFlags = WindowFlags.NONE
+    frontier: tuple[int, int, int, int] | None = None
 
 
 class FeatureFrame(NamedTuple):
@@ -57,10 +68,25 @@ class FeatureFrame(NamedTuple):
     windows: tuple[WindowFeatures, ...]
 
 
+class EpipolarMask(NamedTuple):
+    """The 3D self-window mask of one board (tracking-math section 9 step 4), in its pixels.
+
+    The board keeps only the pixels of its tentative pattern in the wedge at ``epipole``
+    between ``line1`` and ``line2`` (``a u + b v + c = 0``, both through the epipole) that
+    holds the pattern's centroid, each line first moved ``dilation_px`` away from it.
+    """
+
+    epipole: tuple[float, float]
+    line1: tuple[float, float, float]
+    line2: tuple[float, float, float]
+    dilation_px: int
+
+
 class BoardRequest(NamedTuple):
     """What the host asks of a vision board for the next frame."""
 
-    reacquire: bool = False  # reset the self-window to the full frame
+    reacquire: bool = False  # reset the self-window to the full frame (drops a 3D mask)
+    mask: EpipolarMask | None = None  # 3D self-windowing: the mask for the next frame (replaces the last)
 
 
 class AxisState(NamedTuple):

@@ -136,6 +136,14 @@ class SelfWindowMode(IntEnum):
     MODE_3D = 2
 
 
+#: The modes by the names a rig file and a board address use (``tracking.self_window``, ``?mode=``).
+SELF_WINDOW_MODE_NAMES = {
+    "none": SelfWindowMode.NONE,
+    "2d": SelfWindowMode.MODE_2D,
+    "3d": SelfWindowMode.MODE_3D,
+}
+
+
 class Features(IntFlag):
     """Optional abilities a device declares in CAPABILITIES."""
 

@@ -1,7 +1,7 @@
 """The ``gazeloop`` command line.
 
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
-                                    [--seed N] [--scenario NAME] [--json]
+                                    [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
     gazeloop config --mock | RIG.toml
     gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...]
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
+from drivers.types import SELF_WINDOW_MODES
 from runtime.config import RigConfig, dump_rig, load_rig, mock_rig, with_overrides
 from runtime.session import RunOptions, progress_stream, run_rig
 
@@ -64,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--clock", choices=("virtual", "realtime"), help="override the rig file's clock")
     run.add_argument("--seed", type=_seed, default=0, help="seed of every simulated noise source (0)")
     run.add_argument("--scenario", help="simulated target motion (mock and sim:// devices)")
+    run.add_argument(
+        "--self-window", choices=SELF_WINDOW_MODES, help="override the rig's tracking.self_window"
+    )
     run.add_argument("--json", action="store_true", help="print exactly one JSON object")
 
     config = sub.add_parser("config", help="print the mock rig as a rig file, or check a rig file")
@@ -106,7 +110,7 @@ def _load(args: argparse.Namespace) -> RigConfig:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    rig = with_overrides(_load(args), scenario=args.scenario, clock=args.clock)
+    rig = with_overrides(_load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window)
     options = RunOptions(args.duration, args.seed, progress_stream(not args.json))
     result = run_rig(rig, options)
     if args.json:

@@ -16,7 +16,7 @@ from typing import Literal
 from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettings
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
-from drivers.types import AxisLimits
+from drivers.types import SELF_WINDOW_MODES, AxisLimits
 from runtime.config_schema import doc, dump, load
 from sim_backends.settings import SimSettings
 
@@ -94,10 +94,25 @@ class TrackingSettings:
             "pair the two views' frames exposed at most this far apart (boards not synchronised: ~T/2), s"
         ),
     )
+    self_window: str = field(
+        default="2d",
+        metadata=doc(
+            "the boards' self-windowing: none (whole frame), 2d (conventional) or 3d (epipolar masks)"
+        ),
+    )
+    mask_dilation_px: int = field(
+        default=1, metadata=doc("3d: each epipolar line of a mask is moved this far outward, px")
+    )
 
     def __post_init__(self) -> None:
         if self.reacquire_after_frames < 1:
             raise ConfigurationError("tracking.reacquire_after_frames must be >= 1")
+        if self.self_window not in SELF_WINDOW_MODES:
+            raise ConfigurationError(
+                f"tracking.self_window: {self.self_window!r} is not one of {', '.join(SELF_WINDOW_MODES)}"
+            )
+        if not 0 <= self.mask_dilation_px <= 255:
+            raise ConfigurationError("tracking.mask_dilation_px must be in 0..255")
         if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0 or self.max_pair_skew_s <= 0:
             raise ConfigurationError(
                 "tracking.max_ray_gap_m, tracking.vision_timeout_s and tracking.max_pair_skew_s must be > 0"
@@ -303,8 +318,16 @@ def dump_rig(rig: RigConfig) -> str:
     return header + dump(rig)
 
 
-def with_overrides(rig: RigConfig, *, scenario: str | None = None, clock: str | None = None) -> RigConfig:
+def with_overrides(
+    rig: RigConfig,
+    *,
+    scenario: str | None = None,
+    clock: str | None = None,
+    self_window: str | None = None,
+) -> RigConfig:
     """A copy of ``rig`` with the command line's overrides applied and checked."""
+    if self_window is not None:
+        rig = replace(rig, tracking=replace(rig.tracking, self_window=self_window))
     if scenario is not None:
         rig = replace(rig, sim=replace(rig.sim, scenario=scenario))
         rig.sim.validate()

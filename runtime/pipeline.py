@@ -8,6 +8,8 @@ Per view (camera + head), every cycle:
     no frame for vision_timeout -> hold position
     the head reports a fault -> DeviceFaultError (the run stops; devices are deactivated)
 
+in 3D self-windowing (``tracking.self_window = "3d"``), the other board's epipolar mask
+from each new sighting's frontier points (``EpipolarMasker``, section 9);
 and, whenever a new ellipse arrives in either view, the two-view spheroid
 estimate (tracking.spheroid) from it and the other view's ellipse exposed
 closest in time (within ``tracking.max_pair_skew_s``), with each camera's pose from its
@@ -30,6 +32,13 @@ from runtime.config import RigConfig, ViewSettings
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
+from runtime.tracking.epipolar import (
+    ellipse_tangent_points,
+    epipoles,
+    finite_epipole,
+    fundamental_matrix,
+    mask_from_frontier,
+)
 from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 
@@ -43,11 +52,17 @@ HISTORY = 16
 
 
 class Sighting(NamedTuple):
-    """One frame's target ellipse, normalised (f = 1), with its exposure time."""
+    """One frame's target ellipse, normalised (f = 1), with its exposure time.
+
+    ``pixel_ellipse`` is the same ellipse in pixels; ``frontier`` the board's frontier
+    points of that frame (3D self-windowing), or None.
+    """
 
     exposure_time: float
     frame_id: int
     ellipse: Ellipse
+    pixel_ellipse: Ellipse
+    frontier: tuple[int, int, int, int] | None
 
 
 class TargetEstimate(NamedTuple):
@@ -142,7 +157,13 @@ class ViewTracker:
             return _KEEP
         self.frames_without_target = 0
         self.sightings.append(
-            Sighting(frame.exposure_time, frame.frame_id, normalise_ellipse(raw, self.k_inv))
+            Sighting(
+                frame.exposure_time,
+                frame.frame_id,
+                normalise_ellipse(raw, self.k_inv),
+                raw,
+                window.frontier,
+            )
         )
         self.fresh = True
         error = angular_error(raw.u, raw.v, self.intrinsics)
@@ -181,11 +202,79 @@ class ViewTracker:
         return counts
 
 
+class EpipolarMasker:
+    """3D self-windowing, the host's part (section 9 steps 3-4).
+
+    Each cycle in which a view has a new sighting, the other view's board gets a mask: the
+    epipolar lines, in its image, of the sighting's frontier points, through its epipole.
+    The poses are the source camera's at the sighting's exposure and the other camera's at
+    its newest encoder sample (its next frame is exposed about now); the board applies the
+    mask from its next frame on.  Until a board knows its epipole (it reports no frontier
+    points before its first mask) the frontier points are the tangent points of the
+    sighting's ellipse from the epipole (``epipolar.ellipse_tangent_points``).  A board
+    asked to re-acquire gets no mask that cycle (REACQUIRE drops the mask on the board).
+    """
+
+    def __init__(self, views: tuple[ViewTracker, ViewTracker], dilation_px: int) -> None:
+        self.views = views
+        self.dilation_px = dilation_px
+        self._k = tuple(v.intrinsics.matrix() for v in views)
+        self._k_inv = tuple(np.asarray(v.k_inv) for v in views)
+        self._centre = tuple(((v.intrinsics.width - 1) / 2, (v.intrinsics.height - 1) / 2) for v in views)
+        self.masks_sent = 0
+        self.masks_from_ellipse = 0  # the source board had sent no frontier points
+        self.masks_skipped = 0  # no tangent exists: the epipole lies inside the target
+
+    def update(self, requests: dict[str, BoardRequest]) -> None:
+        """Add this cycle's masks to ``requests`` (the boards' requests, by view name)."""
+        for i in (0, 1):
+            source, target = self.views[i], self.views[1 - i]
+            if not source.fresh or not target.heads or requests[target.name].reacquire:
+                continue
+            sighting = source.sightings[-1]
+            source_pose = source.pose_at(sighting.exposure_time)
+            target_pose = target.pose_at(target.heads[-1].stamp)
+            cam1, cam2 = (source_pose, target_pose) if i == 0 else (target_pose, source_pose)
+            rb = relative_pose(cam1, cam2)
+            f = fundamental_matrix(self._k_inv[0], self._k_inv[1], rb.rotation, rb.translation)
+            e = epipoles(self._k[0], self._k[1], rb.rotation, rb.translation)
+            frontier: tuple[tuple[float, float], tuple[float, float]] | None
+            if sighting.frontier is not None:
+                fu1, fv1, fu2, fv2 = sighting.frontier
+                frontier = ((fu1, fv1), (fu2, fv2))
+            else:
+                own_epipole = finite_epipole(e[i], self._centre[i])
+                frontier = ellipse_tangent_points(sighting.pixel_ellipse, own_epipole)
+                self.masks_from_ellipse += frontier is not None
+            epipole = finite_epipole(e[1 - i], self._centre[1 - i])
+            to_target = f if i == 0 else f.T
+            mask = None
+            if frontier is not None:
+                mask = mask_from_frontier(frontier, to_target, epipole, self._centre[1 - i], self.dilation_px)
+            if mask is None:
+                self.masks_skipped += 1
+                continue
+            self.masks_sent += 1
+            requests[target.name] = BoardRequest(mask=mask)
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "masks_sent": self.masks_sent,
+            "masks_from_ellipse": self.masks_from_ellipse,
+            "masks_skipped": self.masks_skipped,
+        }
+
+
 class TrackingTask:
     """The compute phase of the gaze loop; ``step`` is the scheduler's task function."""
 
     def __init__(self, rig: RigConfig, period: float) -> None:
         self.views = tuple(ViewTracker(v, rig, period) for v in rig.view)
+        self.masker = (
+            EpipolarMasker(self.views, rig.tracking.mask_dilation_px)  # type: ignore[arg-type]
+            if rig.tracking.self_window == "3d"
+            else None
+        )
         self.period = period
         self.max_ray_gap = rig.tracking.max_ray_gap_m
         self.max_pair_skew = rig.tracking.max_pair_skew_s
@@ -200,6 +289,8 @@ class TrackingTask:
             cycle.requests[view.name] = view.observe(t, cycle.head_states[view.name], cycle.frames[view.name])
             cycle.setpoints[view.name] = view.setpoint()
         cycle.estimate = self._estimate()
+        if self.masker is not None:
+            self.masker.update(cycle.requests)
 
     def _pair(self) -> tuple[Sighting, Sighting] | None:
         """The newest pair of sightings exposed within ``max_pair_skew``, if it is new this cycle."""
@@ -253,6 +344,8 @@ class TrackingTask:
             "rejected_ray_gap": self.rejected_ray_gap,
             "no_solution": self.no_solution,
         }
+        if self.masker is not None:
+            counts.update(self.masker.counters())
         for view in self.views:
             counts.update({f"{view.name}.{k}": v for k, v in view.counters().items()})
         return counts

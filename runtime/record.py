@@ -8,10 +8,13 @@ cycle, little-endian, views in rig-file order::
     cycle      int64 index, float64 nominal time
     per view   uint8 has_frame; if 1: int64 frame_id, float64 exposure_time,
                    uint16 window count, per window 6 x int64 moments (m00 m10
-                   m01 m20 m11 m02) + uint32 flags
+                   m01 m20 m11 m02) + uint32 flags + 4 x int32 frontier points
+                   (f_max_u f_max_v f_min_u f_min_v; -1 each when none)
                5 x float64 head state (stamp, pan pos, pan vel, tilt pos, tilt vel)
                2 x float64 setpoint (pan, tilt)
                uint8 reacquire request
+               uint8 has_mask; if 1: 8 x float64 (epipole u v, line1 a b c,
+                   line2 a b c) + uint8 dilation_px
     estimate   uint8 has_estimate; if 1: 10 x float64: time, x, y, z (rig frame),
                ray gap, a_s, b_s, axis (3, camera-1 frame)
 
@@ -32,9 +35,12 @@ from runtime.scheduler import Cycle
 
 _CYCLE = struct.Struct("<qd")
 _FRAME = struct.Struct("<BqdH")
-_WINDOW = struct.Struct("<6qI")
+_WINDOW = struct.Struct("<6qI4i")
+_NO_FRONTIER = (-1, -1, -1, -1)
 _VIEW_OUT = struct.Struct("<5d2dB")
 _NO_FRAME = b"\x00"
+_MASK = struct.Struct("<B8dB")
+_NO_MASK = b"\x00"
 _ESTIMATE = struct.Struct("<B10d")
 _NO_ESTIMATE = b"\x00"
 
@@ -56,9 +62,12 @@ class DigestRecorder:
             else:
                 update(_FRAME.pack(1, frame.frame_id, frame.exposure_time, len(frame.windows)))
                 for window in frame.windows:
-                    update(_WINDOW.pack(*window.moments, int(window.flags)))
+                    update(
+                        _WINDOW.pack(*window.moments, int(window.flags), *(window.frontier or _NO_FRONTIER))
+                    )
             s = cycle.head_states[name]
             sp = cycle.setpoints[name]
+            request = cycle.requests[name]
             update(
                 _VIEW_OUT.pack(
                     s.stamp,
@@ -68,9 +77,14 @@ class DigestRecorder:
                     s.tilt.velocity,
                     sp.pan,
                     sp.tilt,
-                    cycle.requests[name].reacquire,
+                    request.reacquire,
                 )
             )
+            mask = request.mask
+            if mask is None:
+                update(_NO_MASK)
+            else:
+                update(_MASK.pack(1, *mask.epipole, *mask.line1, *mask.line2, mask.dilation_px))
         estimate = cycle.estimate
         if estimate is None:
             update(_NO_ESTIMATE)

@@ -167,6 +167,7 @@ def device_context(rig: RigConfig, view: ViewSettings, seed: int, shared: dict[s
         seed=seed,
         settings=rig.sim if rig.uses_sim() else {},
         shared=shared,
+        self_window=rig.tracking.self_window,
     )
 
 

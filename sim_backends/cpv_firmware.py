@@ -6,7 +6,7 @@ device side of SPEC.md: the state machine of §6 (AWAIT_HELLO -> IDLE -> CONFIGU
 FAULT), the answers and NAKs of §6/§8, the timing of §7 and the mask and frontier semantics of
 C4.6 / tracking-math §9.  What it sees is the mock rig's scene (``Scene``) rendered by
 ``FrameRenderer`` from a fixed camera, with ``BoardNoise`` pixel flips and exposure jitter, and the
-chip's per-window self-windowing of ``sim_backends.cpv_firmware_vision`` (the semantics of
+chip's per-window self-windowing of ``drivers.cpv_chip`` (the semantics of
 ``CpvEmulator``, extended to configured rectangles, several windows and the 3D wedge mask).
 
 Time.  The device never reads a clock.  Every call gets ``now`` (the transport's monotonic clock, s);
@@ -62,6 +62,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.cpv_chip import Wedge, WindowTracker, pack_rows
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, look_at_angles
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
@@ -85,7 +86,6 @@ from firmware_protocol.errors import (
     ProtocolError,
     TruncatedError,
 )
-from sim_backends.cpv_firmware_vision import Wedge, WindowTracker, pack_rows
 from sim_backends.noise import BoardNoise
 from sim_backends.render import FrameRenderer, ray_basis, sphere_shape
 from sim_backends.scene import Scene

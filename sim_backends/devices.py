@@ -35,6 +35,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.cpv_emulator import CpvEmulator
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_matrix, camera_pose, look_at_angles
 from drivers.interfaces import PanTiltHead, VisionBoard
@@ -48,7 +49,7 @@ from drivers.types import (
     HeadState,
     TargetTruth,
 )
-from sim_backends.cpv import CpvEmulator
+from firmware_protocol import SELF_WINDOW_MODE_NAMES, SelfWindowMode
 from sim_backends.head_model import SimAxis
 from sim_backends.noise import BoardNoise
 from sim_backends.render import FrameRenderer, Matrix, sphere_shape
@@ -232,7 +233,9 @@ class _SimDevice:
 class SimBoard(_SimDevice, VisionBoard):
     """A simulated CPV board: renders, adds noise and runs the chip emulator for each frame."""
 
-    def __init__(self, name: str, world: SimWorld, view: SimView) -> None:
+    def __init__(
+        self, name: str, world: SimWorld, view: SimView, mode: SelfWindowMode = SelfWindowMode.MODE_2D
+    ) -> None:
         VisionBoard.__init__(self, name)
         self.world = world
         self.view = view
@@ -243,7 +246,7 @@ class SimBoard(_SimDevice, VisionBoard):
         self._skip_horizon = 0.5 * world.settings.heads.history_s
         self.renderer = FrameRenderer(view.intrinsics, board.target_level, board.background_level)
         self.emulator = CpvEmulator(
-            view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px
+            view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px, mode
         )
         pixels = view.intrinsics.width * view.intrinsics.height
         self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name, pixels=pixels)
@@ -255,7 +258,17 @@ class SimBoard(_SimDevice, VisionBoard):
         self._in_flight: deque[tuple[float, FeatureFrame, bool]] = deque()
         self._restart = True
         self._counts = dict.fromkeys(
-            ("frames", "delivered", "dropped", "superseded", "skipped", "lost", "reacquire_requests"), 0
+            (
+                "frames",
+                "delivered",
+                "dropped",
+                "superseded",
+                "skipped",
+                "lost",
+                "reacquire_requests",
+                "mask_updates",
+            ),
+            0,
         )
 
     def _on_activate(self) -> None:
@@ -291,6 +304,12 @@ class SimBoard(_SimDevice, VisionBoard):
         if request.reacquire:
             self._counts["reacquire_requests"] += 1
             self.emulator.reacquire()
+        if request.mask is not None:
+            self._counts["mask_updates"] += 1
+            self.emulator.set_mask(request.mask)
+
+    def counters(self) -> dict[str, int]:
+        return {**self._counts, "refused_masks": self.emulator.refused_masks}
 
     def _produce_until(self, time: float) -> None:
         """Run the chip on every frame exposed at or before ``time``."""
@@ -385,7 +404,8 @@ def open_sim_board(address: DeviceAddress, context: DeviceContext) -> SimBoard:
     """The registry factory for ``sim://board/<view>``."""
     _view_name(address, "board", context)
     world = _world_of(context)
-    return SimBoard(f"sim board {context.name}", world, world.view(context))
+    mode = SELF_WINDOW_MODE_NAMES[context.self_window]
+    return SimBoard(f"sim board {context.name}", world, world.view(context), mode)
 
 
 def open_sim_head(address: DeviceAddress, context: DeviceContext) -> SimHead:

@@ -19,6 +19,13 @@ Trajectories of the target centre, ``c(t) = centre_m + offset(t)`` with
                    phases uniform and weights a_ik > 0 summing to 1: band
                    limited, smooth, and bounded by A_i
 
+* ``occlusion``:   offset = 0, and an obstacle sweeps in front of the target: the sphere
+                   of ``[sim.obstacle]`` when it is enabled, else ``OCCLUSION_OBSTACLE``,
+                   made for the mock rig (cameras 10 cm apart, target at 0.8 m): a 1.2 cm
+                   sphere at 0.3 m that grazes the top of the target in one camera's image
+                   while the other camera, 42 px of disparity away, sees the two apart
+                   (the seed's Fig. 7); it passes the left view first, then the right.
+
 In every scenario ``|offset_i| <= A_i``.  The body frame has the symmetry axis
 along x; its rotation is ``R(t) = Rot(about, rate * t) . R0`` with
 ``R0 = Rz . Ry . Rx(orientation_deg)``.  The obstacle is a sphere whose centre
@@ -35,9 +42,22 @@ from numpy.typing import NDArray
 from drivers.geometry import rotation_zyx
 from drivers.types import TargetTruth
 from sim_backends.noise import rng_stream
-from sim_backends.settings import SimSettings
+from sim_backends.settings import ObstacleSettings, SimSettings
 
 Vector = NDArray[np.float64]
+
+
+#: The obstacle of the ``occlusion`` scenario when ``[sim.obstacle]`` is not enabled (module docstring).
+#: At t = 0 it is outside both images, so acquisition finds the target alone; it crosses the
+#: target in the left image at t = 1 s and in the right image at about t = 1.3 s.
+OCCLUSION_OBSTACLE = ObstacleSettings(
+    enabled=True,
+    radius_m=0.012,
+    centre_m=(-0.03125, -0.035, 0.3),
+    amplitude_m=(0.135, 0.0, 0.0),
+    frequency_hz=0.25,
+    phase_deg=-90.0,
+)
 
 
 def _axis_angle(direction: tuple[float, float, float], angle: float) -> Vector:
@@ -76,6 +96,8 @@ class Scene:
             weights = rng.uniform(0.5, 1.0, size=(3, k))
             self._rw_weight = weights / weights.sum(axis=1, keepdims=True)
         obstacle = settings.obstacle
+        if self._scenario == "occlusion" and not obstacle.enabled:
+            obstacle = OCCLUSION_OBSTACLE
         self._obstacle_enabled = obstacle.enabled
         self._obstacle_centre = np.asarray(obstacle.centre_m, dtype=float)
         self._obstacle_amplitude = np.asarray(obstacle.amplitude_m, dtype=float)
@@ -87,7 +109,7 @@ class Scene:
         """Centre of the target in the rig frame at time ``t``, m (a new array)."""
         a, w = self._amplitude, self._omega
         s = self._scenario
-        if s == "static":
+        if s in ("static", "occlusion"):
             offset = np.zeros(3)
         elif s == "linear":
             # (2/pi) asin(sin x): the unit triangle wave, exact, with period 2 pi.

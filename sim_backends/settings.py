@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 
 from drivers.errors import ConfigurationError
 
-# The target motions sim_backends.scene implements (one branch each in Scene.target_centre).
-SCENARIO_NAMES = ("static", "linear", "circular", "lissajous", "random_walk")
+# The scenarios sim_backends.scene implements (one branch each in Scene.target_centre);
+# "occlusion" is a static target with an obstacle sweeping in front of it (Scene docstring).
+SCENARIO_NAMES = ("static", "linear", "circular", "lissajous", "random_walk", "occlusion")
 
 
 # Widest 2D self-window dilation accepted, px.
@@ -247,7 +248,7 @@ class SimSettings:
 
     scenario: str = field(
         default="circular",
-        metadata=_doc("target trajectory: static, linear, circular, lissajous or random_walk"),
+        metadata=_doc("target trajectory: static, linear, circular, lissajous, random_walk or occlusion"),
     )
     target: TargetSettings = field(default_factory=TargetSettings, metadata=_doc("the tracked spheroid"))
     motion: MotionSettings = field(default_factory=MotionSettings, metadata=_doc("the target's motion"))

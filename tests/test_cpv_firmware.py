@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from drivers.cpv_chip import NO_FRONTIER, Wedge, WindowTracker, frontier_points, unpack_rows
+from drivers.cpv_emulator import CpvEmulator
 from firmware_protocol import (
     DeviceState,
     Message,
@@ -25,7 +27,6 @@ from firmware_protocol import (
     sync_sample,
 )
 from firmware_protocol.cobs import encode as cobs_encode
-from sim_backends.cpv import CpvEmulator
 from sim_backends.cpv_firmware import (
     MOCK_INTRINSICS,
     MOCK_MOUNTS,
@@ -33,7 +34,6 @@ from sim_backends.cpv_firmware import (
     make_device,
     serve,
 )
-from sim_backends.cpv_firmware_vision import NO_FRONTIER, Wedge, WindowTracker, frontier_points, unpack_rows
 from sim_backends.links import ByteDevice
 from sim_backends.settings import ObstacleSettings, SimSettings
 
@@ -554,7 +554,7 @@ def test_wedge_and_frontier_edge_cases() -> None:
 
 
 def test_moments_match_the_cpv_emulator() -> None:
-    """One full-sensor window in 2D mode is exactly sim_backends.cpv.CpvEmulator on the same frames."""
+    """One full-sensor window in 2D mode is exactly drivers.cpv_emulator.CpvEmulator on the same frames."""
     dev = make_device("seed=4", "scenario=lissajous")
     images: list[np.ndarray] = []
     sense = dev._sense

@@ -8,9 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.cpv_emulator import CpvEmulator
 from drivers.geometry import CameraIntrinsics, Pose
-from drivers.types import WindowFlags
-from sim_backends.cpv import CpvEmulator
+from drivers.types import EpipolarMask, WindowFlags
+from firmware_protocol import SelfWindowMode
 from sim_backends.render import FrameRenderer, sphere_shape
 
 THRESHOLD = 128
@@ -147,3 +148,65 @@ def test_empty_window_stays_cheap_and_lost(r):
     emulator = CpvEmulator(16, 16, THRESHOLD, r)
     assert emulator.process(np.zeros((16, 16), np.uint8)).flags == WindowFlags.REACQUIRING | WindowFlags.LOST
     assert emulator.process(np.full((16, 16), 255, np.uint8)).flags == WindowFlags.LOST
+
+
+def _blob_frame() -> np.ndarray:
+    """A 64 x 64 frame: a 12 x 8 target block and, touching it from above, a 6 x 6 'obstacle'."""
+    mask = np.zeros((64, 64), dtype=np.uint8)
+    mask[30:38, 20:32] = 1  # target, rows 30-37
+    mask[24:30, 24:30] = 1  # obstacle, rows 24-29: merged with the target
+    return mask
+
+
+def test_3d_mode_cuts_the_pattern_to_the_wedge_and_reports_frontier_points() -> None:
+    """Section 9 steps 2, 4, 5 on one frame, against an independent half-plane computation."""
+    frame = _blob_frame()
+    emulator = CpvEmulator(64, 64, THRESHOLD, 2, SelfWindowMode.MODE_3D)
+    first = emulator.process(grey(frame))  # no mask yet: the whole merged pattern, no frontier
+    assert first.moments == cv2_moments(frame) and first.frontier is None
+    assert not first.flags & WindowFlags.MASKED
+    # epipole far to the left; two lines through it bounding rows 30..37 (slightly tilted)
+    epipole = (-2000.0, 33.5)
+    lines = []
+    for row in (30.0, 37.0):
+        slope = (row - epipole[1]) / (20.0 - epipole[0])
+        lines.append((slope, -1.0, epipole[1] - slope * epipole[0]))
+    emulator.set_mask(EpipolarMask(epipole, lines[0], lines[1], 0))
+    features = emulator.process(grey(frame))
+    assert features.flags & WindowFlags.MASKED
+    # the reference: keep pixels on the centroid's side of each line (the centroid of P)
+    vs, us = np.mgrid[0:64, 0:64]
+    m = cv2.moments(frame, binaryImage=True)
+    cu, cv = m["m10"] / m["m00"], m["m01"] / m["m00"]
+    keep = np.ones_like(frame, dtype=bool)
+    for a, b, c in lines:
+        side = np.sign(a * cu + b * cv + c)
+        keep &= side * (a * us + b * vs + c) >= 0.0
+    expected = frame & keep.astype(np.uint8)
+    assert features.moments == cv2_moments(expected)
+    assert np.array_equal(emulator.target_mask(), expected)
+    # frontier points: pixels of T with the extreme angles about the epipole
+    f_max_u, f_max_v, f_min_u, f_min_v = features.frontier
+    assert expected[f_max_v, f_max_u] and expected[f_min_v, f_min_u]
+    angles = np.arctan2(vs - epipole[1], us - epipole[0])[expected == 1]
+    assert np.arctan2(f_max_v - epipole[1], f_max_u - epipole[0]) == pytest.approx(angles.max())
+    assert np.arctan2(f_min_v - epipole[1], f_min_u - epipole[0]) == pytest.approx(angles.min())
+    # reacquire drops the mask (the whole pattern again) but keeps the epipole for frontier points
+    emulator.reacquire()
+    again = emulator.process(grey(frame))
+    assert again.moments == cv2_moments(frame) and not again.flags & WindowFlags.MASKED
+    assert again.frontier is not None
+
+
+def test_masks_are_refused_and_counted_outside_3d_mode_or_when_malformed() -> None:
+    frame = _blob_frame()
+    good = EpipolarMask((-2000.0, 33.5), (0.0, -1.0, 33.5), (0.001, -1.0, 35.5), 0)
+    emulator = CpvEmulator(64, 64, THRESHOLD, 2)  # 2D
+    emulator.set_mask(good)
+    assert emulator.refused_masks == 1
+    assert not emulator.process(grey(frame)).flags & WindowFlags.MASKED
+    emulator = CpvEmulator(64, 64, THRESHOLD, 2, SelfWindowMode.MODE_3D)
+    emulator.set_mask(EpipolarMask((0.0, 0.0), (0.0, -1.0, 33.5), (0.0, -1.0, 35.5), 0))  # miss it
+    emulator.set_mask(EpipolarMask((float("nan"), 0.0), (0.0, -1.0, 33.5), (0.0, -1.0, 35.5), 0))
+    assert emulator.refused_masks == 2
+    assert not emulator.process(grey(frame)).flags & WindowFlags.MASKED

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from drivers.errors import ConfigurationError
-from drivers.geometry import rotation_zyx
-from sim_backends.scene import Scene
+from drivers.geometry import camera_pose, look_at_angles, rotation_zyx
+from runtime.config import ViewSettings, mock_rig
+from sim_backends.render import FrameRenderer, sphere_shape
+from sim_backends.scene import OCCLUSION_OBSTACLE, Scene
 from sim_backends.settings import (
     SCENARIO_NAMES,
     MotionSettings,
@@ -39,7 +42,7 @@ def test_trajectory_is_a_pure_function_of_time_and_bounded(scenario):
         assert (np.abs(ca - centre) <= amplitude + 1e-12).all()
 
 
-@pytest.mark.parametrize("scenario", [s for s in SCENARIO_NAMES if s != "static"])
+@pytest.mark.parametrize("scenario", [s for s in SCENARIO_NAMES if s not in ("static", "occlusion")])
 def test_moving_scenarios_move_smoothly(scenario):
     s = scene(scenario)
     path = np.array([s.target_centre(t) for t in TIMES])
@@ -97,3 +100,42 @@ def test_obstacle_is_optional_and_sweeps():
     assert radius == 0.03
     assert start == pytest.approx((-0.15, 0.0, 0.6))
     assert middle == pytest.approx((0.0, 0.0, 0.6))
+
+
+def test_occlusion_scenario_has_a_static_target_and_its_preset_obstacle():
+    s = scene("occlusion")
+    assert all(np.array_equal(s.target_centre(t), (0.0, 0.0, 0.8)) for t in TIMES)
+    start, radius = s.obstacle_at(0.0)
+    crossing, _ = s.obstacle_at(1.0)  # a quarter period: the middle of the sweep
+    assert radius == OCCLUSION_OBSTACLE.radius_m
+    assert start == pytest.approx(np.subtract(OCCLUSION_OBSTACLE.centre_m, OCCLUSION_OBSTACLE.amplitude_m))
+    assert crossing == pytest.approx(OCCLUSION_OBSTACLE.centre_m)
+    # an enabled [sim.obstacle] replaces the preset
+    own = scene("occlusion", obstacle=ObstacleSettings(enabled=True))
+    assert own.obstacle_at(0.0)[1] == 0.03
+
+
+def test_occlusion_obstacle_touches_the_target_in_one_view_while_the_other_sees_them_apart():
+    """The seed's Fig. 7 in the mock rig: at t = 0.95 s the obstacle's pixels touch the target's in
+    the left image and stay >= 10 px away in the right one; at t = 0 it is outside both images."""
+    rig = mock_rig()
+    s = scene("occlusion")
+
+    def gap_px(view: ViewSettings, t: float) -> float | None:
+        mount = view.mount.mount()
+        pose = camera_pose(mount, *look_at_angles(mount, s.target_centre(0.0)))
+        renderer = FrameRenderer(view.camera.intrinsics(), 200, 20)
+        target = renderer.render(pose, [s.target_shape(t)]) > 128
+        centre, radius = s.obstacle_at(t)
+        obstacle = renderer.render(pose, [(centre, sphere_shape(radius))]) > 128
+        if not obstacle.any():
+            return None
+        distance = cv2.distanceTransform((~target).astype(np.uint8), cv2.DIST_C, 3)
+        return float(distance[obstacle].min())
+
+    left, right = rig.view
+    assert gap_px(left, 0.0) is None and gap_px(right, 0.0) is None
+    assert gap_px(left, 0.95) <= 1.0
+    assert gap_px(right, 0.95) >= 10.0
+    assert gap_px(right, 1.25) <= 1.0  # then the other way round
+    assert gap_px(left, 1.25) >= 10.0

@@ -1,12 +1,15 @@
-"""What the simulated CPV chip computes per window: self-windows, the 3D wedge mask, frontier points.
+"""What a CPV chip computes per window: self-windows, the 3D wedge mask, frontier points.
 
-Used by ``sim_backends.cpv_firmware``; pure functions of the frames given, no clock, no protocol.
+The one implementation of the chip's algorithm: the simulated firmware
+(``sim_backends.cpv_firmware``), the in-process emulator (``drivers.cpv_emulator``, behind
+``sim://`` boards) and the host-side software board (``drivers.opencv_board``) all run it.
+Pure functions of the frames given: no clock, no protocol.
 
 Per frame, with ``S`` the binary frame (``grey >= threshold``) and, for each configured window:
 
 * self-window mode NONE: ``P = S`` inside the configured rectangle, every frame;
 * 2D or 3D: ``W = rect`` on the first frame after START / REACQUIRE (flag REACQUIRING), else
-  ``W = dilate(T_prev, r)`` (square ``(2r+1)^2`` element, as ``sim_backends.cpv.CpvEmulator``);
+  ``W = dilate(T_prev, r)`` (square ``(2r+1)^2`` element, as ``drivers.cpv_emulator.CpvEmulator``);
   ``P = W AND S``.  The window follows the target anywhere on the sensor: the rectangle is only
   its starting (and re-acquisition) region (SPEC.md CONFIGURE).
 * 3D with a mask in force (tracking-math section 9 steps 4-5, SPEC.md C4.6): ``T = P AND M``
