@@ -9,6 +9,8 @@ An address is URL-like, ``scheme://rest?key=value&...``:
   CAN bus, commanded by the real CAN head driver
 * ``serial:///dev/ttyACM0?baud=...`` (any pyserial URL after ``serial://``)
 * ``usb://VID:PID[/SERIAL]``, ``can://slcan//dev/ttyACM1?bitrate=1000000``
+* ``opencv://0``, ``opencv:///path/video.mp4``: a camera or video file as a software board
+  (the chip's algorithm on the host, ``drivers.opencv_board``)
 
 The registry maps a scheme to ``("module", "factory")`` strings and imports
 the module only when an address with that scheme is opened (as python-can
@@ -38,6 +40,8 @@ BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     "usb": ("drivers.cpv_board", "open_cpv_board"),
     # the mock rig's board as simulated firmware in its own process, behind a real transport
     "sim+pty": ("sim_backends.transported", "open_transported_board"),
+    # any OpenCV camera or video file, thresholded and self-windowed on the host
+    "opencv": ("drivers.opencv_board", "open_opencv_board"),
 }
 HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "open_sim_head"),
