@@ -82,9 +82,9 @@ class Wedge:
 
     def keep(self, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]) -> U8:
         """0/1 mask (height x width) of the region at column ``x0``, row ``y0``: the dilated wedge."""
-        u = np.arange(x0, x0 + width, dtype=np.float64)[None, :]
-        v = np.arange(y0, y0 + height, dtype=np.float64)[:, None]
-        keep = np.ones((height, width), dtype=bool)
+        u = np.arange(x0, x0 + width, dtype=np.float64)
+        v = np.arange(y0, y0 + height, dtype=np.float64)
+        keep: NDArray[np.bool_] | None = None
         cu, cv = centroid
         for a, b, c in (self.line1, self.line2):
             norm = math.hypot(a, b)
@@ -92,8 +92,12 @@ class Wedge:
             if side == 0.0:
                 continue  # the centroid lies on this line: it cannot choose a side (module docstring)
             s = (1.0 if side > 0.0 else -1.0) / norm
-            # signed distance towards the centroid's side >= -dilation: the line moved outward
-            keep &= (s * a) * u + (s * b) * v + s * c >= -float(self.dilation_px)
+            # signed distance towards the centroid's side >= -dilation (the line moved outward),
+            # as one outer sum of a per-row and a per-column term: two passes over the region
+            half = np.add.outer((s * b) * v + (s * c + self.dilation_px), (s * a) * u) >= 0.0
+            keep = half if keep is None else keep & half
+        if keep is None:
+            return np.ones((height, width), dtype=np.uint8)
         return keep.view(np.uint8)
 
 

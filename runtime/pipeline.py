@@ -20,6 +20,7 @@ I/O, no clock.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import NamedTuple
 
@@ -207,10 +208,10 @@ class EpipolarMasker:
 
     Each cycle in which a view has a new sighting, the other view's board gets a mask: the
     epipolar lines, in its image, of the sighting's frontier points, through its epipole.
-    The poses are the source camera's at the sighting's exposure and the other camera's at
-    its newest encoder sample (its next frame is exposed about now); the board applies the
-    mask from its next frame on.  Until a board knows its epipole (it reports no frontier
-    points before its first mask) the frontier points are the tangent points of the
+    ``F`` and the epipoles come from the two cameras' poses at the exposure times of their
+    newest sightings (head encoders interpolated, section 6), once per cycle; the board
+    applies the mask from its next frame on.  Until a board knows its epipole (it reports no
+    frontier points before its first mask) the frontier points are the tangent points of the
     sighting's ellipse from the epipole (``epipolar.ellipse_tangent_points``).  A board
     asked to re-acquire gets no mask that cycle (REACQUIRE drops the mask on the board).
     """
@@ -225,32 +226,31 @@ class EpipolarMasker:
         self.masks_from_ellipse = 0  # the source board had sent no frontier points
         self.masks_skipped = 0  # no tangent exists: the epipole lies inside the target
 
-    def update(self, requests: dict[str, BoardRequest]) -> None:
-        """Add this cycle's masks to ``requests`` (the boards' requests, by view name)."""
+    def update(self, requests: dict[str, BoardRequest], cam1: Pose, cam2: Pose) -> None:
+        """Add this cycle's masks to ``requests`` (by view name); ``cam1``, ``cam2``: ``T_rig<-cam``
+        of the two views at their newest sightings' exposure times."""
+        rb = relative_pose(cam1, cam2)
+        f = fundamental_matrix(self._k_inv[0], self._k_inv[1], rb.rotation, rb.translation)
+        e1, e2 = epipoles(self._k[0], self._k[1], rb.rotation, rb.translation)
+        epipole = (finite_epipole(e1, self._centre[0]), finite_epipole(e2, self._centre[1]))
         for i in (0, 1):
             source, target = self.views[i], self.views[1 - i]
-            if not source.fresh or not target.heads or requests[target.name].reacquire:
+            if not source.fresh or requests[target.name].reacquire:
                 continue
             sighting = source.sightings[-1]
-            source_pose = source.pose_at(sighting.exposure_time)
-            target_pose = target.pose_at(target.heads[-1].stamp)
-            cam1, cam2 = (source_pose, target_pose) if i == 0 else (target_pose, source_pose)
-            rb = relative_pose(cam1, cam2)
-            f = fundamental_matrix(self._k_inv[0], self._k_inv[1], rb.rotation, rb.translation)
-            e = epipoles(self._k[0], self._k[1], rb.rotation, rb.translation)
             frontier: tuple[tuple[float, float], tuple[float, float]] | None
             if sighting.frontier is not None:
                 fu1, fv1, fu2, fv2 = sighting.frontier
                 frontier = ((fu1, fv1), (fu2, fv2))
             else:
-                own_epipole = finite_epipole(e[i], self._centre[i])
-                frontier = ellipse_tangent_points(sighting.pixel_ellipse, own_epipole)
+                frontier = ellipse_tangent_points(sighting.pixel_ellipse, epipole[i])
                 self.masks_from_ellipse += frontier is not None
-            epipole = finite_epipole(e[1 - i], self._centre[1 - i])
-            to_target = f if i == 0 else f.T
             mask = None
             if frontier is not None:
-                mask = mask_from_frontier(frontier, to_target, epipole, self._centre[1 - i], self.dilation_px)
+                to_target = f if i == 0 else f.T
+                mask = mask_from_frontier(
+                    frontier, to_target, epipole[1 - i], self._centre[1 - i], self.dilation_px
+                )
             if mask is None:
                 self.masks_skipped += 1
                 continue
@@ -282,6 +282,11 @@ class TrackingTask:
         self.rejected_ray_gap = 0
         self.no_solution = 0
         self._last_pair: tuple[int, int] | None = None
+        # (exposure time, T_rig<-cam) of each view in the last pair estimated, for the masker
+        self._pair_poses: tuple[tuple[float, Pose], tuple[float, Pose]] = (
+            (math.nan, Pose.identity()),
+            (math.nan, Pose.identity()),
+        )
 
     def step(self, cycle: Cycle) -> None:
         t = cycle.time
@@ -289,8 +294,9 @@ class TrackingTask:
             cycle.requests[view.name] = view.observe(t, cycle.head_states[view.name], cycle.frames[view.name])
             cycle.setpoints[view.name] = view.setpoint()
         cycle.estimate = self._estimate()
-        if self.masker is not None:
-            self.masker.update(cycle.requests)
+        first, second = self.views
+        if self.masker is not None and (first.fresh or second.fresh) and first.sightings and second.sightings:
+            self.masker.update(cycle.requests, *self._newest_poses())
 
     def _pair(self) -> tuple[Sighting, Sighting] | None:
         """The newest pair of sightings exposed within ``max_pair_skew``, if it is new this cycle."""
@@ -316,6 +322,15 @@ class TrackingTask:
         self._last_pair = ids
         return pair
 
+    def _newest_poses(self) -> tuple[Pose, Pose]:
+        """Both cameras' poses at their newest sightings' exposure times (the estimate's, if the
+        same: they are computed once per cycle)."""
+        poses = []
+        for view, (exposure, pose) in zip(self.views, self._pair_poses, strict=True):
+            newest = view.sightings[-1].exposure_time
+            poses.append(pose if newest == exposure else view.pose_at(newest))
+        return poses[0], poses[1]
+
     def _estimate(self) -> TargetEstimate | None:
         pair = self._pair()
         if pair is None:
@@ -324,6 +339,7 @@ class TrackingTask:
         first, second = self.views
         pose1 = first.pose_at(s1.exposure_time)
         pose2 = second.pose_at(s2.exposure_time)
+        self._pair_poses = ((s1.exposure_time, pose1), (s2.exposure_time, pose2))
         baseline = relative_pose(pose1, pose2)
         spheroid = estimate_spheroid(s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation)
         if spheroid is None:

@@ -165,10 +165,11 @@ def test_3d_mode_cuts_the_pattern_to_the_wedge_and_reports_frontier_points() -> 
     first = emulator.process(grey(frame))  # no mask yet: the whole merged pattern, no frontier
     assert first.moments == cv2_moments(frame) and first.frontier is None
     assert not first.flags & WindowFlags.MASKED
-    # epipole far to the left; two lines through it bounding rows 30..37 (slightly tilted)
+    # epipole far to the left; two lines through it bounding rows 30..37 (slightly tilted, and
+    # between pixel rows: a pixel exactly on a line is a matter of rounding)
     epipole = (-2000.0, 33.5)
     lines = []
-    for row in (30.0, 37.0):
+    for row in (29.6, 37.4):
         slope = (row - epipole[1]) / (20.0 - epipole[0])
         lines.append((slope, -1.0, epipole[1] - slope * epipole[0]))
     emulator.set_mask(EpipolarMask(epipole, lines[0], lines[1], 0))
