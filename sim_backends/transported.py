@@ -32,7 +32,7 @@ import sys
 
 import numpy as np
 
-from drivers.cpv_board import CpvBoard
+from drivers.cpv_board import BoardOptions, CpvBoard
 from drivers.errors import ConfigurationError, DeviceNotFoundError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
@@ -50,12 +50,15 @@ TRANSPORTS = {"pty": "--pty"}
 class TransportedBoard(VisionBoard):
     """A ``CpvBoard`` reading a simulated firmware that runs in a child process it owns."""
 
-    def __init__(self, name: str, world: SimWorld, view: str, argv: list[str], period: float) -> None:
+    def __init__(
+        self, name: str, world: SimWorld, view: str, argv: list[str], period: float, options: BoardOptions
+    ) -> None:
         super().__init__(name)
         self.world = world
         self.view = view
         self.argv = argv
         self.period = period
+        self.options = options  # the driver's: the rig's threshold, dilation and self-window mode
         self.board: CpvBoard | None = None
         self._resources = contextlib.ExitStack()
 
@@ -73,7 +76,9 @@ class TransportedBoard(VisionBoard):
         except RuntimeError as err:
             raise DeviceNotFoundError(f"{self.name}: the simulated firmware did not start: {err}") from None
         address = parse_address(f"serial://{child.path}")
-        self.board = CpvBoard(self.name, address, sensor_size=(128, 128), period=self.period)
+        self.board = CpvBoard(
+            self.name, address, sensor_size=(128, 128), period=self.period, options=self.options
+        )
         self.board.configure()
 
     def activate(self) -> None:
@@ -146,6 +151,7 @@ def open_transported_board(address: DeviceAddress, context: DeviceContext) -> Tr
     world.view(context)  # created now, so the head opened next shares it
     argv = [sys.executable, "-m", "sim_backends.cpv_firmware", TRANSPORTS[transport]]
     argv += _firmware_options(world, context)
+    options = BoardOptions.from_address(address, context)
     return TransportedBoard(
-        f"{address.scheme} board {context.name}", world, context.name, argv, context.period
+        f"{address.scheme} board {context.name}", world, context.name, argv, context.period, options
     )

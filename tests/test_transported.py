@@ -7,12 +7,14 @@ driver's reader thread of the interpreter lock (``sim_backends/transported.py``)
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from drivers.errors import ConfigurationError
 from drivers.registry import open_board
+from firmware_protocol import SelfWindowMode
 from runtime.cli import main
 from runtime.config import dump_rig, mock_rig
 from sim_backends.head_angles import AnglePublisher, AngleReader
@@ -68,3 +70,10 @@ def test_head_angles_round_trip_between_writer_and_reader() -> None:
     finally:
         publisher.close()
     assert not Path(publisher.path).exists()
+
+
+def test_the_rig_self_window_mode_reaches_the_driver_of_the_child_board() -> None:
+    """tracking.self_window = 3d: the driver behind sim+pty configures the firmware in 3D mode."""
+    board = open_board("sim+pty://board/left", replace(mock_context("left"), self_window="3d"))
+    assert board.options.mode == SelfWindowMode.MODE_3D  # type: ignore[attr-defined]
+    board.close()  # never configured: no child process was started
