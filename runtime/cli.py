@@ -8,6 +8,7 @@
     gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
+    gazeloop report accuracy [--seeds N] [--duration S] [--json]
 
 Exit status: 0 success; 1 the run failed (a device missing or faulting, or
 no 3D estimate: the summary says why); 2 bad input (rig file, device
@@ -22,7 +23,7 @@ import json
 import logging
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
@@ -43,14 +44,21 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
+def _integer_at_least(lowest: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < lowest:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {lowest}")
+        return value
+
+    return parse
+
+
+_seed = _integer_at_least(0)
+_positive_int = _integer_at_least(1)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -102,6 +110,15 @@ def _parser() -> argparse.ArgumentParser:
     artefact = protocol.add_subparsers(dest="artefact", required=True, metavar="ARTEFACT")
     header = artefact.add_parser("c-header", help="print the C header (message structs, CRC-32, COBS)")
     header.add_argument("-o", "--output", help="write it to this file instead of stdout")
+
+    report = sub.add_parser("report", help="measured reports on the mock rig")
+    kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
+    accuracy = kind.add_parser(
+        "accuracy", help="the seed's Table 2, the occlusion scenario, uncertainty and sensitivity"
+    )
+    accuracy.add_argument("--seeds", type=_positive_int, help="seeded runs per scenario (3)")
+    accuracy.add_argument("--duration", type=_positive_float, metavar="S", help="seconds per run (2)")
+    accuracy.add_argument("--json", action="store_true", help="print exactly one JSON object")
     return parser
 
 
@@ -199,6 +216,15 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from runtime.accuracy_report import ReportSettings, accuracy_report, format_report, settings_with
+
+    settings = settings_with(ReportSettings(), seeds=args.seeds, duration_s=args.duration)
+    report = accuracy_report(settings)
+    print(json.dumps(report) if args.json else format_report(report))
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
@@ -216,6 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "conformance": _cmd_conformance,
             "devices": _cmd_devices,
             "protocol": _cmd_protocol,
+            "report": _cmd_report,
         }
         return commands[args.command](args)
     except (ConfigurationError, BackendUnavailableError) as err:

@@ -12,7 +12,7 @@ import contextlib
 import logging
 import math
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, TextIO
 
@@ -26,7 +26,7 @@ from runtime.config import RigConfig, ViewSettings, address_scheme
 from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
-from runtime.scheduler import Cycle, OverrunPolicy, Scheduler, Task
+from runtime.scheduler import Cycle, OverrunPolicy, Recorder, Scheduler, Task
 
 log = logging.getLogger("gazeloop.session")
 
@@ -72,12 +72,13 @@ def _build_loop(
     boards: dict[str, VisionBoard],
     heads: dict[str, PanTiltHead],
     progress: ProgressLine | None,
+    extra: Sequence[Recorder] = (),
 ) -> _Loop:
     tracking = TrackingTask(rig, rig.loop.period_ns * 1e-9)
     digest = DigestRecorder(tuple(v.name for v in rig.view))
     truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
     metrics = TruthMetrics(truth, tracking) if truth is not None else None
-    recorders = [r for r in (digest, metrics, progress) if r is not None]
+    recorders = [r for r in (digest, metrics, progress) if r is not None] + list(extra)
     tasks = [Task("tracking", tracking.step)]
     scheduler = Scheduler(
         clock, rig.loop.period_ns, boards, heads, tasks, recorders, OverrunPolicy(rig.loop.overrun)
@@ -85,8 +86,8 @@ def _build_loop(
     return _Loop(scheduler, tracking, digest, metrics)
 
 
-def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
-    """Run ``rig`` for ``options.duration_s``.
+def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] = ()) -> RunResult:
+    """Run ``rig`` for ``options.duration_s``; ``recorders`` see every finished cycle too.
 
     Raises ``GazeloopError`` when the run cannot start (a device missing, a
     bad address).  An error during the run (a device fault, a broken link)
@@ -105,7 +106,7 @@ def run_rig(rig: RigConfig, options: RunOptions) -> RunResult:
     if options.progress is not None:
         progress = ProgressLine(options.progress, rig.loop.rate_hz, n_cycles)
     with active_devices(rig, options.seed) as (boards, heads):
-        loop = _build_loop(rig, clock, boards, heads, progress)
+        loop = _build_loop(rig, clock, boards, heads, progress, recorders)
         error = None
         with _realtime_if(clock, rig) as applied:
             try:

@@ -1,0 +1,271 @@
+"""``gazeloop report accuracy``: the seed's Table 2 and its 3D self-windowing, measured on the mock rig.
+
+Every figure comes from seeded virtual-clock runs of the mock rig (bit-reproducible), compared
+with the simulator's ground truth at each estimate's exposure time:
+
+* Table 2, in the seed's shape: distance from each camera to the target centre, the axis'
+  image angle theta_z and its tilt out of the image plane theta_y (both in camera 1, at the
+  pose the estimate used), and the semi-axes a_s, b_s.  Per parameter: the mean estimate,
+  the truth, the error of the mean in % of the truth (the seed's "error rate"), and the RMS
+  error of single estimates; the seed's own row beside it.  The first ``SETTLE_S`` of each run
+  (acquisition, heads slewing) are left out.
+* The occlusion scenario with no, 2D and 3D self-windowing: RMS position error and the share
+  of cycles with an estimate.
+
+The seed's Table 2 lost digits in transcription; ``PAPER_TABLE2`` restores them from its
+error rates (e.g. "6cm 54cm 11.1%" is 60 cm against 54 cm), which fixes each one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from runtime.config import RigConfig, mock_rig, with_overrides
+from runtime.pipeline import TargetEstimate
+from runtime.scheduler import Cycle
+from runtime.session import RunOptions, run_rig
+from sim_backends.scene import Scene
+
+#: The first seconds of each run are acquisition and slewing, not tracking: left out.
+SETTLE_S = 0.3
+
+#: The seed's Table 2: (parameter, unit, estimate, truth, error %), digits restored (module docstring).
+PAPER_TABLE2: tuple[tuple[str, str, float, float, float], ...] = (
+    ("distance to camera 1", "cm", 71.0, 65.0, 9.2),
+    ("distance to camera 2", "cm", 60.0, 54.0, 11.1),
+    ("theta_z", "deg", 42.0, 40.0, 5.0),
+    ("theta_y", "deg", 28.0, 40.0, 30.0),
+    ("a_s", "cm", 21.0, 20.0, 5.0),
+    ("b_s", "cm", 10.0, 10.0, 0.0),
+)
+_UNIT_SCALE = {"cm": 100.0, "deg": 180.0 / math.pi}
+
+
+def _wrap_half_pi(angle: float) -> float:
+    """``angle`` reduced modulo pi into (-pi/2, pi/2]."""
+    wrapped = math.remainder(angle, math.pi)
+    return math.pi / 2 if wrapped == -math.pi / 2 else wrapped
+
+
+def axis_angles(axis_cam: Sequence[float]) -> tuple[float, float]:
+    """``(theta_z, theta_y)`` of an axis direction in a camera frame, in the estimator's convention.
+
+    ``axis = +-(cos tz cos ty, sin tz cos ty, -sin ty)`` with ``tz`` in (-pi/2, pi/2]
+    (``runtime.tracking.spheroid``); the sign of the axis is meaningless, so it is chosen to
+    make ``cos ty >= 0``.
+    """
+    ax, ay, az = (float(x) for x in axis_cam)
+    tz = _wrap_half_pi(math.atan2(ay, ax))
+    planar = ax * math.cos(tz) + ay * math.sin(tz)
+    sign = 1.0 if planar >= 0.0 else -1.0
+    return tz, math.atan2(-sign * az, sign * planar)
+
+
+class ParameterSample(NamedTuple):
+    """The Table 2 parameters of one estimate, in SI units (m, rad)."""
+
+    distance1: float
+    distance2: float
+    theta_z: float
+    theta_y: float
+    a_s: float
+    b_s: float
+
+
+def estimate_parameters(estimate: TargetEstimate) -> ParameterSample:
+    """The Table 2 parameters the estimate states."""
+    shape = estimate.spheroid
+    position = np.asarray(estimate.position)
+    cam1, cam2 = estimate.cameras
+    return ParameterSample(
+        float(np.linalg.norm(position - cam1.translation)),
+        float(np.linalg.norm(position - cam2.translation)),
+        shape.theta_z[0],
+        shape.theta_y[0],
+        *shape.semi_axes,
+    )
+
+
+def true_parameters(scene: Scene, estimate: TargetEstimate) -> ParameterSample:
+    """The true Table 2 parameters at the estimate's time, seen from the poses it used."""
+    truth = scene.target_truth(estimate.time)
+    centre = np.asarray(truth.position)
+    cam1, cam2 = estimate.cameras
+    theta_z, theta_y = axis_angles(cam1.rotation.T @ np.asarray(truth.axis))
+    return ParameterSample(
+        float(np.linalg.norm(centre - cam1.translation)),
+        float(np.linalg.norm(centre - cam2.translation)),
+        theta_z,
+        theta_y,
+        *truth.semi_axes,
+    )
+
+
+@dataclass
+class ParameterRecorder:
+    """Collects (estimate, truth) parameter pairs of every estimate after ``settle_s``."""
+
+    scene: Scene
+    settle_s: float = SETTLE_S
+    estimated: list[ParameterSample] = field(default_factory=list)
+    truth: list[ParameterSample] = field(default_factory=list)
+
+    def record(self, cycle: Cycle) -> None:
+        estimate = cycle.estimate
+        if estimate is None or estimate.time < self.settle_s:
+            return
+        self.estimated.append(estimate_parameters(estimate))
+        self.truth.append(true_parameters(self.scene, estimate))
+
+
+class Table2Row(NamedTuple):
+    parameter: str
+    unit: str
+    estimate: float  # mean over the estimates, in ``unit``
+    truth: float  # mean truth, in ``unit``
+    error_pct: float  # |estimate - truth| / |truth|, % (the seed's error rate)
+    rms_error: float  # RMS of single estimates' errors, in ``unit``
+    paper_estimate: float
+    paper_truth: float
+    paper_error_pct: float
+
+
+def table2(recorders: Sequence[ParameterRecorder]) -> list[Table2Row]:
+    """Table 2 over the estimates of all ``recorders`` (each of a seeded run)."""
+    estimated = np.array([s for r in recorders for s in r.estimated], dtype=float)
+    truth = np.array([s for r in recorders for s in r.truth], dtype=float)
+    if estimated.size == 0:
+        raise ValueError("no estimate after the settling time: nothing to report")
+    rows = []
+    for k, (name, unit, p_est, p_truth, p_err) in enumerate(PAPER_TABLE2):
+        scale = _UNIT_SCALE[unit]
+        error = estimated[:, k] - truth[:, k]
+        if name.startswith("theta"):
+            error = np.remainder(error + math.pi / 2, math.pi) - math.pi / 2  # an axis is a line
+        mean_truth = float(truth[:, k].mean())
+        mean_estimate = mean_truth + float(error.mean())
+        rows.append(
+            Table2Row(
+                name,
+                unit,
+                scale * mean_estimate,
+                scale * mean_truth,
+                100.0 * abs(mean_estimate - mean_truth) / abs(mean_truth),
+                scale * float(np.sqrt(np.mean(error**2))),
+                p_est,
+                p_truth,
+                p_err,
+            )
+        )
+    return rows
+
+
+class OcclusionRow(NamedTuple):
+    self_window: str
+    position_rms_error_mm: float
+    estimate_share_pct: float  # cycles with a 3D estimate, %
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    seeds: tuple[int, ...] = (0, 1, 2)
+    duration_s: float = 2.0  # per Table 2 run
+    scenarios: tuple[str, ...] = ("static", "circular")
+    occlusion_duration_s: float = 4.0  # a whole sweep of the obstacle past both views
+    rig: RigConfig = field(default_factory=mock_rig)
+
+
+def table2_runs(settings: ReportSettings) -> dict[str, list[Table2Row]]:
+    """Table 2 per scenario, over ``settings.seeds``."""
+    out = {}
+    for scenario in settings.scenarios:
+        rig = with_overrides(settings.rig, scenario=scenario)
+        recorders = []
+        for seed in settings.seeds:
+            recorder = ParameterRecorder(Scene(rig.sim, seed))
+            run_rig(rig, RunOptions(settings.duration_s, seed), (recorder,))
+            recorders.append(recorder)
+        out[scenario] = table2(recorders)
+    return out
+
+
+def occlusion_runs(settings: ReportSettings) -> list[OcclusionRow]:
+    """The occlusion scenario with each self-window mode, first seed."""
+    rows = []
+    for mode in ("none", "2d", "3d"):
+        rig = with_overrides(settings.rig, scenario="occlusion", self_window=mode)
+        summary = run_rig(rig, RunOptions(settings.occlusion_duration_s, settings.seeds[0])).summary
+        error = summary["position_rms_error_m"]
+        rows.append(
+            OcclusionRow(
+                mode,
+                math.nan if error is None else 1000.0 * error,
+                100.0 * summary["estimates_compared"] / summary["cycles"],
+            )
+        )
+    return rows
+
+
+def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
+    """Everything the report prints, as plain data (``--json``)."""
+    return {
+        "settings": {
+            "seeds": list(settings.seeds),
+            "duration_s": settings.duration_s,
+            "settle_s": SETTLE_S,
+            "occlusion_duration_s": settings.occlusion_duration_s,
+        },
+        "table2": {s: [r._asdict() for r in rows] for s, rows in table2_runs(settings).items()},
+        "occlusion": [r._asdict() for r in occlusion_runs(settings)],
+    }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as text tables."""
+    s = report["settings"]
+    lines = [
+        f"gazeloop accuracy report: mock rig, seeds {s['seeds']}, {s['duration_s']} s per run"
+        f" (first {s['settle_s']} s left out)",
+    ]
+    for scenario, rows in report["table2"].items():
+        lines += [
+            "",
+            f"Table 2 ({scenario} target): mean estimate, truth, error of the mean (% of truth),"
+            " RMS error of single estimates; the seed's row beside it",
+            f"  {'parameter':<27}{'estimate':>10}{'truth':>10}{'error':>9}{'rms err':>10}"
+            f"   | {'seed est':>9}{'truth':>7}{'error':>7}",
+        ]
+        for r in rows:
+            unit = r["unit"]
+            lines.append(
+                f"  {r['parameter'] + ' (' + unit + ')':<27}{r['estimate']:>10.2f}{r['truth']:>10.2f}"
+                f"{r['error_pct']:>8.2f}%{r['rms_error']:>10.3f}"
+                f"   | {r['paper_estimate']:>9.0f}{r['paper_truth']:>7.0f}{r['paper_error_pct']:>6.1f}%"
+            )
+    lines += [
+        "",
+        f"Occlusion scenario ({s['occlusion_duration_s']} s, seed {s['seeds'][0]}): an obstacle grazes"
+        " the target in one view while the other sees them apart",
+        f"  {'self-window':<12}{'position RMS error':>20}{'cycles with an estimate':>26}",
+    ]
+    for r in report["occlusion"]:
+        lines.append(
+            f"  {r['self_window']:<12}{r['position_rms_error_mm']:>17.1f} mm{r['estimate_share_pct']:>25.1f}%"
+        )
+    return "\n".join(lines)
+
+
+def settings_with(
+    settings: ReportSettings, *, seeds: int | None = None, duration_s: float | None = None
+) -> ReportSettings:
+    """``settings`` with the command line's choices."""
+    if seeds is not None:
+        settings = replace(settings, seeds=tuple(range(seeds)))
+    if duration_s is not None:
+        settings = replace(settings, duration_s=duration_s)
+    return settings
