@@ -6,11 +6,15 @@ with the simulator's ground truth at each estimate's exposure time:
 * Table 2, in the seed's shape: distance from each camera to the target centre, the axis'
   image angle theta_z and its tilt out of the image plane theta_y (both in camera 1, at the
   pose the estimate used), and the semi-axes a_s, b_s.  Per parameter: the mean estimate,
-  the truth, the error of the mean in % of the truth (the seed's "error rate"), and the RMS
-  error of single estimates; the seed's own row beside it.  The first ``SETTLE_S`` of each run
-  (acquisition, heads slewing) are left out.
-* The occlusion scenario with no, 2D and 3D self-windowing: RMS position error and the share
-  of cycles with an estimate.
+  the truth, the error of the mean in % of the truth (the seed's "error rate"), the RMS error
+  over the run against its target (``TARGETS``), and the RMS error of the unfiltered
+  single-pair estimates; the seed's own row beside it.  Distances come from the position,
+  which is not filtered; the angles and semi-axes from the shape filter
+  (``runtime.tracking.shape_filter``, ``tracking.shape_filter_s``).  The first ``SETTLE_S``
+  of each run (acquisition, heads slewing, the filter filling) are left out.
+* The occlusion scenario with no, 2D and 3D self-windowing: RMS position error, RMS centroid
+  error (the ellipse centroid against the true centre projected through the camera, both
+  views), and the share of cycles with an estimate.
 
 The seed's Table 2 lost digits in transcription; ``PAPER_TABLE2`` restores them from its
 error rates (e.g. "6cm 54cm 11.1%" is 60 cm against 54 cm), which fixes each one.
@@ -25,14 +29,25 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from drivers.errors import ConfigurationError
 from runtime.config import RigConfig, mock_rig, with_overrides
 from runtime.pipeline import TargetEstimate
 from runtime.scheduler import Cycle
 from runtime.session import RunOptions, run_rig
 from sim_backends.scene import Scene
 
-#: The first seconds of each run are acquisition and slewing, not tracking: left out.
-SETTLE_S = 0.3
+#: The first seconds of each run are acquisition, slewing and the shape filter filling: left out.
+SETTLE_S = 0.5
+
+#: The issue's accuracy targets, RMS over the run: (parameter, limit, "%" of the truth or the unit).
+TARGETS: dict[str, tuple[float, str]] = {
+    "distance to camera 1": (1.0, "%"),
+    "distance to camera 2": (1.0, "%"),
+    "theta_z": (1.0, "deg"),
+    "theta_y": (3.0, "deg"),
+    "a_s": (2.0, "%"),
+    "b_s": (2.0, "%"),
+}
 
 #: The seed's Table 2: (parameter, unit, estimate, truth, error %), digits restored (module docstring).
 PAPER_TABLE2: tuple[tuple[str, str, float, float, float], ...] = (
@@ -77,18 +92,33 @@ class ParameterSample(NamedTuple):
     b_s: float
 
 
-def estimate_parameters(estimate: TargetEstimate) -> ParameterSample:
-    """The Table 2 parameters the estimate states."""
-    shape = estimate.spheroid
+def estimate_parameters(estimate: TargetEstimate, *, filtered: bool) -> ParameterSample:
+    """The Table 2 parameters the estimate states: of its shape filter, or of its pair alone."""
     position = np.asarray(estimate.position)
     cam1, cam2 = estimate.cameras
+    if filtered:
+        theta_z, theta_y = axis_angles(cam1.rotation.T @ np.asarray(estimate.shape.axis_rig))
+        semi_axes = estimate.shape.semi_axes
+    else:
+        shape = estimate.spheroid
+        theta_z, theta_y, semi_axes = shape.theta_z[0], shape.theta_y[0], shape.semi_axes
     return ParameterSample(
         float(np.linalg.norm(position - cam1.translation)),
         float(np.linalg.norm(position - cam2.translation)),
-        shape.theta_z[0],
-        shape.theta_y[0],
-        *shape.semi_axes,
+        theta_z,
+        theta_y,
+        *semi_axes,
     )
+
+
+def centroid_errors_px(scene: Scene, estimate: TargetEstimate, rig: RigConfig) -> tuple[float, float]:
+    """Per view, the distance (px) from the ellipse centroid to the true centre's image."""
+    centre = np.asarray(scene.target_truth(estimate.time).position)
+    out = []
+    for pose, view, (u, v) in zip(estimate.cameras, rig.view, estimate.centroids_px, strict=True):
+        x = view.camera.intrinsics().matrix() @ (pose.rotation.T @ (centre - pose.translation))
+        out.append(math.hypot(u - x[0] / x[2], v - x[1] / x[2]))
+    return out[0], out[1]
 
 
 def true_parameters(scene: Scene, estimate: TargetEstimate) -> ParameterSample:
@@ -108,19 +138,37 @@ def true_parameters(scene: Scene, estimate: TargetEstimate) -> ParameterSample:
 
 @dataclass
 class ParameterRecorder:
-    """Collects (estimate, truth) parameter pairs of every estimate after ``settle_s``."""
+    """Collects the parameters (filtered and raw) and the truth of every estimate after ``settle_s``."""
 
     scene: Scene
     settle_s: float = SETTLE_S
     estimated: list[ParameterSample] = field(default_factory=list)
+    raw: list[ParameterSample] = field(default_factory=list)
     truth: list[ParameterSample] = field(default_factory=list)
 
     def record(self, cycle: Cycle) -> None:
         estimate = cycle.estimate
         if estimate is None or estimate.time < self.settle_s:
             return
-        self.estimated.append(estimate_parameters(estimate))
+        self.estimated.append(estimate_parameters(estimate, filtered=True))
+        self.raw.append(estimate_parameters(estimate, filtered=False))
         self.truth.append(true_parameters(self.scene, estimate))
+
+
+@dataclass
+class CentroidRecorder:
+    """Collects both views' centroid errors (px) at every estimate."""
+
+    scene: Scene
+    rig: RigConfig
+    errors: list[tuple[float, float]] = field(default_factory=list)
+
+    def record(self, cycle: Cycle) -> None:
+        if cycle.estimate is not None:
+            self.errors.append(centroid_errors_px(self.scene, cycle.estimate, self.rig))
+
+    def rms_px(self) -> float:
+        return float(np.sqrt(np.mean(np.square(self.errors)))) if self.errors else math.nan
 
 
 class Table2Row(NamedTuple):
@@ -129,26 +177,42 @@ class Table2Row(NamedTuple):
     estimate: float  # mean over the estimates, in ``unit``
     truth: float  # mean truth, in ``unit``
     error_pct: float  # |estimate - truth| / |truth|, % (the seed's error rate)
-    rms_error: float  # RMS of single estimates' errors, in ``unit``
+    rms_error: float  # RMS error over the run, in ``unit``
+    rms_error_pct: float  # the same in % of the truth
+    raw_rms_error: float  # RMS error of the unfiltered single-pair estimates, in ``unit``
+    target: str  # the issue's target, e.g. "<= 1 %"
+    meets_target: bool | None  # None: the scenario is not held to the targets
     paper_estimate: float
     paper_truth: float
     paper_error_pct: float
 
 
-def table2(recorders: Sequence[ParameterRecorder]) -> list[Table2Row]:
-    """Table 2 over the estimates of all ``recorders`` (each of a seeded run)."""
+def _errors(estimated: np.ndarray, truth: np.ndarray, k: int, angle: bool) -> np.ndarray:
+    error = estimated[:, k] - truth[:, k]
+    if angle:
+        error = np.remainder(error + math.pi / 2, math.pi) - math.pi / 2  # an axis is a line
+    return error
+
+
+def table2(recorders: Sequence[ParameterRecorder], *, judged: bool = True) -> list[Table2Row]:
+    """Table 2 over the estimates of all ``recorders`` (each of a seeded run); ``judged``: the rows
+    are held to ``TARGETS`` (else ``meets_target`` is None)."""
     estimated = np.array([s for r in recorders for s in r.estimated], dtype=float)
+    raw = np.array([s for r in recorders for s in r.raw], dtype=float)
     truth = np.array([s for r in recorders for s in r.truth], dtype=float)
     if estimated.size == 0:
         raise ValueError("no estimate after the settling time: nothing to report")
     rows = []
     for k, (name, unit, p_est, p_truth, p_err) in enumerate(PAPER_TABLE2):
         scale = _UNIT_SCALE[unit]
-        error = estimated[:, k] - truth[:, k]
-        if name.startswith("theta"):
-            error = np.remainder(error + math.pi / 2, math.pi) - math.pi / 2  # an axis is a line
+        angle = name.startswith("theta")
+        error = _errors(estimated, truth, k, angle)
         mean_truth = float(truth[:, k].mean())
         mean_estimate = mean_truth + float(error.mean())
+        rms = float(np.sqrt(np.mean(error**2)))
+        rms_pct = 100.0 * float(np.sqrt(np.mean((error / truth[:, k]) ** 2)))
+        limit, kind = TARGETS[name]
+        meets = (rms_pct if kind == "%" else scale * rms) <= limit
         rows.append(
             Table2Row(
                 name,
@@ -156,7 +220,11 @@ def table2(recorders: Sequence[ParameterRecorder]) -> list[Table2Row]:
                 scale * mean_estimate,
                 scale * mean_truth,
                 100.0 * abs(mean_estimate - mean_truth) / abs(mean_truth),
-                scale * float(np.sqrt(np.mean(error**2))),
+                scale * rms,
+                rms_pct,
+                scale * float(np.sqrt(np.mean(_errors(raw, truth, k, angle) ** 2))),
+                f"<= {limit:g} {kind}",
+                bool(meets) if judged else None,
                 p_est,
                 p_truth,
                 p_err,
@@ -168,14 +236,17 @@ def table2(recorders: Sequence[ParameterRecorder]) -> list[Table2Row]:
 class OcclusionRow(NamedTuple):
     self_window: str
     position_rms_error_mm: float
+    centroid_rms_error_px: float  # both views
     estimate_share_pct: float  # cycles with a 3D estimate, %
 
 
 @dataclass(frozen=True)
 class ReportSettings:
     seeds: tuple[int, ...] = (0, 1, 2)
-    duration_s: float = 2.0  # per Table 2 run
-    scenarios: tuple[str, ...] = ("static", "circular")
+    duration_s: float = 5.0  # per Table 2 run
+    # The targets hold on the default scenario; a static target is shown for the seed's setting,
+    # but one pose's quantisation error does not average out over a run, so it is not judged.
+    scenarios: tuple[str, ...] = ("circular", "static")
     occlusion_duration_s: float = 4.0  # a whole sweep of the obstacle past both views
     rig: RigConfig = field(default_factory=mock_rig)
 
@@ -190,21 +261,24 @@ def table2_runs(settings: ReportSettings) -> dict[str, list[Table2Row]]:
             recorder = ParameterRecorder(Scene(rig.sim, seed))
             run_rig(rig, RunOptions(settings.duration_s, seed), (recorder,))
             recorders.append(recorder)
-        out[scenario] = table2(recorders)
+        out[scenario] = table2(recorders, judged=scenario == settings.rig.sim.scenario)
     return out
 
 
 def occlusion_runs(settings: ReportSettings) -> list[OcclusionRow]:
     """The occlusion scenario with each self-window mode, first seed."""
     rows = []
+    seed = settings.seeds[0]
     for mode in ("none", "2d", "3d"):
         rig = with_overrides(settings.rig, scenario="occlusion", self_window=mode)
-        summary = run_rig(rig, RunOptions(settings.occlusion_duration_s, settings.seeds[0])).summary
+        centroids = CentroidRecorder(Scene(rig.sim, seed), rig)
+        summary = run_rig(rig, RunOptions(settings.occlusion_duration_s, seed), (centroids,)).summary
         error = summary["position_rms_error_m"]
         rows.append(
             OcclusionRow(
                 mode,
                 math.nan if error is None else 1000.0 * error,
+                centroids.rms_px(),
                 100.0 * summary["estimates_compared"] / summary["cycles"],
             )
         )
@@ -218,6 +292,7 @@ def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
             "seeds": list(settings.seeds),
             "duration_s": settings.duration_s,
             "settle_s": SETTLE_S,
+            "shape_filter_s": settings.rig.tracking.shape_filter_s,
             "occlusion_duration_s": settings.occlusion_duration_s,
         },
         "table2": {s: [r._asdict() for r in rows] for s, rows in table2_runs(settings).items()},
@@ -230,32 +305,34 @@ def format_report(report: dict[str, Any]) -> str:
     s = report["settings"]
     lines = [
         f"gazeloop accuracy report: mock rig, seeds {s['seeds']}, {s['duration_s']} s per run"
-        f" (first {s['settle_s']} s left out)",
+        f" (first {s['settle_s']} s left out); shape filter tau = {s['shape_filter_s']} s",
     ]
     for scenario, rows in report["table2"].items():
         lines += [
             "",
-            f"Table 2 ({scenario} target): mean estimate, truth, error of the mean (% of truth),"
-            " RMS error of single estimates; the seed's row beside it",
-            f"  {'parameter':<27}{'estimate':>10}{'truth':>10}{'error':>9}{'rms err':>10}"
-            f"   | {'seed est':>9}{'truth':>7}{'error':>7}",
+            f"Table 2, {scenario} target.  mean: mean estimate; err: error of the mean (% of truth);"
+            " rms: RMS error over the run; raw: RMS of single unfiltered pairs",
+            f"  {'parameter':<27}{'mean':>8}{'truth':>8}{'err':>7}{'rms':>8}{'raw':>8}  {'target':<14}"
+            f"| {'seed':>5}{'truth':>6}{'err':>7}",
         ]
         for r in rows:
-            unit = r["unit"]
+            met = r["meets_target"]
+            verdict = "" if met is None else ("ok " if met else "NO ") + r["target"]
             lines.append(
-                f"  {r['parameter'] + ' (' + unit + ')':<27}{r['estimate']:>10.2f}{r['truth']:>10.2f}"
-                f"{r['error_pct']:>8.2f}%{r['rms_error']:>10.3f}"
-                f"   | {r['paper_estimate']:>9.0f}{r['paper_truth']:>7.0f}{r['paper_error_pct']:>6.1f}%"
+                f"  {r['parameter'] + ' (' + r['unit'] + ')':<27}{r['estimate']:>8.2f}{r['truth']:>8.2f}"
+                f"{r['error_pct']:>6.2f}%{r['rms_error']:>8.3f}{r['raw_rms_error']:>8.3f}  {verdict:<14}"
+                f"| {r['paper_estimate']:>5.0f}{r['paper_truth']:>6.0f}{r['paper_error_pct']:>6.1f}%"
             )
     lines += [
         "",
         f"Occlusion scenario ({s['occlusion_duration_s']} s, seed {s['seeds'][0]}): an obstacle grazes"
         " the target in one view while the other sees them apart",
-        f"  {'self-window':<12}{'position RMS error':>20}{'cycles with an estimate':>26}",
+        f"  {'self-window':<12}{'position RMS':>14}{'centroid RMS':>15}{'cycles with an estimate':>26}",
     ]
     for r in report["occlusion"]:
         lines.append(
-            f"  {r['self_window']:<12}{r['position_rms_error_mm']:>17.1f} mm{r['estimate_share_pct']:>25.1f}%"
+            f"  {r['self_window']:<12}{r['position_rms_error_mm']:>11.1f} mm"
+            f"{r['centroid_rms_error_px']:>12.2f} px{r['estimate_share_pct']:>25.1f}%"
         )
     return "\n".join(lines)
 
@@ -263,9 +340,13 @@ def format_report(report: dict[str, Any]) -> str:
 def settings_with(
     settings: ReportSettings, *, seeds: int | None = None, duration_s: float | None = None
 ) -> ReportSettings:
-    """``settings`` with the command line's choices."""
+    """``settings`` with the command line's choices; ``ConfigurationError`` for a run too short."""
     if seeds is not None:
         settings = replace(settings, seeds=tuple(range(seeds)))
     if duration_s is not None:
+        if not duration_s > SETTLE_S:
+            raise ConfigurationError(
+                f"--duration {duration_s:g}: runs must be longer than the {SETTLE_S} s left out at the start"
+            )
         settings = replace(settings, duration_s=duration_s)
     return settings

@@ -103,6 +103,10 @@ class TrackingSettings:
     mask_dilation_px: int = field(
         default=1, metadata=doc("3d: each epipolar line of a mask is moved this far outward, px")
     )
+    shape_filter_s: float = field(
+        default=0.25,
+        metadata=doc("time constant of the low-pass on the target's axis and semi-axes (0: none), s"),
+    )
 
     def __post_init__(self) -> None:
         if self.reacquire_after_frames < 1:
@@ -113,6 +117,8 @@ class TrackingSettings:
             )
         if not 0 <= self.mask_dilation_px <= 255:
             raise ConfigurationError("tracking.mask_dilation_px must be in 0..255")
+        if not self.shape_filter_s >= 0:
+            raise ConfigurationError("tracking.shape_filter_s must be >= 0")
         if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0 or self.max_pair_skew_s <= 0:
             raise ConfigurationError(
                 "tracking.max_ray_gap_m, tracking.vision_timeout_s and tracking.max_pair_skew_s must be > 0"

@@ -41,6 +41,7 @@ from runtime.tracking.epipolar import (
     mask_from_frontier,
 )
 from runtime.tracking.gaze import GazeController, angular_error
+from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 
 _REACQUIRE = BoardRequest(reacquire=True)
@@ -71,8 +72,10 @@ class TargetEstimate(NamedTuple):
 
     time: float  # exposure time the estimate refers to (mean of the two views), s
     position: tuple[float, float, float]  # target centre in the rig frame, m
-    spheroid: SpheroidEstimate  # shape, orientation and ray gap, camera-1 frame
+    spheroid: SpheroidEstimate  # shape, orientation and ray gap of this pair alone, camera-1 frame
     cameras: tuple[Pose, Pose]  # T_rig<-cam of both views at their exposure times
+    shape: FilteredShape  # axis and semi-axes low-passed over estimates (tracking.shape_filter_s)
+    centroids_px: tuple[tuple[float, float], tuple[float, float]]  # (u, v) of the two views' ellipses
 
 
 def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, float]:
@@ -278,6 +281,7 @@ class TrackingTask:
         self.period = period
         self.max_ray_gap = rig.tracking.max_ray_gap_m
         self.max_pair_skew = rig.tracking.max_pair_skew_s
+        self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
         self.rejected_ray_gap = 0
         self.no_solution = 0
@@ -352,7 +356,9 @@ class TrackingTask:
         position = pose1.apply(np.asarray(spheroid.position_cam1))
         time = 0.5 * (s1.exposure_time + s2.exposure_time)
         xyz = (float(position[0]), float(position[1]), float(position[2]))
-        return TargetEstimate(time, xyz, spheroid, (pose1, pose2))
+        shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
+        centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))
+        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids)
 
     def counters(self) -> dict[str, int]:
         counts = {

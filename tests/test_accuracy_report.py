@@ -51,12 +51,17 @@ def test_table2_reports_the_error_of_the_mean_and_the_rms_error() -> None:
         # theta_y wraps past pi/2: +0.02 rad is a small error of a line, not pi - 0.02
         wrapped_ty = math.remainder(truth.theta_y + 0.02, math.pi)
         recorder.estimated.append(truth._replace(distance1=0.8 + sign * 0.01, a_s=0.11, theta_y=wrapped_ty))
+        recorder.raw.append(truth._replace(distance1=0.8 + sign * 0.01, a_s=0.12))
     rows = {r.parameter: r for r in table2([recorder])}
     d1 = rows["distance to camera 1"]
     assert d1.estimate == pytest.approx(80.0) and d1.error_pct == pytest.approx(0.0, abs=1e-9)
     assert d1.rms_error == pytest.approx(1.0)  # cm
+    assert d1.rms_error_pct == pytest.approx(1.25) and d1.meets_target is False  # target <= 1 %
     assert rows["a_s"].error_pct == pytest.approx(10.0)
+    assert rows["a_s"].raw_rms_error == pytest.approx(2.0)  # cm, the unfiltered column
     assert rows["theta_y"].rms_error == pytest.approx(math.degrees(0.02))
+    assert rows["theta_y"].meets_target is True  # 1.15 deg <= 3 deg
+    assert all(r.meets_target is None for r in table2([recorder], judged=False))
     with pytest.raises(ValueError, match="no estimate"):
         table2([ParameterRecorder(Scene(mock_rig().sim, 0))])
 
@@ -69,14 +74,17 @@ def test_a_short_report_measures_the_mock_rig() -> None:
     assert rows["b_s"]["error_pct"] < 2.0
     occlusion = {r["self_window"]: r for r in report["occlusion"]}
     assert occlusion["3d"]["position_rms_error_mm"] < 0.3 * occlusion["2d"]["position_rms_error_mm"]
+    assert occlusion["3d"]["centroid_rms_error_px"] < 0.2 * occlusion["2d"]["centroid_rms_error_px"]
     text = format_report(report)
-    assert "Table 2 (static target)" in text and "Occlusion scenario" in text
+    assert "Table 2, static target" in text and "Occlusion scenario" in text
 
 
 def test_the_command_prints_one_json_object(capsys) -> None:
-    assert main(["report", "accuracy", "--seeds", "1", "--duration", "0.5", "--json"]) == 0
+    assert main(["report", "accuracy", "--seeds", "1", "--duration", "0.8", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) >= {"settings", "table2", "occlusion"}
+    assert main(["report", "accuracy", "--duration", "0.5"]) == 2
+    assert "longer than the 0.5 s left out" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exited:
         main(["report", "accuracy", "--seeds", "0"])
     assert exited.value.code == 2
