@@ -9,7 +9,8 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
    (absolute deadlines; busy-wait, and sleep-then-spin) against a naive
    loop that calls ``time.sleep(period)`` after its work, in alternating
    blocks, beside the machine's own stalls;
-2. host compute per cycle, stage by stage, against the 1 ms budget;
+2. host compute per cycle, stage by stage, against the 1 ms budget, and what
+   3D self-windowing adds on the host and on the (emulated) chip;
 3. the virtual clock's speed on the full mock rig (simulated s per wall s);
 4. the wire protocol's codec against the link's physical rate;
 5. a feature frame's latency from the simulated board's send to the driver's
@@ -46,6 +47,7 @@ def main() -> int:
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "lateness": loop_lateness.run(args.seconds),
         "stages": stages.run(),
+        "self_window_3d": stages.run_3d(),
         "virtual": virtual_speed.run(),
         "protocol": protocol_codec.run(),
         "pty_latency": pty_latency.run(args.seconds),
@@ -54,6 +56,7 @@ def main() -> int:
     print(loop_lateness.table(results["lateness"]))
     print()
     print(stages.table(results["stages"]))
+    print(stages.table_3d(results["self_window_3d"]))
     print()
     print(virtual_speed.table(results["virtual"]))
     print()

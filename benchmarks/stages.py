@@ -12,9 +12,11 @@ from __future__ import annotations
 import timeit
 from collections.abc import Callable
 
+from drivers.cpv_emulator import CpvEmulator
 from drivers.geometry import camera_pose
+from firmware_protocol import SelfWindowMode
 from runtime.clock import VirtualClock
-from runtime.config import mock_rig
+from runtime.config import mock_rig, with_overrides
 from runtime.pipeline import TrackingTask
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle, Scheduler, Task
@@ -24,6 +26,8 @@ from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.spheroid import estimate_spheroid
 
 BUDGET_US = 1000.0
+#: The seed's Table 1: the CPV chip's whole 3D self-windowing chain and moments take under 0.5 ms.
+SEED_CHIP_US = 500.0
 
 
 def _record_cycles(n: int) -> list[Cycle]:
@@ -114,6 +118,60 @@ def run(cycles: int = 500) -> dict[str, object]:
     }
 
 
+def _record_3d_cycles(n: int) -> tuple[list[Cycle], list[tuple[object, object]]]:
+    """``n`` cycles of the occlusion scenario in 3D mode: the cycles' inputs, and per cycle the left
+    board's grey frame with the mask the host sent that cycle (or None)."""
+    rig = with_overrides(mock_rig(), scenario="occlusion", self_window="3d")
+    kept: list[Cycle] = []
+    frames: list[tuple[object, object]] = []
+    with active_devices(rig, seed=0) as (boards, heads):
+        task = TrackingTask(rig, rig.loop.period_ns * 1e-9)
+        left = boards[rig.view[0].name]
+
+        def keep(c: Cycle) -> None:
+            kept.append(Cycle(c.index, c.time, c.period, dict(c.frames), dict(c.head_states)))
+            image = left.last_image  # type: ignore[attr-defined]
+            frames.append((None if image is None else image.copy(), c.requests[rig.view[0].name].mask))
+
+        tasks = [Task("tracking", task.step), Task("keep", keep)]
+        Scheduler(VirtualClock(), rig.loop.period_ns, boards, heads, tasks).run(n)
+    return kept[10:], frames[10:]
+
+
+def run_3d(cycles: int = 500) -> dict[str, object]:
+    """What 3D self-windowing costs: on the host, TrackingTask.step in 3D against 2D on the same
+    recorded cycles; on the chip (here the emulator), a frame with the wedge and frontier points
+    against a 2D frame."""
+    recorded, frames = _record_3d_cycles(cycles)
+    n = len(recorded)
+    steps = {}
+    for mode in ("2d", "3d"):
+        rig = with_overrides(mock_rig(), scenario="occlusion", self_window=mode)
+        task = TrackingTask(rig, rig.loop.period_ns * 1e-9)
+        steps[mode] = _per_call_us(lambda task=task: [task.step(c) for c in recorded], n)
+    images = [(image, mask) for image, mask in frames if image is not None]
+    board = mock_rig().sim.board
+    chip = {}
+    for mode in (SelfWindowMode.MODE_2D, SelfWindowMode.MODE_3D):
+
+        def frames_through_the_chip(mode: SelfWindowMode = mode) -> None:
+            emulator = CpvEmulator(128, 128, board.threshold, board.dilation_px, mode)
+            for image, mask in images:
+                emulator.process(image)
+                if mask is not None:
+                    emulator.set_mask(mask)
+
+        chip[mode.name] = _per_call_us(frames_through_the_chip, len(images))
+    return {
+        "tracking_task_step_us": {mode: round(us, 1) for mode, us in steps.items()},
+        "masks_per_cycle_us": round(steps["3d"] - steps["2d"], 1),
+        "chip_frame_us": {"2d": round(chip["MODE_2D"], 1), "3d": round(chip["MODE_3D"], 1)},
+        "budget_us": BUDGET_US,
+        "seed_chip_us": SEED_CHIP_US,
+        "cycles_replayed": n,
+    }
+
+
 def table(r: dict) -> str:
     rows = [f"host compute (us per call), {r['cycles_replayed']} replayed mock cycles"]
     rows += [f"  {name:<40} {us:8.2f}" for name, us in r["per_call_us"].items()]
@@ -124,3 +182,16 @@ def table(r: dict) -> str:
         f"   ({share:.1f} % of the 1 ms budget)"
     )
     return "\n".join(rows)
+
+
+def table_3d(r: dict) -> str:
+    step, chip = r["tracking_task_step_us"], r["chip_frame_us"]
+    return "\n".join(
+        [
+            f"3D self-windowing (us), {r['cycles_replayed']} replayed cycles of the occlusion scenario",
+            f"  {'host: TrackingTask.step, 2D / 3D':<40} {step['2d']:8.1f} / {step['3d']:.1f}"
+            f"   (masks: +{r['masks_per_cycle_us']:.1f} per cycle, of the {r['budget_us']:.0f} us budget)",
+            f"  {'chip (emulated): one frame, 2D / 3D':<40} {chip['2d']:8.1f} / {chip['3d']:.1f}"
+            f"   (the seed's CPV: < {r['seed_chip_us']:.0f} us for the whole 3D chain)",
+        ]
+    )

@@ -11,6 +11,8 @@ def test_benchmarks_produce_their_tables() -> None:
     assert "machine stalls" in loop_lateness.table(lateness)
     stage = stages.run(cycles=40)
     assert stage["cycles_replayed"] > 0 and "TrackingTask.step" in stages.table(stage)
+    three = stages.run_3d(cycles=40)
+    assert three["cycles_replayed"] > 0 and "3D self-windowing" in stages.table_3d(three)
     speed = virtual_speed.run(duration_s=0.2, repeats=2)
     assert speed["digests_equal"]  # the one property here that is not a timing
     assert "realtime factor" in virtual_speed.table(speed)
