@@ -13,8 +13,8 @@ with the simulator's ground truth at each estimate's exposure time:
   (``runtime.tracking.shape_filter``, ``tracking.shape_filter_s``).  The first ``SETTLE_S``
   of each run (acquisition, heads slewing, the filter filling) are left out.
 * The occlusion scenario with no, 2D and 3D self-windowing: RMS position error, RMS centroid
-  error (the ellipse centroid against the true centre projected through the camera, both
-  views), and the share of cycles with an estimate.
+  error (the measured centroid against the centroid of the true target's exact image, both
+  views: the bias an obstacle adds), and the share of cycles with an estimate.
 
 The seed's Table 2 lost digits in transcription; ``PAPER_TABLE2`` restores them from its
 error rates (e.g. "6cm 54cm 11.1%" is 60 cm against 54 cm), which fixes each one.
@@ -34,6 +34,7 @@ from runtime.config import RigConfig, mock_rig, with_overrides
 from runtime.pipeline import TargetEstimate
 from runtime.scheduler import Cycle
 from runtime.session import RunOptions, run_rig
+from runtime.tracking.perspective import centroid_offset
 from sim_backends.scene import Scene
 
 #: The first seconds of each run are acquisition, slewing and the shape filter filling: left out.
@@ -112,12 +113,18 @@ def estimate_parameters(estimate: TargetEstimate, *, filtered: bool) -> Paramete
 
 
 def centroid_errors_px(scene: Scene, estimate: TargetEstimate, rig: RigConfig) -> tuple[float, float]:
-    """Per view, the distance (px) from the ellipse centroid to the true centre's image."""
-    centre = np.asarray(scene.target_truth(estimate.time).position)
+    """Per view, the distance (px) from the measured centroid to the true target's image centroid
+    (its exact perspective image, ``runtime.tracking.perspective``), at the pose the estimate used."""
+    truth = scene.target_truth(estimate.time)
+    centre, axis = np.asarray(truth.position), np.asarray(truth.axis)
     out = []
     for pose, view, (u, v) in zip(estimate.cameras, rig.view, estimate.centroids_px, strict=True):
-        x = view.camera.intrinsics().matrix() @ (pose.rotation.T @ (centre - pose.translation))
-        out.append(math.hypot(u - x[0] / x[2], v - x[1] / x[2]))
+        c = pose.rotation.T @ (centre - pose.translation)
+        a = pose.rotation.T @ axis
+        du, dv = centroid_offset(tuple(c.tolist()), tuple(a.tolist()), truth.semi_axes)
+        x, y = c[0] / c[2] + du, c[1] / c[2] + dv
+        k = view.camera.intrinsics()
+        out.append(math.hypot(u - (k.fx * x + k.skew * y + k.cx), v - (k.fy * y + k.cy)))
     return out[0], out[1]
 
 
@@ -325,8 +332,8 @@ def format_report(report: dict[str, Any]) -> str:
             )
     lines += [
         "",
-        f"Occlusion scenario ({s['occlusion_duration_s']} s, seed {s['seeds'][0]}): an obstacle grazes"
-        " the target in one view while the other sees them apart",
+        f"Occlusion scenario ({s['occlusion_duration_s']} s, seed {s['seeds'][0]}): an obstacle passes"
+        " just above the target in one view while the other sees them apart",
         f"  {'self-window':<12}{'position RMS':>14}{'centroid RMS':>15}{'cycles with an estimate':>26}",
     ]
     for r in report["occlusion"]:

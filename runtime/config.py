@@ -103,6 +103,10 @@ class TrackingSettings:
     mask_dilation_px: int = field(
         default=1, metadata=doc("3d: each epipolar line of a mask is moved this far outward, px")
     )
+    perspective_correction: bool = field(
+        default=True,
+        metadata=doc("re-solve each 3D estimate with the centroids' predicted perspective offsets removed"),
+    )
     shape_filter_s: float = field(
         default=0.25,
         metadata=doc("time constant of the low-pass on the target's axis and semi-axes (0: none), s"),

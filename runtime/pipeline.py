@@ -41,6 +41,7 @@ from runtime.tracking.epipolar import (
     mask_from_frontier,
 )
 from runtime.tracking.gaze import GazeController, angular_error
+from runtime.tracking.perspective import corrected_estimate
 from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 
@@ -281,6 +282,7 @@ class TrackingTask:
         self.period = period
         self.max_ray_gap = rig.tracking.max_ray_gap_m
         self.max_pair_skew = rig.tracking.max_pair_skew_s
+        self.perspective_correction = rig.tracking.perspective_correction
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
         self.rejected_ray_gap = 0
@@ -349,6 +351,11 @@ class TrackingTask:
         if spheroid is None:
             self.no_solution += 1
             return None
+        if self.perspective_correction:
+            corrected = corrected_estimate(
+                s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation, spheroid
+            )
+            spheroid = spheroid if corrected is None else corrected
         if spheroid.ray_gap > self.max_ray_gap:
             self.rejected_ray_gap += 1
             return None

@@ -22,9 +22,13 @@ Trajectories of the target centre, ``c(t) = centre_m + offset(t)`` with
 * ``occlusion``:   offset = 0, and an obstacle sweeps in front of the target: the sphere
                    of ``[sim.obstacle]`` when it is enabled, else ``OCCLUSION_OBSTACLE``,
                    made for the mock rig (cameras 10 cm apart, target at 0.8 m): a 1.2 cm
-                   sphere at 0.3 m that grazes the top of the target in one camera's image
-                   while the other camera, 42 px of disparity away, sees the two apart
-                   (the seed's Fig. 7); it passes the left view first, then the right.
+                   sphere at 0.3 m that passes 2 px above the top of the target in one
+                   camera's image (well within the chip's self-window dilation, so a 2D
+                   window swallows it) while the other camera, 42 px of disparity away,
+                   sees the two apart (the seed's Fig. 7); it passes the left view first,
+                   then the right.  It stays clear of the rows (the epipolar band) the
+                   target spans: a wedge mask cuts across epipolar lines only, so obstacle
+                   pixels inside the target's own band would stay in a 3D window too.
 
 In every scenario ``|offset_i| <= A_i``.  The body frame has the symmetry axis
 along x; its rotation is ``R(t) = Rot(about, rate * t) . R0`` with
@@ -53,7 +57,7 @@ Vector = NDArray[np.float64]
 OCCLUSION_OBSTACLE = ObstacleSettings(
     enabled=True,
     radius_m=0.012,
-    centre_m=(-0.03125, -0.035, 0.3),
+    centre_m=(-0.03125, -0.0375, 0.3),
     amplitude_m=(0.135, 0.0, 0.0),
     frequency_hz=0.25,
     phase_deg=-90.0,

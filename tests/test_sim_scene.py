@@ -116,8 +116,9 @@ def test_occlusion_scenario_has_a_static_target_and_its_preset_obstacle():
 
 
 def test_occlusion_obstacle_touches_the_target_in_one_view_while_the_other_sees_them_apart():
-    """The seed's Fig. 7 in the mock rig: at t = 0.95 s the obstacle's pixels touch the target's in
-    the left image and stay >= 10 px away in the right one; at t = 0 it is outside both images."""
+    """The seed's Fig. 7 in the mock rig: at t = 0.9 s the obstacle's pixels come within the board's
+    self-window dilation of the target's in the left image (a 2D window merges them) and stay
+    >= 10 px away in the right one; then the other way round; at t = 0 it is outside both."""
     rig = mock_rig()
     s = scene("occlusion")
 
@@ -134,8 +135,9 @@ def test_occlusion_obstacle_touches_the_target_in_one_view_while_the_other_sees_
         return float(distance[obstacle].min())
 
     left, right = rig.view
+    dilation = SimSettings().board.dilation_px
     assert gap_px(left, 0.0) is None and gap_px(right, 0.0) is None
-    assert gap_px(left, 0.95) <= 1.0
-    assert gap_px(right, 0.95) >= 10.0
-    assert gap_px(right, 1.25) <= 1.0  # then the other way round
-    assert gap_px(left, 1.25) >= 10.0
+    assert gap_px(left, 0.9) <= dilation
+    assert gap_px(right, 0.9) >= 10.0
+    assert gap_px(right, 1.2) <= dilation  # then the other way round
+    assert gap_px(left, 1.2) >= 10.0
