@@ -9,6 +9,8 @@
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
     gazeloop report accuracy [--seeds N] [--duration S] [--json]
+    gazeloop calibrate intrinsics|stereo|hand-eye|pivot ... [-o FILE] | --mock
+    gazeloop next-view --mock [--seed N] [--grid-deg STEP] [--span-deg SPAN] [--move both|each]
 
 Exit status: 0 success; 1 the run failed (a device missing or faulting, or
 no 3D estimate: the summary says why); 2 bad input (rig file, device
@@ -21,44 +23,19 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
 from drivers.types import SELF_WINDOW_MODES
+from runtime.calibration.cli import add_calibrate_parser, run_calibrate
+from runtime.cli_types import positive_float, positive_int, seed
 from runtime.config import RigConfig, dump_rig, load_rig, mock_rig, with_overrides
 from runtime.session import RunOptions, progress_stream, run_rig
+from runtime.tracking.next_view_cli import add_next_view_parser, run_next_view
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
-
-
-def _integer_at_least(lowest: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < lowest:
-            raise argparse.ArgumentTypeError(f"{text!r} must be >= {lowest}")
-        return value
-
-    return parse
-
-
-_seed = _integer_at_least(0)
-_positive_int = _integer_at_least(1)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,9 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     source = run.add_mutually_exclusive_group(required=True)
     source.add_argument("rig", nargs="?", help="rig file (TOML)")
     source.add_argument("--mock", action="store_true", help="the embedded mock rig (simulated devices)")
-    run.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="seconds (10)")
+    run.add_argument("--duration", type=positive_float, default=10.0, metavar="S", help="seconds (10)")
     run.add_argument("--clock", choices=("virtual", "realtime"), help="override the rig file's clock")
-    run.add_argument("--seed", type=_seed, default=0, help="seed of every simulated noise source (0)")
+    run.add_argument("--seed", type=seed, default=0, help="seed of every simulated noise source (0)")
     run.add_argument("--scenario", help="simulated target motion (mock and sim:// devices)")
     run.add_argument(
         "--self-window", choices=SELF_WINDOW_MODES, help="override the rig's tracking.self_window"
@@ -111,13 +88,16 @@ def _parser() -> argparse.ArgumentParser:
     header = artefact.add_parser("c-header", help="print the C header (message structs, CRC-32, COBS)")
     header.add_argument("-o", "--output", help="write it to this file instead of stdout")
 
+    add_calibrate_parser(sub)
+    add_next_view_parser(sub)
+
     report = sub.add_parser("report", help="measured reports on the mock rig")
     kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
     accuracy = kind.add_parser(
         "accuracy", help="the seed's Table 2, the occlusion scenario, uncertainty and sensitivity"
     )
-    accuracy.add_argument("--seeds", type=_positive_int, help="seeded runs per scenario (3)")
-    accuracy.add_argument("--duration", type=_positive_float, metavar="S", help="seconds per run (2)")
+    accuracy.add_argument("--seeds", type=positive_int, help="seeded runs per scenario (3)")
+    accuracy.add_argument("--duration", type=positive_float, metavar="S", help="seconds per run (2)")
     accuracy.add_argument("--json", action="store_true", help="print exactly one JSON object")
     return parser
 
@@ -243,6 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "devices": _cmd_devices,
             "protocol": _cmd_protocol,
             "report": _cmd_report,
+            "calibrate": run_calibrate,
+            "next-view": run_next_view,
         }
         return commands[args.command](args)
     except (ConfigurationError, BackendUnavailableError) as err:

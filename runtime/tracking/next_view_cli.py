@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 from drivers.cpv_emulator import CpvEmulator
 from drivers.geometry import Pose, camera_pose, look_at_angles, relative_pose
+from runtime.cli_types import non_negative_float, positive_float, seed
 from runtime.config import RigConfig, mock_rig
 from runtime.tracking.next_view import TargetState, Viewpoint, grid_viewpoints, rank_next_views, target_state
 from runtime.tracking.uncertainty import (
@@ -58,36 +59,6 @@ class MockEstimate(NamedTuple):
     truth: tuple[float, float, float]  # the target's true centre, rig frame, m
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
 def add_next_view_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``next-view`` command to ``subparsers`` (``ArgumentParser.add_subparsers()``'s result)."""
     parser = subparsers.add_parser(
@@ -96,13 +67,13 @@ def add_next_view_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument(
         "--mock", action="store_true", required=True, help="the embedded mock rig (the only source for now)"
     )
-    parser.add_argument("--seed", type=_seed, default=0, help="seed of the frames' pixel noise (0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the frames' pixel noise (0)")
     parser.add_argument(
         "--noise-free", action="store_true", help="estimate from noise-free frames (the noise model stays)"
     )
-    parser.add_argument("--grid-deg", type=_positive_float, default=2.0, metavar="STEP", help="grid step (2)")
+    parser.add_argument("--grid-deg", type=positive_float, default=2.0, metavar="STEP", help="grid step (2)")
     parser.add_argument(
-        "--span-deg", type=_non_negative_float, default=10.0, metavar="SPAN", help="grid half-width (10)"
+        "--span-deg", type=non_negative_float, default=10.0, metavar="SPAN", help="grid half-width (10)"
     )
     parser.add_argument(
         "--move",
