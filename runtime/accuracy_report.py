@@ -256,6 +256,7 @@ class ReportSettings:
     scenarios: tuple[str, ...] = ("circular", "static")
     occlusion_duration_s: float = 4.0  # a whole sweep of the obstacle past both views
     rig: RigConfig = field(default_factory=mock_rig)
+    rig_name: str = "mock rig"
 
 
 def table2_runs(settings: ReportSettings) -> dict[str, list[Table2Row]]:
@@ -296,6 +297,7 @@ def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
     """Everything the report prints, as plain data (``--json``)."""
     return {
         "settings": {
+            "rig": settings.rig_name,
             "seeds": list(settings.seeds),
             "duration_s": settings.duration_s,
             "settle_s": SETTLE_S,
@@ -311,7 +313,7 @@ def format_report(report: dict[str, Any]) -> str:
     """The report as text tables."""
     s = report["settings"]
     lines = [
-        f"gazeloop accuracy report: mock rig, seeds {s['seeds']}, {s['duration_s']} s per run"
+        f"gazeloop accuracy report: {s['rig']}, seeds {s['seeds']}, {s['duration_s']} s per run"
         f" (first {s['settle_s']} s left out); shape filter tau = {s['shape_filter_s']} s",
     ]
     for scenario, rows in report["table2"].items():

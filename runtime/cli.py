@@ -31,7 +31,7 @@ from drivers.errors import BackendUnavailableError, ConfigurationError, Gazeloop
 from drivers.types import SELF_WINDOW_MODES
 from runtime.calibration.cli import add_calibrate_parser, run_calibrate
 from runtime.cli_types import positive_float, positive_int, seed
-from runtime.config import RigConfig, dump_rig, load_rig, mock_rig, with_overrides
+from runtime.config import RigConfig, address_scheme, dump_rig, load_rig, mock_rig, with_overrides
 from runtime.session import RunOptions, progress_stream, run_rig
 from runtime.tracking.next_view_cli import add_next_view_parser, run_next_view
 
@@ -95,6 +95,9 @@ def _parser() -> argparse.ArgumentParser:
     kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
     accuracy = kind.add_parser(
         "accuracy", help="the seed's Table 2, the occlusion scenario, uncertainty and sensitivity"
+    )
+    accuracy.add_argument(
+        "--rig", metavar="RIG.toml", help="a simulated rig file instead of the mock rig (e.g. calibrated)"
     )
     accuracy.add_argument("--seeds", type=positive_int, help="seeded runs per scenario (3)")
     accuracy.add_argument("--duration", type=positive_float, metavar="S", help="seconds per run (2)")
@@ -199,7 +202,12 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from runtime.accuracy_report import ReportSettings, accuracy_report, format_report, settings_with
 
-    settings = settings_with(ReportSettings(), seeds=args.seeds, duration_s=args.duration)
+    rig = mock_rig() if args.rig is None else load_rig(args.rig)
+    if not all(address_scheme(v.board) == "sim" and address_scheme(v.head) == "sim" for v in rig.view):
+        raise ConfigurationError(f"{args.rig}: the accuracy report needs sim:// boards and heads")
+    settings = settings_with(
+        ReportSettings(rig=rig, rig_name=args.rig or "mock rig"), seeds=args.seeds, duration_s=args.duration
+    )
     report = accuracy_report(settings)
     print(json.dumps(report) if args.json else format_report(report))
     return EXIT_OK
@@ -236,6 +244,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gazeloop: interrupted; devices stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader went away (`gazeloop ... | head`): nothing left to tell it
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettin
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.types import SELF_WINDOW_MODES, AxisLimits
+from runtime.calibration.rig_geometry import resolve_path, tracking_geometry
 from runtime.config_schema import doc, dump, load
 from sim_backends.settings import SimSettings
 
@@ -160,6 +161,13 @@ class CameraSettings:
     skew: float = field(default=0.0, metadata=doc("skew, px"))
     width: int = field(default=128, metadata=doc("sensor width, px"))
     height: int = field(default=128, metadata=doc("sensor height, px"))
+    calibration: str = field(
+        default="",
+        metadata=doc(
+            "intrinsics file of `gazeloop calibrate intrinsics` (relative to this file); when set the"
+            " tracker uses it, and the numbers above stay the devices' (the mock's truth)"
+        ),
+    )
 
     def __post_init__(self) -> None:
         if self.fx <= 0 or self.fy <= 0:
@@ -187,6 +195,12 @@ class MountSettings:
     )
     camera_rotation_rad: tuple[float, float, float] = field(
         default=(0.0, 0.0, 0.0), metadata=doc("camera orientation on the head (rx, ry, rz), rad")
+    )
+    hand_eye_calibration: str = field(
+        default="",
+        metadata=doc(
+            "hand-eye file of `gazeloop calibrate hand-eye`; when set the tracker uses its camera pose"
+        ),
     )
 
     def mount(self) -> HeadMount:
@@ -247,6 +261,13 @@ class RigConfig:
     sim: SimSettings = field(
         default_factory=SimSettings, metadata=doc("the simulated world behind sim:// devices")
     )
+    stereo_calibration: str = field(
+        default="",
+        metadata=doc(
+            "stereo file of `gazeloop calibrate stereo`; when set the tracker places head 2's base"
+            " so that camera 2 sits where it says, relative to camera 1"
+        ),
+    )
 
     def __post_init__(self) -> None:
         if len(self.view) != 2:
@@ -278,11 +299,12 @@ def load_rig(path: str | Path) -> RigConfig:
         raise ConfigurationError(f"{path}: no such rig file") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigurationError(f"{path}: cannot read rig file ({err})") from None
-    return parse_rig(text, str(path))
+    return parse_rig(text, str(path), base_dir=path.parent)
 
 
-def parse_rig(text: str, source_name: str = "<rig>") -> RigConfig:
-    """Validate rig-file ``text``; ``source_name`` names it in errors."""
+def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = None) -> RigConfig:
+    """Validate rig-file ``text``; ``source_name`` names it in errors.  Calibration files are
+    found relative to ``base_dir`` (the rig file's folder), read and checked here."""
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -293,7 +315,25 @@ def parse_rig(text: str, source_name: str = "<rig>") -> RigConfig:
             rig.sim.validate()
         except ConfigurationError as err:
             raise ConfigurationError(f"{source_name}: sim: {err}") from None
+    rig = _with_calibration_paths(rig, base_dir)
+    try:
+        tracking_geometry(rig)
+    except ConfigurationError as err:
+        raise ConfigurationError(f"{source_name}: {err}") from None
     return rig
+
+
+def _with_calibration_paths(rig: RigConfig, base_dir: Path | None) -> RigConfig:
+    """``rig`` with every calibration file's path made relative to ``base_dir``."""
+    views = tuple(
+        replace(
+            v,
+            camera=replace(v.camera, calibration=resolve_path(v.camera.calibration, base_dir)),
+            mount=replace(v.mount, hand_eye_calibration=resolve_path(v.mount.hand_eye_calibration, base_dir)),
+        )
+        for v in rig.view
+    )
+    return replace(rig, view=views, stereo_calibration=resolve_path(rig.stereo_calibration, base_dir))
 
 
 def mock_rig() -> RigConfig:

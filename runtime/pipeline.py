@@ -29,6 +29,7 @@ import numpy as np
 from drivers.errors import DeviceFaultError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, WindowFlags
+from runtime.calibration.rig_geometry import ViewGeometry, tracking_geometry
 from runtime.config import RigConfig, ViewSettings
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle
@@ -106,11 +107,11 @@ def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, flo
 class ViewTracker:
     """The per-view state of the tracking task."""
 
-    def __init__(self, view: ViewSettings, rig: RigConfig, period: float) -> None:
+    def __init__(self, view: ViewSettings, rig: RigConfig, period: float, geometry: ViewGeometry) -> None:
         self.name = view.name
-        self.intrinsics: CameraIntrinsics = view.camera.intrinsics()
+        self.intrinsics: CameraIntrinsics = geometry.intrinsics
         self.k_inv = self.intrinsics.inverse_matrix().tolist()  # nested lists: no conversion per frame
-        self.mount: HeadMount = view.mount.mount()
+        self.mount: HeadMount = geometry.mount
         self.limits = view.limits()
         self.period = period
         self.reacquire_after = rig.tracking.reacquire_after_frames
@@ -273,7 +274,9 @@ class TrackingTask:
     """The compute phase of the gaze loop; ``step`` is the scheduler's task function."""
 
     def __init__(self, rig: RigConfig, period: float) -> None:
-        self.views = tuple(ViewTracker(v, rig, period) for v in rig.view)
+        # the calibrated geometry where the rig file references calibration files
+        geometry = tracking_geometry(rig)
+        self.views = tuple(ViewTracker(v, rig, period, g) for v, g in zip(rig.view, geometry, strict=True))
         self.masker = (
             EpipolarMasker(self.views, rig.tracking.mask_dilation_px)  # type: ignore[arg-type]
             if rig.tracking.self_window == "3d"
