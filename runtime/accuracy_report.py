@@ -35,6 +35,7 @@ from runtime.pipeline import TargetEstimate
 from runtime.scheduler import Cycle
 from runtime.session import RunOptions, run_rig
 from runtime.tracking.perspective import centroid_offset
+from runtime.tracking.uncertainty import PARAMETERS, EstimateCovariance
 from sim_backends.scene import Scene
 
 #: The first seconds of each run are acquisition, slewing and the shape filter filling: left out.
@@ -152,6 +153,7 @@ class ParameterRecorder:
     estimated: list[ParameterSample] = field(default_factory=list)
     raw: list[ParameterSample] = field(default_factory=list)
     truth: list[ParameterSample] = field(default_factory=list)
+    sigma: list[ParameterSample] = field(default_factory=list)  # predicted for a single pair, or NaN
 
     def record(self, cycle: Cycle) -> None:
         estimate = cycle.estimate
@@ -160,6 +162,23 @@ class ParameterRecorder:
         self.estimated.append(estimate_parameters(estimate, filtered=True))
         self.raw.append(estimate_parameters(estimate, filtered=False))
         self.truth.append(true_parameters(self.scene, estimate))
+        covariance = estimate.covariance
+        self.sigma.append(_NO_SIGMA if covariance is None else predicted_sigma(covariance))
+
+
+# Rows of uncertainty.PARAMETERS for the Table 2 parameters; a distance to a camera is, to first
+# order, its depth (the heads keep the target near the optical axes).
+_SIGMA_ROWS = (PARAMETERS.index("depth1"), PARAMETERS.index("depth2"), PARAMETERS.index("theta_z1"))
+_SIGMA_ROWS += (PARAMETERS.index("theta_y1"), PARAMETERS.index("a_s"), PARAMETERS.index("b_s"))
+
+
+_NO_SIGMA = ParameterSample(*[math.nan] * 6)
+
+
+def predicted_sigma(covariance: EstimateCovariance) -> ParameterSample:
+    """The first-order standard deviations of a single pair's Table 2 parameters (m, rad)."""
+    variances = np.diag(covariance.parameters)[list(_SIGMA_ROWS)]
+    return ParameterSample(*(math.sqrt(v) if v >= 0.0 else math.nan for v in variances))
 
 
 @dataclass
@@ -187,6 +206,8 @@ class Table2Row(NamedTuple):
     rms_error: float  # RMS error over the run, in ``unit``
     rms_error_pct: float  # the same in % of the truth
     raw_rms_error: float  # RMS error of the unfiltered single-pair estimates, in ``unit``
+    sigma: float  # the covariance's predicted standard deviation of a single pair, median, in ``unit``
+    raw_within_3sigma_pct: float  # single-pair errors within 3 predicted sigma, %
     target: str  # the issue's target, e.g. "<= 1 %"
     meets_target: bool | None  # None: the scenario is not held to the targets
     paper_estimate: float
@@ -201,12 +222,27 @@ def _errors(estimated: np.ndarray, truth: np.ndarray, k: int, angle: bool) -> np
     return error
 
 
+def _median_known(values: np.ndarray) -> float:
+    """Median of the non-NaN ``values``, NaN when there are none."""
+    known = values[~np.isnan(values)]
+    return float(np.median(known)) if known.size else math.nan
+
+
+def _within_3sigma_pct(errors: np.ndarray, sigma: np.ndarray) -> float:
+    """Share (%) of ``errors`` within 3 of their own predicted sigma (NaN sigma: no covariance yet)."""
+    if len(sigma) != len(errors):
+        return math.nan  # no sigma recorded (a recorder filled by hand)
+    known = ~np.isnan(sigma)
+    return 100.0 * float(np.mean(np.abs(errors[known]) <= 3.0 * sigma[known])) if known.any() else math.nan
+
+
 def table2(recorders: Sequence[ParameterRecorder], *, judged: bool = True) -> list[Table2Row]:
     """Table 2 over the estimates of all ``recorders`` (each of a seeded run); ``judged``: the rows
     are held to ``TARGETS`` (else ``meets_target`` is None)."""
     estimated = np.array([s for r in recorders for s in r.estimated], dtype=float)
     raw = np.array([s for r in recorders for s in r.raw], dtype=float)
     truth = np.array([s for r in recorders for s in r.truth], dtype=float)
+    sigma = np.array([s for r in recorders for s in r.sigma], dtype=float).reshape(-1, len(PAPER_TABLE2))
     if estimated.size == 0:
         raise ValueError("no estimate after the settling time: nothing to report")
     rows = []
@@ -230,6 +266,8 @@ def table2(recorders: Sequence[ParameterRecorder], *, judged: bool = True) -> li
                 scale * rms,
                 rms_pct,
                 scale * float(np.sqrt(np.mean(_errors(raw, truth, k, angle) ** 2))),
+                scale * _median_known(sigma[:, k]),
+                _within_3sigma_pct(_errors(raw, truth, k, angle), sigma[:, k]),
                 f"<= {limit:g} {kind}",
                 bool(meets) if judged else None,
                 p_est,
@@ -259,17 +297,32 @@ class ReportSettings:
     rig_name: str = "mock rig"
 
 
-def table2_runs(settings: ReportSettings) -> dict[str, list[Table2Row]]:
-    """Table 2 per scenario, over ``settings.seeds``."""
+class PositionRow(NamedTuple):
+    """The 3D position over a scenario's runs, and how well its covariance describes its error."""
+
+    rms_error_mm: float
+    sigma3_semi_axes_mm: list[float]  # the 3-sigma ellipsoid, median over estimates and runs
+    nees: float  # mean e^T Sigma^-1 e: 3 for a correct covariance
+    within_3sigma_pct: float  # 97.1 for a correct covariance
+
+
+def table2_runs(settings: ReportSettings) -> dict[str, tuple[list[Table2Row], PositionRow]]:
+    """Table 2 and the position row per scenario, over ``settings.seeds``."""
     out = {}
     for scenario in settings.scenarios:
         rig = with_overrides(settings.rig, scenario=scenario)
-        recorders = []
+        recorders, summaries = [], []
         for seed in settings.seeds:
             recorder = ParameterRecorder(Scene(rig.sim, seed))
-            run_rig(rig, RunOptions(settings.duration_s, seed), (recorder,))
+            summaries.append(run_rig(rig, RunOptions(settings.duration_s, seed), (recorder,)).summary)
             recorders.append(recorder)
-        out[scenario] = table2(recorders, judged=scenario == settings.rig.sim.scenario)
+        position = PositionRow(
+            1000.0 * math.sqrt(float(np.mean([s["position_rms_error_m"] ** 2 for s in summaries]))),
+            [float(x) for x in np.median([s["position_3sigma_mm"] for s in summaries], axis=0)],
+            float(np.mean([s["position_nees"] for s in summaries])),
+            float(np.mean([s["within_3sigma_pct"] for s in summaries])),
+        )
+        out[scenario] = (table2(recorders, judged=scenario == settings.rig.sim.scenario), position)
     return out
 
 
@@ -304,7 +357,10 @@ def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
             "shape_filter_s": settings.rig.tracking.shape_filter_s,
             "occlusion_duration_s": settings.occlusion_duration_s,
         },
-        "table2": {s: [r._asdict() for r in rows] for s, rows in table2_runs(settings).items()},
+        "table2": {
+            s: {"rows": [r._asdict() for r in rows], "position": position._asdict()}
+            for s, (rows, position) in table2_runs(settings).items()
+        },
         "occlusion": [r._asdict() for r in occlusion_runs(settings)],
     }
 
@@ -316,22 +372,31 @@ def format_report(report: dict[str, Any]) -> str:
         f"gazeloop accuracy report: {s['rig']}, seeds {s['seeds']}, {s['duration_s']} s per run"
         f" (first {s['settle_s']} s left out); shape filter tau = {s['shape_filter_s']} s",
     ]
-    for scenario, rows in report["table2"].items():
+    for scenario, table in report["table2"].items():
+        rows, position = table["rows"], table["position"]
         lines += [
             "",
             f"Table 2, {scenario} target.  mean: mean estimate; err: error of the mean (% of truth);"
-            " rms: RMS error over the run; raw: RMS of single unfiltered pairs",
-            f"  {'parameter':<27}{'mean':>8}{'truth':>8}{'err':>7}{'rms':>8}{'raw':>8}  {'target':<14}"
-            f"| {'seed':>5}{'truth':>6}{'err':>7}",
+            " rms: RMS error over the run; raw: RMS of single unfiltered pairs; sigma: their predicted"
+            " standard deviation (first order); in 3s: share of their errors within 3 sigma",
+            f"  {'parameter':<27}{'mean':>8}{'truth':>8}{'err':>7}{'rms':>8}{'raw':>8}{'sigma':>8}"
+            f"{'in 3s':>7}  {'target':<14}| {'seed':>5}{'truth':>6}{'err':>7}",
         ]
         for r in rows:
             met = r["meets_target"]
             verdict = "" if met is None else ("ok " if met else "NO ") + r["target"]
             lines.append(
                 f"  {r['parameter'] + ' (' + r['unit'] + ')':<27}{r['estimate']:>8.2f}{r['truth']:>8.2f}"
-                f"{r['error_pct']:>6.2f}%{r['rms_error']:>8.3f}{r['raw_rms_error']:>8.3f}  {verdict:<14}"
+                f"{r['error_pct']:>6.2f}%{r['rms_error']:>8.3f}{r['raw_rms_error']:>8.3f}{r['sigma']:>8.3f}"
+                f"{r['raw_within_3sigma_pct']:>6.1f}%  {verdict:<14}"
                 f"| {r['paper_estimate']:>5.0f}{r['paper_truth']:>6.0f}{r['paper_error_pct']:>6.1f}%"
             )
+        axes = ", ".join(f"{x:.2f}" for x in position["sigma3_semi_axes_mm"])
+        lines.append(
+            f"  position: RMS error {position['rms_error_mm']:.2f} mm; 3-sigma ellipsoid {axes} mm;"
+            f" NEES {position['nees']:.2f} (3 if the covariance is right);"
+            f" within 3 sigma {position['within_3sigma_pct']:.1f} % (97.1)"
+        )
     lines += [
         "",
         f"Occlusion scenario ({s['occlusion_duration_s']} s, seed {s['seeds'][0]}): an obstacle passes"

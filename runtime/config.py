@@ -108,6 +108,26 @@ class TrackingSettings:
         default=True,
         metadata=doc("re-solve each 3D estimate with the centroids' predicted perspective offsets removed"),
     )
+    covariance_every: int = field(
+        default=50,
+        metadata=doc(
+            "propagate the moments' noise to the covariance of every Nth 3D estimate (0: never);"
+            " each estimate carries the newest"
+        ),
+    )
+    moment_noise_flip_prob: float = field(
+        default=2e-4,
+        metadata=doc(
+            "probability that a board's thresholded pixel is wrong, per frame, for that covariance"
+            " (the mock's: [sim.noise] pixel_flip_prob)"
+        ),
+    )
+    moment_noise_window_px: int = field(
+        default=3,
+        metadata=doc(
+            "the boards' self-window dilation, for that covariance (the mock's: [sim.board] dilation_px)"
+        ),
+    )
     shape_filter_s: float = field(
         default=0.25,
         metadata=doc("time constant of the low-pass on the target's axis and semi-axes (0: none), s"),
@@ -124,6 +144,12 @@ class TrackingSettings:
             raise ConfigurationError("tracking.mask_dilation_px must be in 0..255")
         if not self.shape_filter_s >= 0:
             raise ConfigurationError("tracking.shape_filter_s must be >= 0")
+        if self.covariance_every < 0 or self.moment_noise_window_px < 0:
+            raise ConfigurationError(
+                "tracking.covariance_every and tracking.moment_noise_window_px must be >= 0"
+            )
+        if not 0 <= self.moment_noise_flip_prob < 0.5:
+            raise ConfigurationError("tracking.moment_noise_flip_prob must be in [0, 0.5)")
         if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0 or self.max_pair_skew_s <= 0:
             raise ConfigurationError(
                 "tracking.max_ray_gap_m, tracking.vision_timeout_s and tracking.max_pair_skew_s must be > 0"

@@ -28,7 +28,7 @@ import numpy as np
 
 from drivers.errors import DeviceFaultError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
-from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, WindowFlags
+from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, Moments, WindowFlags
 from runtime.calibration.rig_geometry import ViewGeometry, tracking_geometry
 from runtime.config import RigConfig, ViewSettings
 from runtime.safety import SetpointLimiter
@@ -42,13 +42,20 @@ from runtime.tracking.epipolar import (
     mask_from_frontier,
 )
 from runtime.tracking.gaze import GazeController, angular_error
-from runtime.tracking.perspective import corrected_estimate
+from runtime.tracking.perspective import corrected_covariance, self_corrected_estimate
 from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
+from runtime.tracking.uncertainty import (
+    EstimateCovariance,
+    PixelNoise,
+    estimate_covariance,
+    moment_covariance,
+)
 
 _REACQUIRE = BoardRequest(reacquire=True)
 _KEEP = BoardRequest()
-_LOST = int(WindowFlags.LOST)  # plain int: IntFlag arithmetic is slow in the hot path
+_LOST = int(WindowFlags.LOST)  # plain ints: IntFlag arithmetic is slow in the hot path
+_REACQUIRING = int(WindowFlags.REACQUIRING)
 
 # How many encoder samples and ellipses each view keeps: enough to reach a
 # frame's exposure time across a board latency of up to this many periods.
@@ -67,6 +74,8 @@ class Sighting(NamedTuple):
     ellipse: Ellipse
     pixel_ellipse: Ellipse
     frontier: tuple[int, int, int, int] | None
+    moments: Moments  # the window's raw moments, for the covariance
+    whole_frame: bool  # the window was the whole frame (re-acquiring, or no self-window)
 
 
 class TargetEstimate(NamedTuple):
@@ -78,6 +87,7 @@ class TargetEstimate(NamedTuple):
     cameras: tuple[Pose, Pose]  # T_rig<-cam of both views at their exposure times
     shape: FilteredShape  # axis and semi-axes low-passed over estimates (tracking.shape_filter_s)
     centroids_px: tuple[tuple[float, float], tuple[float, float]]  # (u, v) of the two views' ellipses
+    covariance: EstimateCovariance | None  # the newest first-order covariance (tracking.covariance_every)
 
 
 def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, float]:
@@ -104,6 +114,11 @@ def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, flo
     return pan, tilt
 
 
+def time_of(s1: Sighting, s2: Sighting) -> float:
+    """The time a pair's estimate refers to: the mean of the two exposures."""
+    return 0.5 * (s1.exposure_time + s2.exposure_time)
+
+
 class ViewTracker:
     """The per-view state of the tracking task."""
 
@@ -114,6 +129,7 @@ class ViewTracker:
         self.mount: HeadMount = geometry.mount
         self.limits = view.limits()
         self.period = period
+        self.whole_frame = rig.tracking.self_window == "none"
         self.reacquire_after = rig.tracking.reacquire_after_frames
         self.vision_timeout = rig.tracking.vision_timeout_s
         control = rig.control
@@ -169,6 +185,8 @@ class ViewTracker:
                 normalise_ellipse(raw, self.k_inv),
                 raw,
                 window.frontier,
+                window.moments,
+                self.whole_frame or bool(int(window.flags) & _REACQUIRING),
             )
         )
         self.fresh = True
@@ -286,6 +304,12 @@ class TrackingTask:
         self.max_ray_gap = rig.tracking.max_ray_gap_m
         self.max_pair_skew = rig.tracking.max_pair_skew_s
         self.perspective_correction = rig.tracking.perspective_correction
+        tracking = rig.tracking
+        self.covariance_every = tracking.covariance_every
+        self.moment_noise = PixelNoise.from_flip_prob(tracking.moment_noise_flip_prob)
+        self.window_px = tracking.moment_noise_window_px
+        self._covariance: EstimateCovariance | None = None
+        self.covariance_failures = 0
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
         self.rejected_ray_gap = 0
@@ -355,8 +379,11 @@ class TrackingTask:
             self.no_solution += 1
             return None
         if self.perspective_correction:
-            corrected = corrected_estimate(
-                s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation, spheroid
+            # with this pair's own shape, so that the estimate stays a function of the moments alone,
+            # the function whose covariance is propagated (a filtered shape would correct the
+            # lateral position better, by an amount no per-pair covariance describes)
+            corrected = self_corrected_estimate(
+                s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation
             )
             spheroid = spheroid if corrected is None else corrected
         if spheroid.ray_gap > self.max_ray_gap:
@@ -364,17 +391,58 @@ class TrackingTask:
             return None
         self.estimates += 1
         position = pose1.apply(np.asarray(spheroid.position_cam1))
-        time = 0.5 * (s1.exposure_time + s2.exposure_time)
+        time = time_of(s1, s2)
         xyz = (float(position[0]), float(position[1]), float(position[2]))
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))
-        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids)
+        if self.covariance_every and (self.estimates - 1) % self.covariance_every == 0:
+            self._covariance = self._covariance_of(s1, s2, baseline, pose1)
+        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self._covariance)
+
+    def _covariance_of(
+        self, s1: Sighting, s2: Sighting, baseline: Pose, pose1: Pose
+    ) -> EstimateCovariance | None:
+        """The first-order covariance of this pair (``runtime.tracking.uncertainty``), or None when
+        first order has no answer (a round or line-like image): counted."""
+        first, second = self.views
+        try:
+            covariances = [
+                moment_covariance(
+                    s.moments,
+                    self.moment_noise,
+                    dilation_px=max(v.intrinsics.width, v.intrinsics.height)
+                    if s.whole_frame
+                    else self.window_px,
+                    width=v.intrinsics.width,
+                    height=v.intrinsics.height,
+                )
+                for s, v in ((s1, first), (s2, second))
+            ]
+        except ValueError:
+            covariances = None
+        result = None
+        if covariances is not None:
+            propagate = corrected_covariance if self.perspective_correction else estimate_covariance
+            result = propagate(
+                s1.moments,
+                s2.moments,
+                *covariances,
+                first.k_inv,
+                second.k_inv,
+                baseline.rotation,
+                baseline.translation,
+                pose1,
+            )
+        if result is None:
+            self.covariance_failures += 1
+        return result
 
     def counters(self) -> dict[str, int]:
         counts = {
             "estimates": self.estimates,
             "rejected_ray_gap": self.rejected_ray_gap,
             "no_solution": self.no_solution,
+            "covariance_failures": self.covariance_failures,
         }
         if self.masker is not None:
             counts.update(self.masker.counters())

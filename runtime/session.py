@@ -27,6 +27,7 @@ from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
 from runtime.scheduler import Cycle, OverrunPolicy, Recorder, Scheduler, Task
+from runtime.uncertainty_metrics import UncertaintyMetrics
 
 log = logging.getLogger("gazeloop.session")
 
@@ -64,6 +65,7 @@ class _Loop:
     tracking: TrackingTask
     digest: DigestRecorder
     metrics: TruthMetrics | None
+    uncertainty: UncertaintyMetrics | None
 
 
 def _build_loop(
@@ -78,12 +80,13 @@ def _build_loop(
     digest = DigestRecorder(tuple(v.name for v in rig.view))
     truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
     metrics = TruthMetrics(truth, tracking) if truth is not None else None
-    recorders = [r for r in (digest, metrics, progress) if r is not None] + list(extra)
+    uncertainty = UncertaintyMetrics(truth) if truth is not None else None
+    recorders = [r for r in (digest, metrics, uncertainty, progress) if r is not None] + list(extra)
     tasks = [Task("tracking", tracking.step)]
     scheduler = Scheduler(
         clock, rig.loop.period_ns, boards, heads, tasks, recorders, OverrunPolicy(rig.loop.overrun)
     )
-    return _Loop(scheduler, tracking, digest, metrics)
+    return _Loop(scheduler, tracking, digest, metrics, uncertainty)
 
 
 def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] = ()) -> RunResult:
@@ -239,6 +242,8 @@ def _summary(
         if loop.metrics
         else {"position_rms_error_m": None, "position_rms_error_pct": None, "gaze_rms_error_px": None}
     )
+    if loop.uncertainty is not None:
+        truth.update(loop.uncertainty.summary())
     ok = tracking.estimates >= MIN_ESTIMATE_SHARE * timings.cycles
     error = (
         None

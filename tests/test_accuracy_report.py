@@ -69,9 +69,11 @@ def test_table2_reports_the_error_of_the_mean_and_the_rms_error() -> None:
 def test_a_short_report_measures_the_mock_rig() -> None:
     settings = ReportSettings(seeds=(0,), duration_s=0.8, scenarios=("static",), occlusion_duration_s=1.6)
     report = accuracy_report(settings)
-    rows = {r["parameter"]: r for r in report["table2"]["static"]}
+    rows = {r["parameter"]: r for r in report["table2"]["static"]["rows"]}
     assert rows["distance to camera 1"]["error_pct"] < 2.0
     assert rows["b_s"]["error_pct"] < 2.0
+    assert rows["distance to camera 1"]["sigma"] > 0.0  # a covariance was propagated
+    assert report["table2"]["static"]["position"]["nees"] > 0.0
     occlusion = {r["self_window"]: r for r in report["occlusion"]}
     assert occlusion["3d"]["position_rms_error_mm"] < 0.3 * occlusion["2d"]["position_rms_error_mm"]
     assert occlusion["3d"]["centroid_rms_error_px"] < 0.2 * occlusion["2d"]["centroid_rms_error_px"]

@@ -76,11 +76,13 @@ def test_a_run_on_the_calibrated_rig_meets_the_accuracy_targets(calibrated_rig: 
     settings = ReportSettings(
         seeds=(0,), duration_s=3.0, scenarios=("circular",), rig=load_rig(calibrated_rig)
     )
-    rows = table2_runs(settings)["circular"]
+    rows, position = table2_runs(settings)["circular"]
     failed = [
         f"{r.parameter}: rms {r.rms_error:.3f} {r.unit} ({r.target})" for r in rows if not r.meets_target
     ]
     assert not failed, failed
+    # the calibration's own error is a bias the covariance (moment noise only) does not describe
+    assert position.rms_error_mm < 8.0  # 1 % of the range
 
 
 def test_stereo_from_the_true_pose_reproduces_the_nominal_base(tmp_path: Path) -> None:

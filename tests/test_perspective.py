@@ -48,10 +48,63 @@ def test_the_corrected_estimate_recovers_the_centre_the_first_one_misses() -> No
     rb = relative_pose(*poses)
     first = estimate_spheroid(*ellipses, rb.rotation, rb.translation)
     assert first is not None
-    corrected = corrected_estimate(*ellipses, rb.rotation, rb.translation, first)
+    corrected = corrected_estimate(
+        *ellipses, rb.rotation, rb.translation, first.position_cam1, first.axis_cam1, first.semi_axes
+    )
     assert corrected is not None
     truth_cam1 = poses[0].rotation.T @ (centre - poses[0].translation)
     first_error = np.linalg.norm(first.position_cam1 - truth_cam1)
     corrected_error = np.linalg.norm(corrected.position_cam1 - truth_cam1)
     assert first_error > 2e-3  # the weak-perspective bias: millimetres
     assert corrected_error < 0.1 * first_error
+
+
+def _pair_moments():
+    """Both views' moments of one mock-rig frame pair, with the geometry, from a short seeded run."""
+    from runtime.session import RunOptions, run_rig
+
+    caught = {}
+
+    class Keep:
+        def record(self, cycle) -> None:
+            if cycle.estimate is not None and cycle.index == 300:
+                caught["cycle"] = cycle
+
+    rig = mock_rig()
+    run_rig(rig, RunOptions(0.31, 0), (Keep(),))
+    cycle = caught["cycle"]
+    moments = [cycle.frames[v.name].windows[0].moments for v in rig.view]
+    return rig, moments, cycle.estimate.cameras
+
+
+def test_the_corrected_covariance_matches_central_differences_in_the_moments() -> None:
+    """The forward differences in ellipse space, chained with the analytic moment Jacobian, agree
+    with plain central differences of the whole corrected estimator in the twelve moments."""
+    from runtime.tracking.perspective import _parameters, corrected_covariance, self_corrected_estimate
+    from runtime.tracking.uncertainty import PixelNoise, moment_covariance
+
+    rig, (m1, m2), (pose1, pose2) = _pair_moments()
+    noise = PixelNoise.from_flip_prob(2e-4)
+    covs = [moment_covariance(m, noise, dilation_px=3, width=128, height=128) for m in (m1, m2)]
+    k_inv = rig.view[0].camera.intrinsics().inverse_matrix().tolist()
+    rb = relative_pose(pose1, pose2)
+    result = corrected_covariance(m1, m2, *covs, k_inv, k_inv, rb.rotation, rb.translation, pose1)
+    assert result is not None
+
+    def f(x: np.ndarray) -> np.ndarray:
+        e1 = normalise_ellipse(ellipse_from_moments(x[:6].tolist()), k_inv)
+        e2 = normalise_ellipse(ellipse_from_moments(x[6:].tolist()), k_inv)
+        return np.array(_parameters(self_corrected_estimate(e1, e2, rb.rotation, rb.translation)))
+
+    x0 = np.array([*m1, *m2], dtype=float)
+    sigma = np.sqrt(np.concatenate([np.diag(covs[0]), np.diag(covs[1])]))
+    jacobian = np.empty((11, 12))
+    for k in range(12):
+        step = np.zeros(12)
+        step[k] = 1e-2 * sigma[k]
+        jacobian[:, k] = (f(x0 + step) - f(x0 - step)) / (2 * step[k])
+    cov_in = np.zeros((12, 12))
+    cov_in[:6, :6], cov_in[6:, 6:] = covs
+    reference = jacobian @ cov_in @ jacobian.T
+    sd, sd_ref = np.sqrt(np.diag(result.parameters)), np.sqrt(np.diag(reference))
+    assert sd == pytest.approx(sd_ref, rel=0.02)

@@ -12,18 +12,27 @@ the ellipsoid ``(x - c)^T S (x - c) <= 1`` in a camera frame, its dual quadric p
 image ellipse's centre is ``(C*_13, C*_23) / C*_33`` and the centre's image ``(c_1, c_2) / c_3``.
 For a spheroid with unit axis ``a``, ``S^-1 = b_s^2 I + (a_s^2 - b_s^2) a a^T``.
 
-``corrected_estimate`` takes the first estimate, predicts that offset in each view, subtracts
-it from the measured centroids and solves once more: one fixed-point step, which leaves an
-error of second order in the offset (a few micro-pixels here).
+``corrected_estimate`` takes a centre and shape, predicts that offset in each view, subtracts
+it from the measured centroids and solves once more: one fixed-point step.
+``self_corrected_estimate`` does it with the pair's own first estimate, so the result is a
+function of the two views' moments alone; ``corrected_covariance`` propagates the moments'
+covariance through that whole function (central differences: the correction has no
+closed-form Jacobian worth its code).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
-from runtime.tracking.ellipse import Ellipse
+from drivers.geometry import Pose
+from drivers.types import Moments
+from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
+from runtime.tracking.uncertainty import EstimateCovariance, ellipse_jacobian
 
 Matrix = NDArray[np.float64]
 
@@ -45,19 +54,110 @@ def centroid_offset(
 
 
 def corrected_estimate(
-    e1: Ellipse, e2: Ellipse, r_b: Matrix, t_b: Matrix, first: SpheroidEstimate
+    e1: Ellipse,
+    e2: Ellipse,
+    r_b: Matrix,
+    t_b: Matrix,
+    centre_cam1: Matrix,
+    axis_cam1: Matrix,
+    semi_axes: tuple[float, float],
 ) -> SpheroidEstimate | None:
-    """The estimate from centroids corrected by ``first``'s predicted perspective offsets.
+    """The estimate from centroids corrected by the perspective offsets of a spheroid at
+    ``centre_cam1`` with ``axis_cam1`` and ``semi_axes`` (camera-1 frame, m).
 
-    ``e1``, ``e2``, ``r_b``, ``t_b`` as for ``estimate_spheroid``, which ``first`` came from.
-    None when the corrected pair has no solution (then keep ``first``).
+    ``e1``, ``e2``, ``r_b``, ``t_b`` as for ``estimate_spheroid``.  None when the corrected
+    pair has no solution (then keep the first estimate).
     """
-    centre1 = first.position_cam1
-    axis1 = first.axis_cam1
-    centre2 = r_b @ centre1 + t_b
-    axis2 = r_b @ axis1
-    du1, dv1 = centroid_offset(tuple(centre1.tolist()), tuple(axis1.tolist()), first.semi_axes)
-    du2, dv2 = centroid_offset(tuple(centre2.tolist()), tuple(axis2.tolist()), first.semi_axes)
+    centre2 = r_b @ centre_cam1 + t_b
+    axis2 = r_b @ axis_cam1
+    du1, dv1 = centroid_offset(tuple(centre_cam1.tolist()), tuple(axis_cam1.tolist()), semi_axes)
+    du2, dv2 = centroid_offset(tuple(centre2.tolist()), tuple(axis2.tolist()), semi_axes)
     return estimate_spheroid(
         e1._replace(u=e1.u - du1, v=e1.v - dv1), e2._replace(u=e2.u - du2, v=e2.v - dv2), r_b, t_b
     )
+
+
+def self_corrected_estimate(e1: Ellipse, e2: Ellipse, r_b: Matrix, t_b: Matrix) -> SpheroidEstimate | None:
+    """``estimate_spheroid``, then ``corrected_estimate`` with that first estimate's own centre and
+    shape; None when the pair has no solution (the corrected one falls back to the first)."""
+    first = estimate_spheroid(e1, e2, r_b, t_b)
+    if first is None:
+        return None
+    corrected = corrected_estimate(e1, e2, r_b, t_b, first.position_cam1, first.axis_cam1, first.semi_axes)
+    return first if corrected is None else corrected
+
+
+def _parameters(estimate: SpheroidEstimate) -> list[float]:
+    """``uncertainty.PARAMETERS`` of an estimate: position (camera 1), depths, theta_z, theta_y, a_s, b_s."""
+    return [
+        *estimate.position_cam1.tolist(),
+        *estimate.depths,
+        *estimate.theta_z,
+        *estimate.theta_y,
+        *estimate.semi_axes,
+    ]
+
+
+#: Forward-difference step of each ellipse parameter, as a fraction of its standard deviation.
+STEP_SIGMA = 1e-3
+
+
+def corrected_covariance(
+    m1: Moments,
+    m2: Moments,
+    cov1: Matrix,
+    cov2: Matrix,
+    k_inv1: Sequence[Sequence[float]],
+    k_inv2: Sequence[Sequence[float]],
+    r_b: Matrix,
+    t_b: Matrix,
+    pose1: Pose,
+) -> EstimateCovariance | None:
+    """The first-order covariance of ``self_corrected_estimate`` from both views' raw moments.
+
+    Arguments as ``uncertainty.estimate_covariance`` (whose result type this is).  The chain is
+    moments -> normalised ellipses (the analytic ``uncertainty.ellipse_jacobian``) -> corrected
+    estimate (forward differences in the ten ellipse parameters, step ``STEP_SIGMA`` of each
+    one's standard deviation; angle differences modulo pi, an axis being a line): ten extra
+    solves instead of 24 for central differences in the twelve moments.  None where first
+    order has no answer (a round or line-like image) or a perturbed pair has no solution.
+    """
+    raw1, raw2 = ellipse_from_moments(m1), ellipse_from_moments(m2)
+    jac1, jac2 = ellipse_jacobian(m1, k_inv1), ellipse_jacobian(m2, k_inv2)
+    if raw1 is None or raw2 is None or jac1 is None or jac2 is None:
+        return None
+    ellipses = [normalise_ellipse(raw1, k_inv1), normalise_ellipse(raw2, k_inv2)]
+    centre = self_corrected_estimate(ellipses[0], ellipses[1], r_b, t_b)
+    if centre is None:
+        return None
+    to_ellipses = np.zeros((10, 12))
+    to_ellipses[:5, :6], to_ellipses[5:, 6:] = jac1, jac2
+    cov_in = np.zeros((12, 12))
+    cov_in[:6, :6], cov_in[6:, 6:] = cov1, cov2
+    ellipse_cov = to_ellipses @ cov_in @ to_ellipses.T
+    base = np.array(_parameters(centre))
+    from_ellipses = np.empty((11, 10))
+    for k in range(10):
+        view, field = divmod(k, 5)
+        h = STEP_SIGMA * math.sqrt(max(ellipse_cov[k, k], 0.0)) or 1e-12
+        moved = list(ellipses)
+        e = moved[view]
+        moved[view] = e._replace(**{_ELLIPSE_FIELDS[field]: getattr(e, _ELLIPSE_FIELDS[field]) + h})
+        step = self_corrected_estimate(moved[0], moved[1], r_b, t_b)
+        if step is None:
+            return None
+        diff = np.array(_parameters(step)) - base
+        diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
+        from_ellipses[:, k] = diff / h
+    parameters = from_ellipses @ ellipse_cov @ from_ellipses.T
+    rotation = pose1.rotation
+    return EstimateCovariance(
+        rotation @ parameters[:3, :3] @ rotation.T, parameters, from_ellipses @ to_ellipses, centre
+    )
+
+
+# The normalised ellipse's parameters, in ``uncertainty.ellipse_jacobian``'s row order.
+_ELLIPSE_FIELDS = ("u", "v", "a", "b", "theta")
+# Which of the 11 parameters are angles (theta_z1, theta_z2, theta_y1, theta_y2).
+_ANGLES = np.zeros(11, dtype=bool)
+_ANGLES[5:9] = True

@@ -1,0 +1,71 @@
+"""How well the estimates' covariances describe their errors, against a simulator's ground truth.
+
+At every 3D estimate whose covariance was computed for it (``tracking.covariance_every``), the position
+error ``e = estimate - truth`` is scaled by the covariance: ``d^2 = e^T Sigma^-1 e``.  For a
+correct Gaussian model ``d^2`` follows chi-square with 3 degrees of freedom: its mean (the
+NEES) is 3 and 97.1 % of the errors lie inside the 3-sigma ellipsoid (``d <= 3``).  The summary
+reports both beside those expectations, and the 3-sigma ellipsoid's semi-axes (median over
+the run, mm), the "how much to trust this position" figure.
+
+The covariance is first order in the moments' noise only: a bias of the model (weak
+perspective beyond the centroid correction, an obstacle in the window) is an error it does
+not predict, and shows here as a NEES above 3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drivers.interfaces import GroundTruthSource
+from runtime.scheduler import Cycle
+from runtime.tracking.uncertainty import EstimateCovariance, error_ellipsoid
+
+
+def _chi2_3dof_cdf(x: float) -> float:
+    """P(chi-square with 3 dof <= x), closed form: erf(sqrt(x/2)) - sqrt(2x/pi) exp(-x/2)."""
+    return math.erf(math.sqrt(x / 2.0)) - math.sqrt(2.0 * x / math.pi) * math.exp(-x / 2.0)
+
+
+#: The share of errors a correct covariance puts inside its 3-sigma ellipsoid: 0.9707.
+EXPECTED_WITHIN_3SIGMA = _chi2_3dof_cdf(9.0)
+
+
+class UncertaintyMetrics:
+    """Mahalanobis distances of the position errors; ``record`` per cycle, ``summary`` at the end."""
+
+    def __init__(self, truth: GroundTruthSource) -> None:
+        self.truth = truth
+        self.d2: list[float] = []
+        self.semi_axes_mm: list[tuple[float, float, float]] = []
+        self._last: EstimateCovariance | None = None
+
+    def record(self, cycle: Cycle) -> None:
+        estimate = cycle.estimate
+        # only the estimate a covariance was computed for: the later ones carry it on, and
+        # judging them by it too would cost a solve every cycle for no new information
+        if estimate is None or estimate.covariance is None or estimate.covariance is self._last:
+            return
+        self._last = estimate.covariance
+        cov = estimate.covariance.position
+        error = np.subtract(estimate.position, self.truth.target_truth(estimate.time).position)
+        try:
+            self.d2.append(float(error @ np.linalg.solve(cov, error)))
+        except np.linalg.LinAlgError:
+            return  # a singular covariance predicts nothing about this error
+        semi_axes, _ = error_ellipsoid(cov, 3.0)
+        self.semi_axes_mm.append(tuple(1000.0 * semi_axes))  # type: ignore[arg-type]
+
+    def summary(self) -> dict[str, object]:
+        n = len(self.d2)
+        if n == 0:
+            return dict.fromkeys(("position_3sigma_mm", "position_nees", "within_3sigma_pct"))
+        d2 = np.asarray(self.d2)
+        return {
+            "position_3sigma_mm": [round(float(x), 3) for x in np.median(self.semi_axes_mm, axis=0)],
+            "position_nees": round(float(d2.mean()), 3),
+            "within_3sigma_pct": round(100.0 * float(np.mean(d2 <= 9.0)), 2),
+            "within_3sigma_expected_pct": round(100.0 * EXPECTED_WITHIN_3SIGMA, 2),
+            "covariances_compared": n,
+        }
