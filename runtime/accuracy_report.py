@@ -12,6 +12,8 @@ with the simulator's ground truth at each estimate's exposure time:
   which is not filtered; the angles and semi-axes from the shape filter
   (``runtime.tracking.shape_filter``, ``tracking.shape_filter_s``).  The first ``SETTLE_S``
   of each run (acquisition, heads slewing, the filter filling) are left out.
+* The sensitivity the seed suffered from: each parameter's change for a calibration error of
+  the two cameras' relative rotation (``runtime.tracking.sensitivity``).
 * The occlusion scenario with no, 2D and 3D self-windowing: RMS position error, RMS centroid
   error (the measured centroid against the centroid of the true target's exact image, both
   views: the bias an obstacle adds), and the share of cycles with an estimate.
@@ -35,6 +37,7 @@ from runtime.pipeline import TargetEstimate
 from runtime.scheduler import Cycle
 from runtime.session import RunOptions, run_rig
 from runtime.tracking.perspective import centroid_offset
+from runtime.tracking.sensitivity import mock_scene, rotation_sensitivity
 from runtime.tracking.uncertainty import PARAMETERS, EstimateCovariance
 from sim_backends.scene import Scene
 
@@ -346,6 +349,26 @@ def occlusion_runs(settings: ReportSettings) -> list[OcclusionRow]:
     return rows
 
 
+def sensitivity_rows(settings: ReportSettings) -> list[dict[str, float | str]]:
+    """How a calibration error of ``R_b`` moves each parameter (``runtime.tracking.sensitivity``),
+    on noise-free exact images of the rig's target."""
+    table = rotation_sensitivity(mock_scene(settings.rig))
+    return [
+        {
+            "axis": row.axis,
+            "angle_deg": row.angle_deg,
+            "distance1_pct": row.errors.depth_pct[0],
+            "distance2_pct": row.errors.depth_pct[1],
+            "theta_y_deg": row.errors.theta_y_deg[0],
+            "a_s_pct": row.errors.semi_axes_pct[0],
+            "b_s_pct": row.errors.semi_axes_pct[1],
+            "position_mm": row.errors.position_norm_mm,
+        }
+        for row in table.rows
+        if row.angle_deg > 0.0
+    ]
+
+
 def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
     """Everything the report prints, as plain data (``--json``)."""
     return {
@@ -362,6 +385,7 @@ def accuracy_report(settings: ReportSettings) -> dict[str, Any]:
             for s, (rows, position) in table2_runs(settings).items()
         },
         "occlusion": [r._asdict() for r in occlusion_runs(settings)],
+        "sensitivity": sensitivity_rows(settings),
     }
 
 
@@ -408,6 +432,22 @@ def format_report(report: dict[str, Any]) -> str:
             f"  {r['self_window']:<12}{r['position_rms_error_mm']:>11.1f} mm"
             f"{r['centroid_rms_error_px']:>12.2f} px{r['estimate_share_pct']:>25.1f}%"
         )
+    lines += [
+        "",
+        "Sensitivity to a calibration error of the cameras' relative rotation R_b (turned about camera 2's"
+        " axis), exact images without noise: change of each parameter",
+        f"  {'axis':<6}{'angle':>8}{'dist 1':>9}{'dist 2':>9}{'theta_y':>9}{'a_s':>8}{'b_s':>8}"
+        f"{'position':>11}",
+    ]
+    for r in report["sensitivity"]:
+        lines.append(
+            f"  {r['axis']:<6}{r['angle_deg']:>6.2f} d{r['distance1_pct']:>8.2f}%{r['distance2_pct']:>8.2f}%"
+            f"{r['theta_y_deg']:>7.2f} d{r['a_s_pct']:>7.2f}%{r['b_s_pct']:>7.2f}%{r['position_mm']:>8.1f} mm"
+        )
+    lines.append(
+        "  (the seed's 9-11 % distance errors fit ~1 deg about camera 2's y axis, its 30 % theta_y error"
+        " ~1 deg about its z axis: errors of the initial camera rotations, as its authors suspected)"
+    )
     return "\n".join(lines)
 
 
