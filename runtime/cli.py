@@ -137,8 +137,15 @@ def _print_summary(s: dict[str, Any]) -> None:
         f"position error    {fmt(s['position_rms_error_m'], ' m')} RMS"
         f" ({fmt(s['position_rms_error_pct'], ' %')} of range)",
         f"gaze error        {fmt(s['gaze_rms_error_px'], ' px')} RMS",
-        f"digest            {s['digest']}",
     ]
+    if s.get("position_3sigma_mm"):
+        axes = ", ".join(f"{x:.2f}" for x in s["position_3sigma_mm"])
+        lines.append(
+            f"3-sigma ellipsoid {axes} mm (semi-axes); NEES {s['position_nees']:.2f} (3 expected),"
+            f" {s['within_3sigma_pct']:.1f} % of errors inside"
+            f" ({s['within_3sigma_expected_pct']:.1f} expected)"
+        )
+    lines.append(f"digest            {s['digest']}")
     if s.get("error"):
         lines.append(f"run failed: {s['error']}")
     print("\n".join(lines))
