@@ -55,6 +55,11 @@ NO_FRONTIER: tuple[int, int, int, int] = (NO_POINT, NO_POINT, NO_POINT, NO_POINT
 LINE_EPIPOLE_TOLERANCE_PX = 0.5
 LINE_EPIPOLE_TOLERANCE_REL = 1e-4
 
+# Flag bits as plain ints: IntFlag arithmetic costs about a microsecond a frame.
+_REACQUIRING = int(WindowFlags.REACQUIRING)
+_MASKED = int(WindowFlags.MASKED)
+_LOST = int(WindowFlags.LOST)
+
 
 @dataclass(frozen=True)
 class Wedge:
@@ -136,11 +141,14 @@ class WindowTracker:
         """
         flags = 0
         x0, y0, x1, y1 = self.rect
+        # Whether the region the pattern covers holds T_prev (the dilated window does): then writing
+        # T into that region also erases T_prev, and the target needs no separate clearing.
+        covers_previous = False
         if self.mode == 0:
             pattern = binary[y0:y1, x0:x1]
         elif self.reacquire_next:
             self.reacquire_next = False
-            flags |= WindowFlags.REACQUIRING
+            flags |= _REACQUIRING
             pattern = binary[y0:y1, x0:x1]
         elif self._box is None:
             pattern = None  # an empty self-window stays empty until REACQUIRE
@@ -155,8 +163,9 @@ class WindowTracker:
                 # pixels, so this is the full-frame dilation restricted to the box (as CpvEmulator)
                 window = cv2.dilate(window, self._kernel)
             pattern = binary[y0:y1, x0:x1] & window
+            covers_previous = True
         if wedge is not None:
-            flags |= WindowFlags.MASKED
+            flags |= _MASKED
         moments = (0, 0, 0, 0, 0, 0)
         box = None
         frontier = NO_FRONTIER
@@ -173,17 +182,15 @@ class WindowTracker:
                 if self.mode == 2 and epipole is not None:
                     frontier = frontier_points(pattern, x0, y0, (m[1] / m[0], m[2] / m[0]), epipole)
         if self.mode != 0:
-            if self._box is not None:
+            if self._box is not None and not covers_previous:
                 ox0, ox1, oy0, oy1 = self._box
                 self._target[oy0 : oy1 + 1, ox0 : ox1 + 1] = 0
-            if box is not None and pattern is not None:
-                nx0, nx1, ny0, ny1 = box
-                self._target[ny0 : ny1 + 1, nx0 : nx1 + 1] = pattern[
-                    ny0 - y0 : ny1 - y0 + 1, nx0 - x0 : nx1 - x0 + 1
-                ]
+            if pattern is not None:
+                # T is the pattern, which is zero outside its bounding box: the whole region at once
+                self._target[y0:y1, x0:x1] = pattern
             self._box = box
         if moments[0] == 0:
-            flags |= WindowFlags.LOST
+            flags |= _LOST
         return flags, moments, frontier
 
     def _moments(self, pattern: U8, x0: int, y0: int) -> tuple[int, int, int, int, int, int]:

@@ -117,18 +117,25 @@ def head_rotation(pan: float, tilt: float) -> Matrix:
     return _head_h(pan, tilt)[:3, :3]
 
 
+_IDENTITY4 = np.eye(4)
+_IDENTITY4.flags.writeable = False
+
+
 def _head_h(pan: float, tilt: float) -> Matrix:
     cp, sp = math.cos(pan), math.sin(pan)
     ct, st = math.cos(tilt), math.sin(tilt)
-    # Ry(pan) @ Rx(-tilt) written out, in homogeneous form: one allocation instead of three.
-    return np.array(
-        [
-            [cp, -sp * st, sp * ct, 0.0],
-            [0.0, ct, st, 0.0],
-            [-sp, -cp * st, cp * ct, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+    # Ry(pan) @ Rx(-tilt) written out, in homogeneous form, into a copy of the identity: eight
+    # element stores cost half of building the array from nested lists.
+    h = _IDENTITY4.copy()
+    h[0, 0] = cp
+    h[0, 1] = -sp * st
+    h[0, 2] = sp * ct
+    h[1, 1] = ct
+    h[1, 2] = st
+    h[2, 0] = -sp
+    h[2, 1] = -cp * st
+    h[2, 2] = cp * ct
+    return h
 
 
 def camera_matrix(mount: HeadMount, pan: float, tilt: float) -> Matrix:
@@ -141,7 +148,8 @@ def camera_matrix(mount: HeadMount, pan: float, tilt: float) -> Matrix:
 
 def camera_pose(mount: HeadMount, pan: float, tilt: float) -> Pose:
     """``T_rig<-cam`` for the given head angles (see ``camera_matrix``)."""
-    t = camera_matrix(mount, pan, tilt)
+    base, hand_eye = mount.homogeneous
+    t = base @ _head_h(pan, tilt) @ hand_eye  # camera_matrix, inlined: one call fewer in the hot path
     return Pose(t[:3, :3], t[:3, 3])
 
 

@@ -34,6 +34,12 @@ class SetpointLimiter:
         """Start at ``initial_position`` (clamped into the limits) at rest."""
         self.limits = limits
         self.period = period
+        # The limits as plain floats, and the two products of them every call needs: limit() runs
+        # for every axis every cycle, and attribute lookups are a good part of its cost.
+        self._min_position, self._max_position = limits.min_position, limits.max_position
+        self._max_velocity = limits.max_velocity
+        self._dv_max = limits.max_acceleration * period
+        self._two_a = 2.0 * limits.max_acceleration
         self.position = min(max(initial_position, limits.min_position), limits.max_position)
         self.velocity = 0.0
         self.rejected_non_finite = 0
@@ -46,36 +52,37 @@ class SetpointLimiter:
         if not math.isfinite(requested):
             self.rejected_non_finite += 1
             requested = self.position
-        lim = self.limits
         dt = self.period
-        velocity = (requested - self.position) / dt
-        dv_max = lim.max_acceleration * dt
-        if velocity > self.velocity + dv_max:
-            velocity = self.velocity + dv_max
+        last_position, last_velocity = self.position, self.velocity
+        min_position, max_position, max_velocity = self._min_position, self._max_position, self._max_velocity
+        velocity = (requested - last_position) / dt
+        dv_max = self._dv_max
+        if velocity > last_velocity + dv_max:
+            velocity = last_velocity + dv_max
             self.clamped_acceleration += 1
-        elif velocity < self.velocity - dv_max:
-            velocity = self.velocity - dv_max
+        elif velocity < last_velocity - dv_max:
+            velocity = last_velocity - dv_max
             self.clamped_acceleration += 1
-        if velocity > lim.max_velocity:
-            velocity = lim.max_velocity
+        if velocity > max_velocity:
+            velocity = max_velocity
             self.clamped_velocity += 1
-        elif velocity < -lim.max_velocity:
-            velocity = -lim.max_velocity
+        elif velocity < -max_velocity:
+            velocity = -max_velocity
             self.clamped_velocity += 1
         if velocity > 0.0:
-            braking = math.sqrt(2.0 * lim.max_acceleration * max(lim.max_position - self.position, 0.0))
+            braking = math.sqrt(self._two_a * max(max_position - last_position, 0.0))
             if velocity > braking:
                 velocity = braking
                 self.clamped_position += 1
         elif velocity < 0.0:
-            braking = math.sqrt(2.0 * lim.max_acceleration * max(self.position - lim.min_position, 0.0))
+            braking = math.sqrt(self._two_a * max(last_position - min_position, 0.0))
             if -velocity > braking:
                 velocity = -braking
                 self.clamped_position += 1
-        position = self.position + velocity * dt
-        if position > lim.max_position or position < lim.min_position:
-            position = min(max(position, lim.min_position), lim.max_position)
-            velocity = (position - self.position) / dt
+        position = last_position + velocity * dt
+        if position > max_position or position < min_position:
+            position = min(max(position, min_position), max_position)
+            velocity = (position - last_position) / dt
             self.clamped_position += 1
         self.position = position
         self.velocity = velocity

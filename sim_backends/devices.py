@@ -42,7 +42,6 @@ from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
 from drivers.types import (
     AxisLimits,
-    AxisState,
     BoardRequest,
     FeatureFrame,
     HeadSetpoint,
@@ -137,6 +136,7 @@ class SimWorld:
         self.scene = Scene(settings, seed)
         self.views: dict[str, SimView] = {}
         self._time = -math.inf
+        self._sphere_shapes: dict[float, Matrix] = {}  # radius -> Q, for objects_at
         # view -> callable(time, pan, tilt), told after every advance (boards in other processes)
         self.angle_sinks: dict[str, Callable[[float, float, float], None]] = {}
 
@@ -175,11 +175,17 @@ class SimWorld:
             sink(time, *self.views[name].angles_at(time))
 
     def objects_at(self, time: float) -> list[tuple[Matrix, Matrix]]:
-        """``(centre, Q)`` of every object in the scene at ``time`` (target first)."""
+        """``(centre, Q)`` of every object in the scene at ``time`` (target first); ``Q`` may be a
+        shared read-only array."""
         objects = [self.scene.target_shape(time)]
         obstacle = self.scene.obstacle_at(time)
         if obstacle is not None:
-            objects.append((obstacle[0], sphere_shape(obstacle[1])))
+            centre, radius = obstacle
+            shape = self._sphere_shapes.get(radius)
+            if shape is None:  # the obstacle keeps its radius: its Q is built once
+                shape = self._sphere_shapes[radius] = sphere_shape(radius)
+                shape.flags.writeable = False
+            objects.append((centre, shape))
         return objects
 
 
@@ -359,8 +365,7 @@ class SimHead(_SimDevice, PanTiltHead):
     def read(self, time: float, period: float) -> HeadState:
         self._require_active("read")
         self.world.advance_to(time)
-        pan, tilt = self.view.pan.state_at(time), self.view.tilt.state_at(time)
-        return HeadState(time, AxisState(*pan), AxisState(*tilt))
+        return HeadState(time, self.view.pan.state_at(time), self.view.tilt.state_at(time))
 
     def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self._require_active("write")

@@ -69,11 +69,14 @@ class SimAxis:
         self._ref_time = start_time
         self._ref_from = x
         self._ref_to = x
-        # Grid samples n = _first .. _first + len - 1 at start_time + n * step.
+        # Grid samples (position, velocity), n = _first .. _first + len - 1 at start_time + n * step.
         maxlen = max(4, math.ceil(history_s / self.step) + 2)
-        self._positions: deque[float] = deque([x], maxlen=maxlen)
-        self._velocities: deque[float] = deque([0.0], maxlen=maxlen)
+        self._samples: deque[tuple[float, float]] = deque([(x, 0.0)], maxlen=maxlen)
         self._last = 0  # grid index of the newest sample
+        # The step after the newest sample, once computed (state_at between the newest sample and
+        # the next grid point needs it, and advance_to then stores the same step): None until
+        # asked for, and again after every setpoint, which changes the step.
+        self._ahead: tuple[float, float] | None = None
 
     @property
     def time(self) -> float:
@@ -93,48 +96,57 @@ class SimAxis:
         self._ref_from = self._reference(time)
         self._ref_time = time
         self._ref_to = target
+        self._ahead = None
         return target
 
     def advance_to(self, time: float) -> None:
         """Integrate over every whole substep that ends at or before ``time``."""
         n = math.floor((time - self.start_time) / self.step + _GRID_EPS)
-        x, v = self._positions[-1], self._velocities[-1]
         while self._last < n:
-            x, v = self._substep(self._last, x, v)
-            self._positions.append(x)
-            self._velocities.append(v)
+            self._samples.append(self._next())
             self._last += 1
+            self._ahead = None
 
     def state_at(self, time: float) -> AxisState:
         """Position and velocity at ``time``, interpolated between grid samples.
 
         Before ``start_time`` the axis is at rest at its initial position.  Up to
-        one substep beyond ``self.time`` the next step is computed (not stored)
-        from the setpoints received so far.  Raises ``ValueError`` for a time
-        further ahead (call ``advance_to`` first) or older than the history.
+        one substep beyond ``self.time`` the next step is computed from the setpoints
+        received so far (not yet a grid sample: ``advance_to`` makes it one).  Raises
+        ``ValueError`` for a time further ahead (call ``advance_to`` first) or older than
+        the history.
         """
         s = (time - self.start_time) / self.step
-        if s <= 0.0:
-            first = self._last - len(self._positions) + 1
-            if first == 0:
-                return AxisState(self._positions[0], self._velocities[0])
-        n = math.floor(s + _GRID_EPS)
-        frac = max(0.0, s - n)
-        if n > self._last or (n == self._last and frac > _GRID_EPS):
-            if n > self._last:
-                raise ValueError(f"t={time} s is beyond the simulated axis time {self.time} s: advance first")
-            x1, v1 = self._substep(self._last, self._positions[-1], self._velocities[-1])
-            x0, v0 = self._positions[-1], self._velocities[-1]
-            return AxisState(x0 + frac * (x1 - x0), v0 + frac * (v1 - v0))
-        back = self._last - n
-        if back >= len(self._positions):
-            raise ValueError(f"t={time} s is older than the axis history kept")
-        i = len(self._positions) - 1 - back
-        x0, v0 = self._positions[i], self._velocities[i]
-        if frac <= _GRID_EPS or i + 1 >= len(self._positions):
+        samples = self._samples
+        last = self._last
+        if s <= 0.0 and last + 1 == len(samples):  # the first sample is still kept
+            x0, v0 = samples[0]
             return AxisState(x0, v0)
-        x1, v1 = self._positions[i + 1], self._velocities[i + 1]
+        n = math.floor(s + _GRID_EPS)
+        frac = s - n
+        if n >= last:
+            if n > last:
+                raise ValueError(f"t={time} s is beyond the simulated axis time {self.time} s: advance first")
+            if frac > _GRID_EPS:
+                x0, v0 = samples[-1]
+                x1, v1 = self._next()
+                return AxisState(x0 + frac * (x1 - x0), v0 + frac * (v1 - v0))
+        back = last - n
+        if back >= len(samples):
+            raise ValueError(f"t={time} s is older than the axis history kept")
+        i = len(samples) - 1 - back
+        x0, v0 = samples[i]
+        if frac <= _GRID_EPS or back == 0:
+            return AxisState(x0, v0)
+        x1, v1 = samples[i + 1]
         return AxisState(x0 + frac * (x1 - x0), v0 + frac * (v1 - v0))
+
+    def _next(self) -> tuple[float, float]:
+        """The sample one substep after the newest, from the setpoints received so far."""
+        if self._ahead is None:
+            x, v = self._samples[-1]
+            self._ahead = self._substep(self._last, x, v)
+        return self._ahead
 
     def _reference(self, time: float) -> float:
         ramp = (time - self._ref_time) / self.period

@@ -85,9 +85,11 @@ class BoardNoise:
         self._drop_prob = noise.drop_prob
         self._jitter_s = noise.exposure_jitter_s
         # Grey level -> its inversion, as a lookup table.
-        self._invert = np.where(
-            np.arange(256) >= board.threshold, board.background_level, board.target_level
-        ).astype(np.uint8)
+        self._invert = (
+            np.where(np.arange(256) >= board.threshold, board.background_level, board.target_level)
+            .astype(np.uint8)
+            .tobytes()
+        )
         jitter = rng_stream(seed, view, "exposure_jitter")
         drops = rng_stream(seed, view, "drops")
         self._offsets = _Block(
@@ -99,7 +101,7 @@ class BoardNoise:
         self._pixels = pixels
         self._flip_counts = _Block(lambda n: counts.binomial(pixels, p, n).tolist())
         # floor(U * pixels) with U in [0, 1) is uniform on 0..pixels-1 (pixels < 2^53).
-        self._positions = _Block(lambda n: (positions.random(n) * pixels).astype(np.intp))
+        self._positions = _Block(lambda n: (positions.random(n) * pixels).astype(np.intp).tolist())
 
     def exposure_offset(self) -> float:
         """Offset of this frame's exposure from its nominal time, s: Gaussian, clipped to +-3 sigma."""
@@ -114,7 +116,7 @@ class BoardNoise:
         return self._drops.next()
 
     def flip_pixels(self, image: NDArray[np.uint8]) -> int:
-        """Invert random pixels of ``image`` in place; return how many were drawn.
+        """Invert random pixels of ``image`` (C-contiguous) in place; return how many were drawn.
 
         An inverted pixel takes the background level if it was at or above the
         threshold, else the target level.  The count is drawn from
@@ -128,7 +130,10 @@ class BoardNoise:
         count = self._flip_counts.next()
         if count == 0:
             return 0
-        flat = image.reshape(-1)  # a view: the image is C-contiguous
-        index = self._positions.take(count)
-        flat[index] = self._invert[flat[index]]
+        # A few pixels a frame: plain indexing of the frame's bytes beats numpy's fancy indexing.
+        # Each distinct position once, so a pixel drawn twice is inverted once.
+        flat = image.data.cast("B")  # C-contiguous frames only (TypeError otherwise)
+        invert = self._invert
+        for i in set(self._positions.take(count)):
+            flat[i] = invert[flat[i]]
         return count

@@ -59,16 +59,21 @@ def ray_basis(inverse_intrinsics: Matrix, camera: Pose) -> Matrix:
 
 
 def _conic_terms(
-    rays: Matrix, centre: Matrix, shape: Matrix
+    rays: Matrix, centre: Matrix, shape: Matrix, shift: Matrix | None = None
 ) -> tuple[tuple[float, float, float, float, float, float], tuple[float, float, float]] | None:
     """``((c00, c01, c02, c11, c12, c22), f)`` of ``C`` and ``f``, or None if the camera is inside.
 
     One Gram matrix does it: with ``E = [B | o]`` (3 x 4), ``E^T Q E`` holds
     ``B^T Q B``, ``f = B^T Q o`` and ``o^T Q o``, and
     ``C = B^T (Q o o^T Q - k Q) B = f f^T - k B^T Q B``.
+
+    ``shift``: a 3 x 4 scratch array whose first three columns are zero, or None.
     """
-    e = rays.copy()
-    e[:, 3] -= centre
+    if shift is None:
+        shift = np.zeros((3, 4))
+    # E = rays - [0 | centre] in one subtraction: x - (+0.0) is x exactly, signed zeros included.
+    shift[:, 3] = centre
+    e = rays - shift
     g = (e.T @ shape @ e).tolist()
     k = g[3][3] - 1.0
     if k <= 0.0:
@@ -153,6 +158,7 @@ class FrameRenderer:
         self._row_powers = np.stack([np.ones_like(v), v, v * v], axis=1)
         self._column_powers = np.stack([np.ones_like(u), u, u * u], axis=0)
         self._coefficients = np.zeros((3, 3))
+        self._shift = np.zeros((3, 4))  # _conic_terms' scratch
 
     def render(self, camera: Pose, objects: Iterable[tuple[Matrix, Matrix]]) -> NDArray[np.uint8]:
         """A new frame showing each ``(centre, Q)`` of ``objects`` (rig frame, m) from ``camera``."""
@@ -176,7 +182,7 @@ class FrameRenderer:
             image = out
             image.fill(self.background_level)
         for centre, shape in objects:
-            terms = _conic_terms(rays, centre, shape)
+            terms = _conic_terms(rays, centre, shape, self._shift)
             if terms is None:
                 image.fill(self.object_level)
                 continue
@@ -220,4 +226,4 @@ class FrameRenderer:
             u = self._column_powers[1, u0 : u1 + 1]
             v = self._row_powers[v0 : v1 + 1, 1:2]
             inside &= (front[0] * u + front[1] * v + front[2]) < 0.0
-        np.copyto(image[v0 : v1 + 1, u0 : u1 + 1], self.object_level, where=inside)
+        image[v0 : v1 + 1, u0 : u1 + 1][inside] = self.object_level

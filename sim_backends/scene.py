@@ -82,6 +82,10 @@ class Scene:
         self._scenario = settings.scenario
         self._centre = np.asarray(target.centre_m, dtype=float)
         self._amplitude = np.asarray(motion.amplitude_m, dtype=float)
+        # the same as plain floats, for the scenarios target_centre computes on floats
+        self._centre_xyz = tuple(self._centre.tolist())
+        self._amplitude_xyz = tuple(self._amplitude.tolist())
+        self._rest_centre = tuple((self._centre + np.zeros(3)).tolist())  # centre + a zero offset
         self._omega = 2.0 * math.pi * motion.frequency_hz
         self._ratios = np.asarray(motion.lissajous_ratios, dtype=float)
         self._rotation0 = rotation_zyx(*(math.radians(a) for a in target.orientation_deg))
@@ -92,6 +96,8 @@ class Scene:
         self._body_shape = np.diag([1.0 / a_s**2, 1.0 / b_s**2, 1.0 / b_s**2])
         self._shape0 = self._rotation0 @ self._body_shape @ self._rotation0.T
         self._shape0.flags.writeable = False
+        ux, uy, uz = self._rotation0[:, 0].tolist()
+        self._axis0 = (ux, uy, uz)  # the symmetry axis while the target does not spin
         if self._scenario == "random_walk":
             rng = rng_stream(seed, "scene", "random_walk")
             k = motion.random_walk_components
@@ -103,25 +109,30 @@ class Scene:
         if self._scenario == "occlusion" and not obstacle.enabled:
             obstacle = OCCLUSION_OBSTACLE
         self._obstacle_enabled = obstacle.enabled
-        self._obstacle_centre = np.asarray(obstacle.centre_m, dtype=float)
-        self._obstacle_amplitude = np.asarray(obstacle.amplitude_m, dtype=float)
         self._obstacle_omega = 2.0 * math.pi * obstacle.frequency_hz
         self._obstacle_phase = math.radians(obstacle.phase_deg)
         self._obstacle_radius = float(obstacle.radius_m)
+        # (centre, amplitude) as plain floats
+        self._obstacle_xyz = (tuple(map(float, obstacle.centre_m)), tuple(map(float, obstacle.amplitude_m)))
 
     def target_centre(self, t: float) -> Vector:
         """Centre of the target in the rig frame at time ``t``, m (a new array)."""
         a, w = self._amplitude, self._omega
         s = self._scenario
+        # The scenarios with a scalar offset compute ``centre + a * offset`` on plain floats: the
+        # same IEEE operations as numpy's element by element, with one small array instead of four.
         if s in ("static", "occlusion"):
-            offset = np.zeros(3)
-        elif s == "linear":
+            return np.array(self._rest_centre)
+        if s == "linear":
             # (2/pi) asin(sin x): the unit triangle wave, exact, with period 2 pi.
-            offset = a * ((2.0 / math.pi) * math.asin(math.sin(w * t)))
-        elif s == "circular":
+            k = (2.0 / math.pi) * math.asin(math.sin(w * t))
+            (cx, cy, cz), (ax, ay, az) = self._centre_xyz, self._amplitude_xyz
+            return np.array((cx + ax * k, cy + ay * k, cz + az * k))
+        if s == "circular":
             c, sn = math.cos(w * t), math.sin(w * t)
-            offset = a * np.array([c, sn, sn])
-        elif s == "lissajous":
+            (cx, cy, cz), (ax, ay, az) = self._centre_xyz, self._amplitude_xyz
+            return np.array((cx + ax * c, cy + ay * sn, cz + az * sn))
+        if s == "lissajous":
             phase = self._ratios * (w * t)
             phase[0] += 0.5 * math.pi
             offset = a * np.sin(phase)
@@ -147,17 +158,19 @@ class Scene:
 
     def target_truth(self, t: float) -> TargetTruth:
         """The target's true state at ``t`` (``drivers.interfaces.GroundTruthSource``)."""
-        centre = self.target_centre(t)
-        axis = self.target_rotation(t)[:, 0]
-        return TargetTruth(
-            position=(float(centre[0]), float(centre[1]), float(centre[2])),
-            axis=(float(axis[0]), float(axis[1]), float(axis[2])),
-            semi_axes=self._semi_axes,
-        )
+        x, y, z = self.target_centre(t).tolist()
+        if self._spin_rate == 0.0:
+            axis = self._axis0
+        else:
+            ux, uy, uz = self.target_rotation(t)[:, 0].tolist()
+            axis = (ux, uy, uz)
+        return TargetTruth(position=(x, y, z), axis=axis, semi_axes=self._semi_axes)
 
     def obstacle_at(self, t: float) -> tuple[Vector, float] | None:
         """``(centre, radius)`` of the obstacle sphere at ``t`` (rig frame, m), or None if disabled."""
         if not self._obstacle_enabled:
             return None
         s = math.sin(self._obstacle_omega * t + self._obstacle_phase)
-        return self._obstacle_centre + self._obstacle_amplitude * s, self._obstacle_radius
+        # centre + amplitude * s on plain floats, as target_centre does
+        (cx, cy, cz), (ax, ay, az) = self._obstacle_xyz
+        return np.array((cx + ax * s, cy + ay * s, cz + az * s)), self._obstacle_radius
