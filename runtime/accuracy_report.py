@@ -165,8 +165,8 @@ class ParameterRecorder:
         self.estimated.append(estimate_parameters(estimate, filtered=True))
         self.raw.append(estimate_parameters(estimate, filtered=False))
         self.truth.append(true_parameters(self.scene, estimate))
-        covariance = estimate.covariance
-        self.sigma.append(_NO_SIGMA if covariance is None else predicted_sigma(covariance))
+        uncertainty = estimate.uncertainty
+        self.sigma.append(_NO_SIGMA if uncertainty is None else predicted_sigma(uncertainty.covariance))
 
 
 # Rows of uncertainty.PARAMETERS for the Table 2 parameters; a distance to a camera is, to first

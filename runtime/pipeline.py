@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Generator
 from typing import NamedTuple
 
 import numpy as np
@@ -42,7 +43,7 @@ from runtime.tracking.epipolar import (
     mask_from_frontier,
 )
 from runtime.tracking.gaze import GazeController, angular_error
-from runtime.tracking.perspective import corrected_covariance, self_corrected_estimate
+from runtime.tracking.perspective import corrected_covariance_steps, self_corrected_estimate
 from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 from runtime.tracking.uncertainty import (
@@ -78,6 +79,14 @@ class Sighting(NamedTuple):
     whole_frame: bool  # the window was the whole frame (re-acquiring, or no self-window)
 
 
+class Uncertainty(NamedTuple):
+    """A first-order covariance and the estimate it was computed for (a few cycles earlier)."""
+
+    time: float  # that estimate's time, s
+    position: tuple[float, float, float]  # that estimate's position, rig frame, m
+    covariance: EstimateCovariance
+
+
 class TargetEstimate(NamedTuple):
     """The 3D estimate of one cycle."""
 
@@ -87,7 +96,7 @@ class TargetEstimate(NamedTuple):
     cameras: tuple[Pose, Pose]  # T_rig<-cam of both views at their exposure times
     shape: FilteredShape  # axis and semi-axes low-passed over estimates (tracking.shape_filter_s)
     centroids_px: tuple[tuple[float, float], tuple[float, float]]  # (u, v) of the two views' ellipses
-    covariance: EstimateCovariance | None  # the newest first-order covariance (tracking.covariance_every)
+    uncertainty: Uncertainty | None  # the newest first-order covariance (tracking.covariance_every)
 
 
 def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, float]:
@@ -308,7 +317,8 @@ class TrackingTask:
         self.covariance_every = tracking.covariance_every
         self.moment_noise = PixelNoise.from_flip_prob(tracking.moment_noise_flip_prob)
         self.window_px = tracking.moment_noise_window_px
-        self._covariance: EstimateCovariance | None = None
+        self._uncertainty: Uncertainty | None = None
+        self._job: Generator[None, None, Uncertainty | None] | None = None
         self.covariance_failures = 0
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
@@ -327,6 +337,7 @@ class TrackingTask:
             cycle.requests[view.name] = view.observe(t, cycle.head_states[view.name], cycle.frames[view.name])
             cycle.setpoints[view.name] = view.setpoint()
         cycle.estimate = self._estimate()
+        self._advance_covariance()
         first, second = self.views
         if self.masker is not None and (first.fresh or second.fresh) and first.sightings and second.sightings:
             self.masker.update(cycle.requests, *self._newest_poses())
@@ -395,47 +406,59 @@ class TrackingTask:
         xyz = (float(position[0]), float(position[1]), float(position[2]))
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))
-        if self.covariance_every and (self.estimates - 1) % self.covariance_every == 0:
-            self._covariance = self._covariance_of(s1, s2, baseline, pose1)
-        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self._covariance)
+        if self.covariance_every and self._job is None and (self.estimates - 1) % self.covariance_every == 0:
+            self._job = self._covariance_job(s1, s2, baseline, pose1, time, xyz)
+        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self._uncertainty)
 
-    def _covariance_of(
-        self, s1: Sighting, s2: Sighting, baseline: Pose, pose1: Pose
-    ) -> EstimateCovariance | None:
-        """The first-order covariance of this pair (``runtime.tracking.uncertainty``), or None when
-        first order has no answer (a round or line-like image): counted."""
-        first, second = self.views
+    def _advance_covariance(self) -> None:
+        """One slice of the running covariance job (a few tens of microseconds), if there is one."""
+        if self._job is None:
+            return
         try:
-            covariances = [
-                moment_covariance(
-                    s.moments,
-                    self.moment_noise,
-                    dilation_px=max(v.intrinsics.width, v.intrinsics.height)
-                    if s.whole_frame
-                    else self.window_px,
-                    width=v.intrinsics.width,
-                    height=v.intrinsics.height,
+            next(self._job)
+        except StopIteration as done:
+            self._job = None
+            if done.value is None:
+                self.covariance_failures += 1
+            else:
+                self._uncertainty = done.value
+
+    def _covariance_job(
+        self,
+        s1: Sighting,
+        s2: Sighting,
+        baseline: Pose,
+        pose1: Pose,
+        time: float,
+        xyz: tuple[float, float, float],
+    ) -> Generator[None, None, Uncertainty | None]:
+        """The first-order covariance of this pair (``runtime.tracking.uncertainty``), a slice a
+        cycle (``_advance_covariance``); None when first order has no answer (a round or
+        line-like image), counted."""
+        first, second = self.views
+        covariances = []
+        for sighting, view in ((s1, first), (s2, second)):
+            size = view.intrinsics
+            try:
+                covariances.append(
+                    moment_covariance(
+                        sighting.moments,
+                        self.moment_noise,
+                        dilation_px=max(size.width, size.height) if sighting.whole_frame else self.window_px,
+                        width=size.width,
+                        height=size.height,
+                    )
                 )
-                for s, v in ((s1, first), (s2, second))
-            ]
-        except ValueError:
-            covariances = None
-        result = None
-        if covariances is not None:
-            propagate = corrected_covariance if self.perspective_correction else estimate_covariance
-            result = propagate(
-                s1.moments,
-                s2.moments,
-                *covariances,
-                first.k_inv,
-                second.k_inv,
-                baseline.rotation,
-                baseline.translation,
-                pose1,
-            )
-        if result is None:
-            self.covariance_failures += 1
-        return result
+            except ValueError:
+                return None
+            yield
+        arguments = (s1.moments, s2.moments, *covariances, first.k_inv, second.k_inv)
+        geometry = (baseline.rotation, baseline.translation, pose1)
+        if self.perspective_correction:
+            result = yield from corrected_covariance_steps(*arguments, *geometry)
+        else:
+            result = estimate_covariance(*arguments, *geometry)
+        return None if result is None else Uncertainty(time, xyz, result)
 
     def counters(self) -> dict[str, int]:
         counts = {

@@ -1,6 +1,6 @@
 """How well the estimates' covariances describe their errors, against a simulator's ground truth.
 
-At every 3D estimate whose covariance was computed for it (``tracking.covariance_every``), the position
+For every covariance the tracker computes (``tracking.covariance_every``), the position
 error ``e = estimate - truth`` is scaled by the covariance: ``d^2 = e^T Sigma^-1 e``.  For a
 correct Gaussian model ``d^2`` follows chi-square with 3 degrees of freedom: its mean (the
 NEES) is 3 and 97.1 % of the errors lie inside the 3-sigma ellipsoid (``d <= 3``).  The summary
@@ -19,8 +19,9 @@ import math
 import numpy as np
 
 from drivers.interfaces import GroundTruthSource
+from runtime.pipeline import Uncertainty
 from runtime.scheduler import Cycle
-from runtime.tracking.uncertainty import EstimateCovariance, error_ellipsoid
+from runtime.tracking.uncertainty import error_ellipsoid
 
 
 def _chi2_3dof_cdf(x: float) -> float:
@@ -39,17 +40,17 @@ class UncertaintyMetrics:
         self.truth = truth
         self.d2: list[float] = []
         self.semi_axes_mm: list[tuple[float, float, float]] = []
-        self._last: EstimateCovariance | None = None
+        self._last: Uncertainty | None = None
 
     def record(self, cycle: Cycle) -> None:
         estimate = cycle.estimate
-        # only the estimate a covariance was computed for: the later ones carry it on, and
-        # judging them by it too would cost a solve every cycle for no new information
-        if estimate is None or estimate.covariance is None or estimate.covariance is self._last:
+        # once per covariance, against the estimate it was computed for: the later estimates
+        # carry it on, and judging them by it too would cost a solve every cycle for nothing new
+        if estimate is None or estimate.uncertainty is None or estimate.uncertainty is self._last:
             return
-        self._last = estimate.covariance
-        cov = estimate.covariance.position
-        error = np.subtract(estimate.position, self.truth.target_truth(estimate.time).position)
+        uncertainty = self._last = estimate.uncertainty
+        cov = uncertainty.covariance.position
+        error = np.subtract(uncertainty.position, self.truth.target_truth(uncertainty.time).position)
         try:
             self.d2.append(float(error @ np.linalg.solve(cov, error)))
         except np.linalg.LinAlgError:

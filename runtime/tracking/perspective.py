@@ -23,7 +23,7 @@ closed-form Jacobian worth its code).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -102,6 +102,56 @@ def _parameters(estimate: SpheroidEstimate) -> list[float]:
 STEP_SIGMA = 1e-3
 
 
+def corrected_covariance_steps(
+    m1: Moments,
+    m2: Moments,
+    cov1: Matrix,
+    cov2: Matrix,
+    k_inv1: Sequence[Sequence[float]],
+    k_inv2: Sequence[Sequence[float]],
+    r_b: Matrix,
+    t_b: Matrix,
+    pose1: Pose,
+) -> Generator[None, None, EstimateCovariance | None]:
+    """``corrected_covariance`` in eleven slices of a few tens of microseconds: a generator that
+    yields after the base solve and after each Jacobian column, and returns the result.  The
+    loop advances it once a cycle, so the covariance never takes a cycle's budget at once."""
+    raw1, raw2 = ellipse_from_moments(m1), ellipse_from_moments(m2)
+    jac1, jac2 = ellipse_jacobian(m1, k_inv1), ellipse_jacobian(m2, k_inv2)
+    if raw1 is None or raw2 is None or jac1 is None or jac2 is None:
+        return None
+    ellipses = [normalise_ellipse(raw1, k_inv1), normalise_ellipse(raw2, k_inv2)]
+    centre = self_corrected_estimate(ellipses[0], ellipses[1], r_b, t_b)
+    if centre is None:
+        return None
+    to_ellipses = np.zeros((10, 12))
+    to_ellipses[:5, :6], to_ellipses[5:, 6:] = jac1, jac2
+    cov_in = np.zeros((12, 12))
+    cov_in[:6, :6], cov_in[6:, 6:] = cov1, cov2
+    ellipse_cov = to_ellipses @ cov_in @ to_ellipses.T
+    base = np.array(_parameters(centre))
+    from_ellipses = np.empty((11, 10))
+    yield
+    for k in range(10):
+        view, field = divmod(k, 5)
+        h = STEP_SIGMA * math.sqrt(max(ellipse_cov[k, k], 0.0)) or 1e-12
+        moved = list(ellipses)
+        e = moved[view]
+        moved[view] = e._replace(**{_ELLIPSE_FIELDS[field]: getattr(e, _ELLIPSE_FIELDS[field]) + h})
+        step = self_corrected_estimate(moved[0], moved[1], r_b, t_b)
+        if step is None:
+            return None
+        diff = np.array(_parameters(step)) - base
+        diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
+        from_ellipses[:, k] = diff / h
+        yield
+    parameters = from_ellipses @ ellipse_cov @ from_ellipses.T
+    rotation = pose1.rotation
+    return EstimateCovariance(
+        rotation @ parameters[:3, :3] @ rotation.T, parameters, from_ellipses @ to_ellipses, centre
+    )
+
+
 def corrected_covariance(
     m1: Moments,
     m2: Moments,
@@ -122,38 +172,16 @@ def corrected_covariance(
     solves instead of 24 for central differences in the twelve moments.  None where first
     order has no answer (a round or line-like image) or a perturbed pair has no solution.
     """
-    raw1, raw2 = ellipse_from_moments(m1), ellipse_from_moments(m2)
-    jac1, jac2 = ellipse_jacobian(m1, k_inv1), ellipse_jacobian(m2, k_inv2)
-    if raw1 is None or raw2 is None or jac1 is None or jac2 is None:
-        return None
-    ellipses = [normalise_ellipse(raw1, k_inv1), normalise_ellipse(raw2, k_inv2)]
-    centre = self_corrected_estimate(ellipses[0], ellipses[1], r_b, t_b)
-    if centre is None:
-        return None
-    to_ellipses = np.zeros((10, 12))
-    to_ellipses[:5, :6], to_ellipses[5:, 6:] = jac1, jac2
-    cov_in = np.zeros((12, 12))
-    cov_in[:6, :6], cov_in[6:, 6:] = cov1, cov2
-    ellipse_cov = to_ellipses @ cov_in @ to_ellipses.T
-    base = np.array(_parameters(centre))
-    from_ellipses = np.empty((11, 10))
-    for k in range(10):
-        view, field = divmod(k, 5)
-        h = STEP_SIGMA * math.sqrt(max(ellipse_cov[k, k], 0.0)) or 1e-12
-        moved = list(ellipses)
-        e = moved[view]
-        moved[view] = e._replace(**{_ELLIPSE_FIELDS[field]: getattr(e, _ELLIPSE_FIELDS[field]) + h})
-        step = self_corrected_estimate(moved[0], moved[1], r_b, t_b)
-        if step is None:
-            return None
-        diff = np.array(_parameters(step)) - base
-        diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
-        from_ellipses[:, k] = diff / h
-    parameters = from_ellipses @ ellipse_cov @ from_ellipses.T
-    rotation = pose1.rotation
-    return EstimateCovariance(
-        rotation @ parameters[:3, :3] @ rotation.T, parameters, from_ellipses @ to_ellipses, centre
-    )
+    return run_to_end(corrected_covariance_steps(m1, m2, cov1, cov2, k_inv1, k_inv2, r_b, t_b, pose1))
+
+
+def run_to_end(steps: Generator[None, None, EstimateCovariance | None]) -> EstimateCovariance | None:
+    """Advance a stepwise computation to its end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
 # The normalised ellipse's parameters, in ``uncertainty.ellipse_jacobian``'s row order.
