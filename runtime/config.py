@@ -109,7 +109,7 @@ class TrackingSettings:
         metadata=doc("re-solve each 3D estimate with the centroids' predicted perspective offsets removed"),
     )
     covariance_every: int = field(
-        default=50,
+        default=100,
         metadata=doc(
             "propagate the moments' noise to the covariance of every Nth 3D estimate (0: never);"
             " each estimate carries the newest"

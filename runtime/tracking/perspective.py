@@ -38,7 +38,7 @@ Matrix = NDArray[np.float64]
 
 
 def centroid_offset(
-    centre: tuple[float, float, float], axis: tuple[float, float, float], semi_axes: tuple[float, float]
+    centre: Sequence[float], axis: Sequence[float], semi_axes: tuple[float, float]
 ) -> tuple[float, float]:
     """Image-ellipse centre minus the centre's image, normalised coordinates, for a spheroid at
     ``centre`` (camera frame, m, in front of the camera) with unit ``axis`` and ``(a_s, b_s)``."""
@@ -68,13 +68,18 @@ def corrected_estimate(
     ``e1``, ``e2``, ``r_b``, ``t_b`` as for ``estimate_spheroid``.  None when the corrected
     pair has no solution (then keep the first estimate).
     """
-    centre2 = r_b @ centre_cam1 + t_b
-    axis2 = r_b @ axis_cam1
-    du1, dv1 = centroid_offset(tuple(centre_cam1.tolist()), tuple(axis_cam1.tolist()), semi_axes)
-    du2, dv2 = centroid_offset(tuple(centre2.tolist()), tuple(axis2.tolist()), semi_axes)
-    return estimate_spheroid(
-        e1._replace(u=e1.u - du1, v=e1.v - dv1), e2._replace(u=e2.u - du2, v=e2.v - dv2), r_b, t_b
-    )
+    # Plain floats and direct constructors: this runs for every estimate, and on 3-vectors a
+    # numpy call or a NamedTuple._replace costs more than the arithmetic.
+    rows = r_b.tolist()
+    c1, a1 = centre_cam1.tolist(), axis_cam1.tolist()
+    t = t_b.tolist()
+    c2 = [r0 * c1[0] + r1 * c1[1] + r2 * c1[2] + tk for (r0, r1, r2), tk in zip(rows, t, strict=True)]
+    a2 = [r0 * a1[0] + r1 * a1[1] + r2 * a1[2] for r0, r1, r2 in rows]
+    du1, dv1 = centroid_offset(c1, a1, semi_axes)
+    du2, dv2 = centroid_offset(c2, a2, semi_axes)
+    moved1 = Ellipse(e1.u - du1, e1.v - dv1, e1.a, e1.b, e1.theta, e1.area, e1.oriented)
+    moved2 = Ellipse(e2.u - du2, e2.v - dv2, e2.a, e2.b, e2.theta, e2.area, e2.oriented)
+    return estimate_spheroid(moved1, moved2, rows, t)
 
 
 def self_corrected_estimate(e1: Ellipse, e2: Ellipse, r_b: Matrix, t_b: Matrix) -> SpheroidEstimate | None:
