@@ -30,10 +30,11 @@ import numpy as np
 from drivers.errors import DeviceFaultError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, Moments, WindowFlags
-from runtime.calibration.rig_geometry import ViewGeometry, tracking_geometry
+from runtime.calibration.rig_geometry import ViewGeometry, calibration_sigma, tracking_geometry
 from runtime.config import RigConfig, ViewSettings
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle
+from runtime.tracking.calibration_uncertainty import calibration_covariance_steps
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
 from runtime.tracking.epipolar import (
     ellipse_tangent_points,
@@ -320,6 +321,8 @@ class TrackingTask:
         self._uncertainty: Uncertainty | None = None
         self._job: Generator[None, None, Uncertainty | None] | None = None
         self.covariance_failures = 0
+        # the calibration files' own sigma, added to every covariance (none for the rig file's numbers)
+        self.calibration_sigma = calibration_sigma(rig)
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
         self.rejected_ray_gap = 0
@@ -458,7 +461,25 @@ class TrackingTask:
             result = yield from corrected_covariance_steps(*arguments, *geometry)
         else:
             result = estimate_covariance(*arguments, *geometry)
-        return None if result is None else Uncertainty(time, xyz, result)
+        if result is None:
+            return None
+        if self.calibration_sigma.any():
+            calibration = yield from calibration_covariance_steps(
+                (s1.pixel_ellipse, s2.pixel_ellipse),
+                (first.intrinsics, second.intrinsics),
+                baseline.rotation,
+                baseline.translation,
+                self.calibration_sigma,
+                self_corrected_estimate if self.perspective_correction else estimate_spheroid,
+            )
+            if calibration is None:
+                return None
+            parameters = result.parameters + calibration
+            rotation = pose1.rotation
+            result = result._replace(
+                position=rotation @ parameters[:3, :3] @ rotation.T, parameters=parameters
+            )
+        return Uncertainty(time, xyz, result)
 
     def counters(self) -> dict[str, int]:
         counts = {

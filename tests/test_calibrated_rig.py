@@ -12,7 +12,7 @@ import pytest
 from drivers.errors import ConfigurationError
 from drivers.geometry import Pose, camera_pose, relative_pose
 from runtime.accuracy_report import ReportSettings, table2_runs
-from runtime.calibration import Calibration, write_calibration
+from runtime.calibration import Calibration, load_calibration, write_calibration
 from runtime.calibration.rig_geometry import tracking_geometry
 from runtime.cli import main
 from runtime.config import dump_rig, load_rig, mock_rig
@@ -81,8 +81,19 @@ def test_a_run_on_the_calibrated_rig_meets_the_accuracy_targets(calibrated_rig: 
         f"{r.parameter}: rms {r.rms_error:.3f} {r.unit} ({r.target})" for r in rows if not r.meets_target
     ]
     assert not failed, failed
-    # the calibration's own error is a bias the covariance (moment noise only) does not describe
     assert position.rms_error_mm < 8.0  # 1 % of the range
+    # the calibration's error is one draw for the whole run; the covariance carries the files'
+    # own sigma (intrinsics, stereo pose), so the errors stay inside it
+    assert position.within_3sigma_pct > 90.0
+
+
+def test_the_stereo_file_carries_the_poses_sigma(calibrated_rig: Path) -> None:
+    cal = load_calibration(calibrated_rig.parent / "stereo.json")
+    assert cal.stereo_sigma is not None
+    rotation = [cal.stereo_sigma[k] for k in ("rx", "ry", "rz")]
+    translation = [cal.stereo_sigma[k] for k in ("tx", "ty", "tz")]
+    assert all(0.0 < r < math.radians(0.2) for r in rotation)  # a good mock calibration
+    assert all(0.0 < t < 2e-3 for t in translation)
 
 
 def test_stereo_from_the_true_pose_reproduces_the_nominal_base(tmp_path: Path) -> None:

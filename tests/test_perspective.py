@@ -80,7 +80,8 @@ def _pair_moments():
 def test_the_corrected_covariance_matches_central_differences_in_the_moments() -> None:
     """The forward differences in ellipse space, chained with the analytic moment Jacobian, agree
     with plain central differences of the whole corrected estimator in the twelve moments."""
-    from runtime.tracking.perspective import _parameters, corrected_covariance, self_corrected_estimate
+    from runtime.tracking.calibration_uncertainty import parameters_of
+    from runtime.tracking.perspective import corrected_covariance, self_corrected_estimate
     from runtime.tracking.uncertainty import PixelNoise, moment_covariance
 
     rig, (m1, m2), (pose1, pose2) = _pair_moments()
@@ -94,7 +95,7 @@ def test_the_corrected_covariance_matches_central_differences_in_the_moments() -
     def f(x: np.ndarray) -> np.ndarray:
         e1 = normalise_ellipse(ellipse_from_moments(x[:6].tolist()), k_inv)
         e2 = normalise_ellipse(ellipse_from_moments(x[6:].tolist()), k_inv)
-        return np.array(_parameters(self_corrected_estimate(e1, e2, rb.rotation, rb.translation)))
+        return parameters_of(self_corrected_estimate(e1, e2, rb.rotation, rb.translation))
 
     x0 = np.array([*m1, *m2], dtype=float)
     sigma = np.sqrt(np.concatenate([np.diag(covs[0]), np.diag(covs[1])]))

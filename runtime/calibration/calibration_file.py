@@ -12,6 +12,8 @@ Layout (version 1; lengths in metres, angles in radians, image quantities in px)
       "intrinsics": {"fx", "fy", "cx", "cy", "skew", "width", "height"},   # camera (1)
       "distortion": [k1, k2, p1, p2, k3], # OpenCV order; 4, 5, 8, 12 or 14 coefficients
       "intrinsics_sigma": {"fx", "fy", "cx", "cy"},   # intrinsics kind: 1-sigma, px
+      "stereo_sigma": {"rx", "ry", "rz", "tx", "ty", "tz"},  # stereo kind: 1-sigma of the pose,
+                                                     # rad (rotation vector, camera 2) and m
       "intrinsics_2": {...}, "distortion_2": [...],   # stereo: camera 2
       "stereo": {"R": 3x3, "t": [3]},     # camera 2 from camera 1: X2 = R X1 + t
       "head_angles_rad": [[pan1, tilt1], [pan2, tilt2]] | null,  # stereo: heads when captured
@@ -81,6 +83,7 @@ class Calibration:
     intrinsics_2: CameraIntrinsics | None = None
     distortion_2: tuple[float, ...] | None = None
     stereo: Pose | None = None
+    stereo_sigma: Mapping[str, float] | None = None
     head_angles_rad: tuple[tuple[float, float], tuple[float, float]] | None = None
     hand_eye: Pose | None = None
     motion_spread_rad: tuple[float, float] | None = None
@@ -172,6 +175,8 @@ def calibration_to_json(cal: Calibration) -> dict[str, Any]:
         out["intrinsics_2"] = _intrinsics_json(cal.intrinsics_2)
     if cal.distortion_2 is not None:
         out["distortion_2"] = [float(c) for c in cal.distortion_2]
+    if cal.stereo_sigma is not None:
+        out["stereo_sigma"] = {k: float(v) for k, v in cal.stereo_sigma.items()}
     if cal.stereo is not None:
         out["stereo"] = _pose_json(cal.stereo)
     if cal.kind == "stereo":
@@ -316,6 +321,10 @@ def calibration_from_json(table: Any) -> Calibration:
     if r.has("intrinsics_sigma"):
         s = r.child("intrinsics_sigma")
         sigma = {name: s.number(name) for name in s.table}
+    stereo_sigma = None
+    if r.has("stereo_sigma"):
+        s = r.child("stereo_sigma")
+        stereo_sigma = {name: s.number(name) for name in s.table}
     head_angles = None
     if r.has("head_angles_rad"):
         a = r.array("head_angles_rad", (2, 2))
@@ -343,6 +352,7 @@ def calibration_from_json(table: Any) -> Calibration:
         intrinsics_2=r.intrinsics("intrinsics_2") if r.has("intrinsics_2") else None,
         distortion_2=r.distortion("distortion_2") if r.has("distortion_2") else None,
         stereo=r.pose("stereo") if r.has("stereo") else None,
+        stereo_sigma=stereo_sigma,
         head_angles_rad=head_angles,
         hand_eye=r.pose("hand_eye") if r.has("hand_eye") else None,
         motion_spread_rad=spread,

@@ -16,6 +16,9 @@ uses those instead, while the devices (and the simulator's truth) keep the numbe
   so that at those head angles camera 2 sits exactly where the calibration saw it.
   A file without head angles is taken at (0, 0) for both heads.
 
+``calibration_sigma`` gathers the files' own 1-sigma (intrinsics, stereo pose), which the
+tracker adds to every covariance (``runtime.tracking.calibration_uncertainty``).
+
 Lens distortion is not modelled by the tracker (the moments are of the distorted image);
 a file whose distortion would move an image point by more than ``MAX_DISTORTION_PX`` at
 the sensor's corner is refused, so a badly distorted lens cannot pass silently.
@@ -32,6 +35,7 @@ import numpy as np
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_matrix, head_rotation
 from runtime.calibration.calibration_file import Calibration, load_calibration
+from runtime.tracking.calibration_uncertainty import CalibrationSigma
 
 if TYPE_CHECKING:
     from runtime.config import RigConfig, ViewSettings
@@ -122,6 +126,18 @@ def tracking_geometry(rig: RigConfig) -> tuple[ViewGeometry, ViewGeometry]:
         ViewGeometry(_calibrated_intrinsics(first), mounts[0]),
         ViewGeometry(_calibrated_intrinsics(second), mounts[1]),
     )
+
+
+def calibration_sigma(rig: RigConfig) -> CalibrationSigma:
+    """The 1-sigma of what the rig's calibration files calibrated (``intrinsics_sigma`` of each
+    view's intrinsics file, ``stereo_sigma`` of the stereo file); None entries where a value
+    comes from the rig file's numbers, which carry no sigma."""
+    intrinsics = []
+    for view in rig.view:
+        path = view.camera.calibration
+        intrinsics.append(load_calibration(path).intrinsics_sigma if path else None)
+    stereo = load_calibration(rig.stereo_calibration).stereo_sigma if rig.stereo_calibration else None
+    return CalibrationSigma((intrinsics[0], intrinsics[1]), stereo)
 
 
 def resolve_path(path: str, base_dir: Path | None) -> str:

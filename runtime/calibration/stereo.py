@@ -9,7 +9,7 @@ angles the views were taken at (``head_angles_rad``, when known).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -75,6 +75,7 @@ def calibrate_stereo(
 
     try:
         (rms, r, t), used = fit_dropping_outliers(fit, len(views), _MIN_VIEWS_TO_FIT)
+        sigma = _bootstrap_sigma(fit, list(used), np.asarray(r), np.asarray(t).ravel())
     except cv2.error as err:
         raise opencv_refusal(err) from None
     cal = Calibration(
@@ -86,7 +87,40 @@ def calibrate_stereo(
         intrinsics_2=camera_2.intrinsics,
         distortion_2=camera_2.distortion,
         stereo=Pose(np.asarray(r, dtype=np.float64), np.asarray(t, dtype=np.float64).ravel()),
+        stereo_sigma=sigma,
         head_angles_rad=head_angles_rad,
     )
     enforce(cal, limits)
     return cal
+
+
+#: Resamples of the pairs for the pose's standard deviations (``_bootstrap_sigma``); seeded, so a
+#: calibration is reproducible.
+BOOTSTRAP_SAMPLES = 24
+
+
+def _bootstrap_sigma(
+    fit: Callable[[list[int]], tuple[tuple, np.ndarray]], used: list[int], r: np.ndarray, t: np.ndarray
+) -> dict[str, float]:
+    """1-sigma of the relative pose, by refitting on pairs drawn with replacement.
+
+    The rotation's as the rotation vector of ``R_boot R^T`` (camera 2's frame), the
+    translation's per axis.  The intrinsics are held fixed, as in the fit itself: their own
+    sigma is in the intrinsics files, which the tracker propagates separately.
+    """
+    rng = np.random.default_rng(0)
+    rotations, translations = [], []
+    for _ in range(BOOTSTRAP_SAMPLES):
+        sample = [used[i] for i in rng.integers(0, len(used), size=len(used))]
+        (_, r_boot, t_boot), _ = fit(sample)
+        rotations.append(cv2.Rodrigues(np.asarray(r_boot) @ r.T)[0].ravel())
+        translations.append(np.asarray(t_boot).ravel() - t)
+    rot_sd, t_sd = np.std(rotations, axis=0, ddof=1), np.std(translations, axis=0, ddof=1)
+    return {
+        "rx": float(rot_sd[0]),
+        "ry": float(rot_sd[1]),
+        "rz": float(rot_sd[2]),
+        "tx": float(t_sd[0]),
+        "ty": float(t_sd[1]),
+        "tz": float(t_sd[2]),
+    }

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from drivers.geometry import Pose
 from drivers.types import Moments
+from runtime.tracking.calibration_uncertainty import parameters_of
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 from runtime.tracking.uncertainty import EstimateCovariance, ellipse_jacobian
@@ -92,17 +93,6 @@ def self_corrected_estimate(e1: Ellipse, e2: Ellipse, r_b: Matrix, t_b: Matrix) 
     return first if corrected is None else corrected
 
 
-def _parameters(estimate: SpheroidEstimate) -> list[float]:
-    """``uncertainty.PARAMETERS`` of an estimate: position (camera 1), depths, theta_z, theta_y, a_s, b_s."""
-    return [
-        *estimate.position_cam1.tolist(),
-        *estimate.depths,
-        *estimate.theta_z,
-        *estimate.theta_y,
-        *estimate.semi_axes,
-    ]
-
-
 #: Forward-difference step of each ellipse parameter, as a fraction of its standard deviation.
 STEP_SIGMA = 1e-3
 
@@ -134,7 +124,7 @@ def corrected_covariance_steps(
     cov_in = np.zeros((12, 12))
     cov_in[:6, :6], cov_in[6:, 6:] = cov1, cov2
     ellipse_cov = to_ellipses @ cov_in @ to_ellipses.T
-    base = np.array(_parameters(centre))
+    base = parameters_of(centre)
     from_ellipses = np.empty((11, 10))
     yield
     for k in range(10):
@@ -146,7 +136,7 @@ def corrected_covariance_steps(
         step = self_corrected_estimate(moved[0], moved[1], r_b, t_b)
         if step is None:
             return None
-        diff = np.array(_parameters(step)) - base
+        diff = parameters_of(step) - base
         diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
         from_ellipses[:, k] = diff / h
         yield
