@@ -142,19 +142,6 @@ class BoardOptions:
         threshold = int(getattr(board_settings, "threshold", 128))
         dilation = int(getattr(board_settings, "dilation_px", 2))
 
-        def integer(key: str, default: int | None, lo: int, hi: int) -> int | None:
-            if key not in opts:
-                return default
-            try:
-                value = int(opts[key])
-            except ValueError:
-                raise ConfigurationError(
-                    f"{address.text!r}: {key} must be an integer, got {opts[key]!r}"
-                ) from None
-            if not lo <= value <= hi:
-                raise ConfigurationError(f"{address.text!r}: {key}={value} is outside {lo}..{hi}")
-            return value
-
         # The rig's tracking.self_window; "2d" (the default) keeps "2d if the board has it, else none".
         rig_mode = getattr(context, "self_window", "2d")
         mode: SelfWindowMode | None = None if rig_mode == "2d" else SELF_WINDOW_MODE_NAMES[rig_mode]
@@ -186,9 +173,9 @@ class BoardOptions:
             except ValueError:
                 raise ConfigurationError(f"{address.text!r}: reply_timeout must be in (0, 10] s") from None
         return cls(
-            frame_rate_hz=integer("rate", None, 1, 0xFFFF),
-            threshold=integer("threshold", threshold, 0, 255) or 0,
-            dilation_px=integer("dilation", dilation, 0, 255) or 0,
+            frame_rate_hz=address.integer_option("rate", None, 1, 0xFFFF),
+            threshold=address.integer_option("threshold", threshold, 0, 255) or 0,
+            dilation_px=address.integer_option("dilation", dilation, 0, 255) or 0,
             mode=mode,
             windows=windows,  # type: ignore[arg-type]
             answer_timeout_s=timeout,

@@ -148,19 +148,6 @@ class OpenCvOptions:
                 f"{address.text!r}: unknown option {', '.join(unknown)} (known: {', '.join(OPTIONS)})"
             )
 
-        def integer(key: str, default: int, lo: int, hi: int) -> int:
-            if key not in opts:
-                return default
-            try:
-                value = int(opts[key])
-            except ValueError:
-                raise ConfigurationError(
-                    f"{address.text!r}: {key} must be an integer, got {opts[key]!r}"
-                ) from None
-            if not lo <= value <= hi:
-                raise ConfigurationError(f"{address.text!r}: {key}={value} is outside {lo}..{hi}")
-            return value
-
         fps = None
         if "fps" in opts:
             try:
@@ -173,14 +160,17 @@ class OpenCvOptions:
         if "width" in opts or "height" in opts:
             if not ("width" in opts and "height" in opts):
                 raise ConfigurationError(f"{address.text!r}: give both width and height, or neither")
-            size = (integer("width", 0, 1, 16384), integer("height", 0, 1, 16384))
-        loop = bool(integer("loop", 0, 0, 1))
+            size = (
+                address.integer_option("width", 0, 1, 16384),
+                address.integer_option("height", 0, 1, 16384),
+            )
+        loop = bool(address.integer_option("loop", 0, 0, 1))
         if loop and camera:
             raise ConfigurationError(f"{address.text!r}: loop=1 applies to video files, not to cameras")
         return cls(
-            threshold=integer("threshold", 128, 0, 255),
-            invert=bool(integer("invert", 0, 0, 1)),
-            dilation_px=integer("dilation", 2, 0, 255),
+            threshold=address.integer_option("threshold", 128, 0, 255),
+            invert=bool(address.integer_option("invert", 0, 0, 1)),
+            dilation_px=address.integer_option("dilation", 2, 0, 255),
             loop=loop,
             fps=fps,
             size=size,

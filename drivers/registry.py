@@ -59,6 +59,21 @@ class DeviceAddress(NamedTuple):
     options: dict[str, str]
     text: str
 
+    def integer_option(self, key: str, default: int | None, lo: int, hi: int) -> int | None:
+        """Option ``key`` as an integer in ``lo..hi``, ``default`` when absent;
+        ``ConfigurationError`` naming the address when it is not one."""
+        if key not in self.options:
+            return default
+        try:
+            value = int(self.options[key])
+        except ValueError:
+            raise ConfigurationError(
+                f"{self.text!r}: {key} must be an integer, got {self.options[key]!r}"
+            ) from None
+        if not lo <= value <= hi:
+            raise ConfigurationError(f"{self.text!r}: {key}={value} is outside {lo}..{hi}")
+        return value
+
 
 def parse_address(text: str) -> DeviceAddress:
     """Split ``scheme://target?k=v&...``; raise ``ConfigurationError`` if it is not one."""

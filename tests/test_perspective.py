@@ -81,7 +81,7 @@ def test_the_corrected_covariance_matches_central_differences_in_the_moments() -
     """The forward differences in ellipse space, chained with the analytic moment Jacobian, agree
     with plain central differences of the whole corrected estimator in the twelve moments."""
     from runtime.tracking.calibration_uncertainty import parameters_of
-    from runtime.tracking.perspective import corrected_covariance, self_corrected_estimate
+    from runtime.tracking.perspective import corrected_covariance_steps, run_to_end, self_corrected_estimate
     from runtime.tracking.uncertainty import PixelNoise, moment_covariance
 
     rig, (m1, m2), (pose1, pose2) = _pair_moments()
@@ -89,7 +89,9 @@ def test_the_corrected_covariance_matches_central_differences_in_the_moments() -
     covs = [moment_covariance(m, noise, dilation_px=3, width=128, height=128) for m in (m1, m2)]
     k_inv = rig.view[0].camera.intrinsics().inverse_matrix().tolist()
     rb = relative_pose(pose1, pose2)
-    result = corrected_covariance(m1, m2, *covs, k_inv, k_inv, rb.rotation, rb.translation, pose1)
+    result = run_to_end(
+        corrected_covariance_steps(m1, m2, *covs, k_inv, k_inv, rb.rotation, rb.translation, pose1)
+    )
     assert result is not None
 
     def f(x: np.ndarray) -> np.ndarray:

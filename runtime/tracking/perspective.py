@@ -15,7 +15,7 @@ For a spheroid with unit axis ``a``, ``S^-1 = b_s^2 I + (a_s^2 - b_s^2) a a^T``.
 ``corrected_estimate`` takes a centre and shape, predicts that offset in each view, subtracts
 it from the measured centroids and solves once more: one fixed-point step.
 ``self_corrected_estimate`` does it with the pair's own first estimate, so the result is a
-function of the two views' moments alone; ``corrected_covariance`` propagates the moments'
+function of the two views' moments alone; ``corrected_covariance_steps`` propagates the moments'
 covariance through that whole function (central differences: the correction has no
 closed-form Jacobian worth its code).
 """
@@ -108,9 +108,18 @@ def corrected_covariance_steps(
     t_b: Matrix,
     pose1: Pose,
 ) -> Generator[None, None, EstimateCovariance | None]:
-    """``corrected_covariance`` in eleven slices of a few tens of microseconds: a generator that
-    yields after the base solve and after each Jacobian column, and returns the result.  The
-    loop advances it once a cycle, so the covariance never takes a cycle's budget at once."""
+    """The first-order covariance of ``self_corrected_estimate`` from both views' raw moments, in
+    eleven slices of a few tens of microseconds: a generator that yields after the base solve
+    and after each Jacobian column and returns the result (``run_to_end`` runs it at once).
+    The loop advances it once a cycle, so the covariance never takes a cycle's budget at once.
+
+    Arguments as ``uncertainty.estimate_covariance`` (whose result type this is).  The chain is
+    moments -> normalised ellipses (the analytic ``uncertainty.ellipse_jacobian``) -> corrected
+    estimate (forward differences in the ten ellipse parameters, step ``STEP_SIGMA`` of each
+    one's standard deviation; angle differences modulo pi, an axis being a line): ten extra
+    solves instead of 24 for central differences in the twelve moments.  None where first
+    order has no answer (a round or line-like image) or a perturbed pair has no solution.
+    """
     raw1, raw2 = ellipse_from_moments(m1), ellipse_from_moments(m2)
     jac1, jac2 = ellipse_jacobian(m1, k_inv1), ellipse_jacobian(m2, k_inv2)
     if raw1 is None or raw2 is None or jac1 is None or jac2 is None:
@@ -145,29 +154,6 @@ def corrected_covariance_steps(
     return EstimateCovariance(
         rotation @ parameters[:3, :3] @ rotation.T, parameters, from_ellipses @ to_ellipses, centre
     )
-
-
-def corrected_covariance(
-    m1: Moments,
-    m2: Moments,
-    cov1: Matrix,
-    cov2: Matrix,
-    k_inv1: Sequence[Sequence[float]],
-    k_inv2: Sequence[Sequence[float]],
-    r_b: Matrix,
-    t_b: Matrix,
-    pose1: Pose,
-) -> EstimateCovariance | None:
-    """The first-order covariance of ``self_corrected_estimate`` from both views' raw moments.
-
-    Arguments as ``uncertainty.estimate_covariance`` (whose result type this is).  The chain is
-    moments -> normalised ellipses (the analytic ``uncertainty.ellipse_jacobian``) -> corrected
-    estimate (forward differences in the ten ellipse parameters, step ``STEP_SIGMA`` of each
-    one's standard deviation; angle differences modulo pi, an axis being a line): ten extra
-    solves instead of 24 for central differences in the twelve moments.  None where first
-    order has no answer (a round or line-like image) or a perturbed pair has no solution.
-    """
-    return run_to_end(corrected_covariance_steps(m1, m2, cov1, cov2, k_inv1, k_inv2, r_b, t_b, pose1))
 
 
 def run_to_end(steps: Generator[None, None, EstimateCovariance | None]) -> EstimateCovariance | None:
