@@ -35,6 +35,8 @@ CAN_HEAD_SCHEMES = ("can", "sim+can")
 """Head schemes whose backends take a ``CanHeadConfig`` as ``DeviceContext.settings``."""
 THREADED_HEAD_SCHEMES = ("sim+can",)
 """Simulated heads with clocks of their own (heartbeats): a virtual clock would outrun them."""
+REALTIME_BOARD_SCHEMES = ("opencv",)
+"""Boards that deliver frames in real time (a camera, a video paced at its frame rate)."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,12 @@ def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] =
     with the figures of the cycles that ran.
     """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
+    paced = [v.board for v in rig.view if address_scheme(v.board) in REALTIME_BOARD_SCHEMES]
+    if paced and rig.loop.clock == "virtual":
+        raise ConfigurationError(
+            f"{paced[0]}: a camera or video delivers its frames in real time;"
+            " run this rig with --clock realtime"
+        )
     threaded = [v.head for v in rig.view if address_scheme(v.head) in THREADED_HEAD_SCHEMES]
     if threaded and rig.loop.clock == "virtual":
         raise ConfigurationError(

@@ -475,3 +475,17 @@ def test_lifecycle_rules(square_video: str) -> None:
     with pytest.raises(ConfigurationError, match="after close"):
         board.configure()
     open_board("opencv://0", _context()).close()  # constructing opens nothing; close without configure
+
+
+def test_a_rig_with_an_opencv_board_refuses_the_virtual_clock() -> None:
+    """A camera paces itself: a virtual clock would outrun it, so the run is refused up front."""
+    from dataclasses import replace
+
+    from runtime.config import mock_rig
+    from runtime.session import RunOptions, run_rig
+
+    rig = mock_rig()
+    left, right = rig.view
+    rig = replace(rig, view=(replace(left, board="opencv://0"), right))
+    with pytest.raises(ConfigurationError, match=r"^opencv://0: .*run this rig with --clock realtime$"):
+        run_rig(rig, RunOptions(duration_s=0.1))
