@@ -44,7 +44,11 @@ from runtime.tracking.epipolar import (
     mask_from_frontier,
 )
 from runtime.tracking.gaze import GazeController, angular_error
-from runtime.tracking.perspective import corrected_covariance_steps, self_corrected_estimate
+from runtime.tracking.perspective import (
+    corrected_covariance_steps,
+    corrected_estimate,
+    self_corrected_estimate,
+)
 from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
 from runtime.tracking.uncertainty import (
@@ -393,11 +397,18 @@ class TrackingTask:
             self.no_solution += 1
             return None
         if self.perspective_correction:
-            # with this pair's own shape, so that the estimate stays a function of the moments alone,
+            # with this pair's own first estimate (perspective.self_corrected_estimate, its first
+            # solve not repeated), so that the estimate stays a function of the moments alone,
             # the function whose covariance is propagated (a filtered shape would correct the
             # lateral position better, by an amount no per-pair covariance describes)
-            corrected = self_corrected_estimate(
-                s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation
+            corrected = corrected_estimate(
+                s1.ellipse,
+                s2.ellipse,
+                baseline.rotation,
+                baseline.translation,
+                spheroid.position_cam1,
+                spheroid.axis_cam1,
+                spheroid.semi_axes,
             )
             spheroid = spheroid if corrected is None else corrected
         if spheroid.ray_gap > self.max_ray_gap:
