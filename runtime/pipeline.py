@@ -261,7 +261,7 @@ class EpipolarMasker:
         self._centre = tuple(((v.intrinsics.width - 1) / 2, (v.intrinsics.height - 1) / 2) for v in views)
         self.masks_sent = 0
         self.masks_from_ellipse = 0  # the source board had sent no frontier points
-        self.masks_skipped = 0  # no tangent exists: the epipole lies inside the target
+        self.masks_skipped = 0  # no tangent (the epipole inside the target), or a non-finite mask
 
     def update(self, requests: dict[str, BoardRequest], cam1: Pose, cam2: Pose) -> None:
         """Add this cycle's masks to ``requests`` (by view name); ``cam1``, ``cam2``: ``T_rig<-cam``
@@ -288,8 +288,8 @@ class EpipolarMasker:
                 mask = mask_from_frontier(
                     frontier, to_target, epipole[1 - i], self._centre[1 - i], self.dilation_px
                 )
-            if mask is None:
-                self.masks_skipped += 1
+            if mask is None or not all(math.isfinite(x) for x in (*mask.epipole, *mask.line1, *mask.line2)):
+                self.masks_skipped += 1  # no tangent, or a degenerate pose upstream: send nothing
                 continue
             self.masks_sent += 1
             requests[target.name] = BoardRequest(mask=mask)

@@ -116,3 +116,27 @@ def test_a_head_fault_fails_the_run_cleanly(monkeypatch: pytest.MonkeyPatch, cap
     assert summary["error"] == "head left: following error"
     assert summary["cycles"] == 100  # cycles 0..99 completed; cycle 100 (t = 0.1 s) stopped in compute
     assert len(summary["digest"]) == 64
+
+
+def test_3d_masks_go_to_the_other_board_and_never_carry_nan() -> None:
+    """In 3D mode a sighting in one view sends the other board a mask (lines through its epipole);
+    encoders reading NaN make F non-finite: no mask is sent, the skip is counted."""
+    from dataclasses import replace as with_
+
+    rig = mock_rig()
+    task = TrackingTask(with_(rig, tracking=with_(rig.tracking, self_window="3d")), 1e-3)
+    pans = {"left": 0.0625, "right": -0.0625}
+    cycle = _cycle(10, {"left": _frame(9, 0.009), "right": _frame(9, 0.009, u=64)}, pans)
+    task.step(cycle)
+    masks = {name: request.mask for name, request in cycle.requests.items()}
+    assert masks["left"] is not None and masks["right"] is not None
+    for mask in masks.values():
+        eu, ev = mask.epipole
+        for a, b, c in (mask.line1, mask.line2):
+            assert abs(a * eu + b * ev + c) / (a * a + b * b) ** 0.5 < 1e-6 * (abs(eu) + abs(ev))
+    sent = task.masker.masks_sent
+    bad = _cycle(11, {"left": _frame(10, 0.010), "right": _frame(10, 0.010, u=64)}, pans)
+    bad.head_states["left"] = _head(0.011, float("nan"))
+    task.step(bad)
+    assert all(request.mask is None for request in bad.requests.values())
+    assert task.masker.masks_sent == sent and task.masker.masks_skipped >= 1
