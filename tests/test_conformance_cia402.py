@@ -108,7 +108,8 @@ def test_catalogue_is_complete_and_every_clause_is_judged_by_the_suite() -> None
         assert clause(c.id) is c
     assert sum(len(section_clauses(s)) for s in SECTIONS) == len(CLAUSES)
     # the suite names exactly the catalogue's clauses: none left without a check, no typo
-    named = set(re.findall(r'"(D\d\.\d)"', Path(cia402.__file__).read_text()))
+    sources = Path(cia402.__file__).parent.glob("*.py")  # the suite is a package, a module a step
+    named = {c for f in sources for c in re.findall(r'"(D\d\.\d)"', f.read_text())}
     assert named == set(IDS)
 
 
