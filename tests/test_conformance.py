@@ -175,3 +175,18 @@ def test_pytest_plugin_without_device_skips_visibly() -> None:
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
     assert f"{len(CLAUSES)} skipped" in out and "no CPV device given" in out
+
+
+def test_a_damaged_frames_nak_landing_on_a_sent_seq_is_not_that_frames_answer() -> None:
+    """A damaged frame's NAK names whatever bytes stood at its seq (C6.11); when they happen to
+    be the seq of a frame the suite sent, its damage code and foreign type tell it apart."""
+    from firmware_protocol import MessageType, NakCode, message
+    from runtime.conformance.cpv.integrity import _damage_hint_for_another
+
+    def nak(code: NakCode, type_id: int):
+        return message("NAK", seq=1, device_time_us=0, offending_seq=7, offending_type=type_id, code=code)
+
+    ping = int(MessageType.TIME_PING)
+    assert _damage_hint_for_another(nak(NakCode.BAD_CRC, 0x00), ping)
+    assert not _damage_hint_for_another(nak(NakCode.BAD_CRC, ping), ping)  # names the frame: its answer
+    assert not _damage_hint_for_another(nak(NakCode.BAD_STATE, 0x00), ping)  # not a damage code

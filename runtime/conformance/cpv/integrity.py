@@ -27,6 +27,15 @@ _HOST_COMMANDS = (MessageType.CONFIGURE, MessageType.START, MessageType.STOP)
 _DAMAGE_CODES = (NakCode.BAD_CRC, NakCode.OVERSIZED, NakCode.BAD_LENGTH)
 
 
+def _damage_hint_for_another(answer: Message, type_id: int) -> bool:
+    """A NAK of a damaged frame (damage code) whose type is not ``type_id``: not that frame's answer."""
+    return (
+        answer.type is MessageType.NAK
+        and answer["code"] in _DAMAGE_CODES
+        and answer["offending_type"] != type_id
+    )
+
+
 class RecordChecks(SuiteBase):
     """The checks of ``CpvConformance`` judged on the record of frames and answers."""
 
@@ -156,6 +165,10 @@ class RecordChecks(SuiteBase):
                 if not hints:
                     problems.append(f"answer to seq {seq} that was never sent")
                 continue
+            # Such a hint can land on the seq of a frame we did send (the garbage before C1.3's
+            # ping names a fixed seq, which the counter reaches in some runs): it is told apart
+            # by its damage code and a type that is not that frame's.
+            answers = [a for a in answers if not _damage_hint_for_another(a, sent.type_id)]
             if len(answers) > 1:
                 problems.append(f"{len(answers)} answers to {sent.label} (seq {seq})")
             for a in answers:
