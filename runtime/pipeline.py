@@ -9,7 +9,7 @@ Per view (camera + head), every cycle:
     the head reports a fault -> DeviceFaultError (the run stops; devices are deactivated)
 
 in 3D self-windowing (``tracking.self_window = "3d"``), the other board's epipolar mask
-from each new sighting's frontier points (``EpipolarMasker``, section 9);
+from each new sighting's frontier points (``runtime.epipolar_masker``, section 9);
 and, whenever a new ellipse arrives in either view, the two-view spheroid
 estimate (tracking.spheroid) from it and the other view's ellipse exposed
 closest in time (within ``tracking.max_pair_skew_s``), with each camera's pose from its
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Generator
 from typing import NamedTuple
 
 import numpy as np
@@ -30,33 +29,19 @@ import numpy as np
 from drivers.errors import DeviceFaultError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, relative_pose
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState, Moments, WindowFlags
-from runtime.calibration.rig_geometry import ViewGeometry, calibration_sigma, tracking_geometry
+from runtime.calibration.rig_geometry import ViewGeometry, tracking_geometry
 from runtime.config import RigConfig, ViewSettings
+from runtime.covariance_work import CovarianceWork, Uncertainty
+from runtime.epipolar_masker import EpipolarMasker
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle
-from runtime.tracking.calibration_uncertainty import calibration_covariance_steps
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
-from runtime.tracking.epipolar import (
-    ellipse_tangent_points,
-    epipoles,
-    finite_epipole,
-    fundamental_matrix,
-    mask_from_frontier,
-)
 from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.perspective import (
-    corrected_covariance_steps,
     corrected_estimate,
-    self_corrected_estimate,
 )
 from runtime.tracking.shape_filter import FilteredShape, ShapeFilter
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
-from runtime.tracking.uncertainty import (
-    EstimateCovariance,
-    PixelNoise,
-    estimate_covariance,
-    moment_covariance,
-)
 
 _REACQUIRE = BoardRequest(reacquire=True)
 _KEEP = BoardRequest()
@@ -82,14 +67,6 @@ class Sighting(NamedTuple):
     frontier: tuple[int, int, int, int] | None
     moments: Moments  # the window's raw moments, for the covariance
     whole_frame: bool  # the window was the whole frame (re-acquiring, or no self-window)
-
-
-class Uncertainty(NamedTuple):
-    """A first-order covariance and the estimate it was computed for (a few cycles earlier)."""
-
-    time: float  # that estimate's time, s
-    position: tuple[float, float, float]  # that estimate's position, rig frame, m
-    covariance: EstimateCovariance
 
 
 class TargetEstimate(NamedTuple):
@@ -240,68 +217,6 @@ class ViewTracker:
         return counts
 
 
-class EpipolarMasker:
-    """3D self-windowing, the host's part (section 9 steps 3-4).
-
-    Each cycle in which a view has a new sighting, the other view's board gets a mask: the
-    epipolar lines, in its image, of the sighting's frontier points, through its epipole.
-    ``F`` and the epipoles come from the two cameras' poses at the exposure times of their
-    newest sightings (head encoders interpolated, section 6), once per cycle; the board
-    applies the mask from its next frame on.  Until a board knows its epipole (it reports no
-    frontier points before its first mask) the frontier points are the tangent points of the
-    sighting's ellipse from the epipole (``epipolar.ellipse_tangent_points``).  A board
-    asked to re-acquire gets no mask that cycle (REACQUIRE drops the mask on the board).
-    """
-
-    def __init__(self, views: tuple[ViewTracker, ViewTracker], dilation_px: int) -> None:
-        self.views = views
-        self.dilation_px = dilation_px
-        self._k = tuple(v.intrinsics.matrix() for v in views)
-        self._k_inv = tuple(np.asarray(v.k_inv) for v in views)
-        self._centre = tuple(((v.intrinsics.width - 1) / 2, (v.intrinsics.height - 1) / 2) for v in views)
-        self.masks_sent = 0
-        self.masks_from_ellipse = 0  # the source board had sent no frontier points
-        self.masks_skipped = 0  # no tangent (the epipole inside the target), or a non-finite mask
-
-    def update(self, requests: dict[str, BoardRequest], cam1: Pose, cam2: Pose) -> None:
-        """Add this cycle's masks to ``requests`` (by view name); ``cam1``, ``cam2``: ``T_rig<-cam``
-        of the two views at their newest sightings' exposure times."""
-        rb = relative_pose(cam1, cam2)
-        f = fundamental_matrix(self._k_inv[0], self._k_inv[1], rb.rotation, rb.translation)
-        e1, e2 = epipoles(self._k[0], self._k[1], rb.rotation, rb.translation)
-        epipole = (finite_epipole(e1, self._centre[0]), finite_epipole(e2, self._centre[1]))
-        for i in (0, 1):
-            source, target = self.views[i], self.views[1 - i]
-            if not source.fresh or requests[target.name].reacquire:
-                continue
-            sighting = source.sightings[-1]
-            frontier: tuple[tuple[float, float], tuple[float, float]] | None
-            if sighting.frontier is not None:
-                fu1, fv1, fu2, fv2 = sighting.frontier
-                frontier = ((fu1, fv1), (fu2, fv2))
-            else:
-                frontier = ellipse_tangent_points(sighting.pixel_ellipse, epipole[i])
-                self.masks_from_ellipse += frontier is not None
-            mask = None
-            if frontier is not None:
-                to_target = f if i == 0 else f.T
-                mask = mask_from_frontier(
-                    frontier, to_target, epipole[1 - i], self._centre[1 - i], self.dilation_px
-                )
-            if mask is None or not all(math.isfinite(x) for x in (*mask.epipole, *mask.line1, *mask.line2)):
-                self.masks_skipped += 1  # no tangent, or a degenerate pose upstream: send nothing
-                continue
-            self.masks_sent += 1
-            requests[target.name] = BoardRequest(mask=mask)
-
-    def counters(self) -> dict[str, int]:
-        return {
-            "masks_sent": self.masks_sent,
-            "masks_from_ellipse": self.masks_from_ellipse,
-            "masks_skipped": self.masks_skipped,
-        }
-
-
 class TrackingTask:
     """The compute phase of the gaze loop; ``step`` is the scheduler's task function."""
 
@@ -318,15 +233,7 @@ class TrackingTask:
         self.max_ray_gap = rig.tracking.max_ray_gap_m
         self.max_pair_skew = rig.tracking.max_pair_skew_s
         self.perspective_correction = rig.tracking.perspective_correction
-        tracking = rig.tracking
-        self.covariance_every = tracking.covariance_every
-        self.moment_noise = PixelNoise.from_flip_prob(tracking.moment_noise_flip_prob)
-        self.window_px = tracking.moment_noise_window_px
-        self._uncertainty: Uncertainty | None = None
-        self._job: Generator[None, None, Uncertainty | None] | None = None
-        self.covariance_failures = 0
-        # the calibration files' own sigma, added to every covariance (none for the rig file's numbers)
-        self.calibration_sigma = calibration_sigma(rig)
+        self.covariance = CovarianceWork(rig, self.views)  # type: ignore[arg-type]
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
         self.rejected_ray_gap = 0
@@ -344,7 +251,7 @@ class TrackingTask:
             cycle.requests[view.name] = view.observe(t, cycle.head_states[view.name], cycle.frames[view.name])
             cycle.setpoints[view.name] = view.setpoint()
         cycle.estimate = self._estimate()
-        self._advance_covariance()
+        self.covariance.advance()
         first, second = self.views
         if self.masker is not None and (first.fresh or second.fresh) and first.sightings and second.sightings:
             self.masker.update(cycle.requests, *self._newest_poses())
@@ -420,84 +327,15 @@ class TrackingTask:
         xyz = (float(position[0]), float(position[1]), float(position[2]))
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))
-        if self.covariance_every and self._job is None and (self.estimates - 1) % self.covariance_every == 0:
-            self._job = self._covariance_job(s1, s2, baseline, pose1, time, xyz)
-        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self._uncertainty)
-
-    def _advance_covariance(self) -> None:
-        """One slice of the running covariance job (a few tens of microseconds), if there is one."""
-        if self._job is None:
-            return
-        try:
-            next(self._job)
-        except StopIteration as done:
-            self._job = None
-            if done.value is None:
-                self.covariance_failures += 1
-            else:
-                self._uncertainty = done.value
-
-    def _covariance_job(
-        self,
-        s1: Sighting,
-        s2: Sighting,
-        baseline: Pose,
-        pose1: Pose,
-        time: float,
-        xyz: tuple[float, float, float],
-    ) -> Generator[None, None, Uncertainty | None]:
-        """The first-order covariance of this pair (``runtime.tracking.uncertainty``), a slice a
-        cycle (``_advance_covariance``); None when first order has no answer (a round or
-        line-like image), counted."""
-        first, second = self.views
-        covariances = []
-        for sighting, view in ((s1, first), (s2, second)):
-            size = view.intrinsics
-            try:
-                covariances.append(
-                    moment_covariance(
-                        sighting.moments,
-                        self.moment_noise,
-                        dilation_px=max(size.width, size.height) if sighting.whole_frame else self.window_px,
-                        width=size.width,
-                        height=size.height,
-                    )
-                )
-            except ValueError:
-                return None
-            yield
-        arguments = (s1.moments, s2.moments, *covariances, first.k_inv, second.k_inv)
-        geometry = (baseline.rotation, baseline.translation, pose1)
-        if self.perspective_correction:
-            result = yield from corrected_covariance_steps(*arguments, *geometry)
-        else:
-            result = estimate_covariance(*arguments, *geometry)
-        if result is None:
-            return None
-        if self.calibration_sigma.any():
-            calibration = yield from calibration_covariance_steps(
-                (s1.pixel_ellipse, s2.pixel_ellipse),
-                (first.intrinsics, second.intrinsics),
-                baseline.rotation,
-                baseline.translation,
-                self.calibration_sigma,
-                self_corrected_estimate if self.perspective_correction else estimate_spheroid,
-            )
-            if calibration is None:
-                return None
-            parameters = result.parameters + calibration
-            rotation = pose1.rotation
-            result = result._replace(
-                position=rotation @ parameters[:3, :3] @ rotation.T, parameters=parameters
-            )
-        return Uncertainty(time, xyz, result)
+        self.covariance.offer(self.estimates, s1, s2, baseline, pose1, time, xyz)
+        return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self.covariance.latest)
 
     def counters(self) -> dict[str, int]:
         counts = {
             "estimates": self.estimates,
             "rejected_ray_gap": self.rejected_ray_gap,
             "no_solution": self.no_solution,
-            "covariance_failures": self.covariance_failures,
+            "covariance_failures": self.covariance.failures,
         }
         if self.masker is not None:
             counts.update(self.masker.counters())

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from drivers.interfaces import GroundTruthSource
-from runtime.pipeline import Uncertainty
+from runtime.covariance_work import Uncertainty
 from runtime.scheduler import Cycle
 from runtime.tracking.uncertainty import error_ellipsoid
 
