@@ -311,7 +311,10 @@ def test_cli_tests_every_node_and_writes_one_junit_suite_per_node(
     suites = root.findall("testsuite")
     assert [s.get("name") for s in suites] == ["cia402-conformance.node1", "cia402-conformance.node2"]
     assert all(len(s.findall("testcase")) == len(IDS) for s in suites)
-    assert [s.get("failures") for s in suites] == ["0", "2"]
+    failing = [
+        [c.get("name") for c in s.findall("testcase") if c.find("failure") is not None] for s in suites
+    ]
+    assert [s.get("failures") for s in suites] == ["0", "2"], (failing, out)
     failed = [
         c.get("name", "").split()[0] for c in suites[1].findall("testcase") if c.find("failure") is not None
     ]
