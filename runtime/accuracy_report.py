@@ -38,6 +38,7 @@ from runtime.scheduler import Cycle
 from runtime.session import RunOptions, run_rig
 from runtime.tracking.perspective import centroid_offset
 from runtime.tracking.sensitivity import mock_scene, rotation_sensitivity
+from runtime.tracking.spheroid import wrap_half_pi
 from runtime.tracking.uncertainty import PARAMETERS, EstimateCovariance
 from sim_backends.scene import Scene
 
@@ -66,12 +67,6 @@ PAPER_TABLE2: tuple[tuple[str, str, float, float, float], ...] = (
 _UNIT_SCALE = {"cm": 100.0, "deg": 180.0 / math.pi}
 
 
-def _wrap_half_pi(angle: float) -> float:
-    """``angle`` reduced modulo pi into (-pi/2, pi/2]."""
-    wrapped = math.remainder(angle, math.pi)
-    return math.pi / 2 if wrapped == -math.pi / 2 else wrapped
-
-
 def axis_angles(axis_cam: Sequence[float]) -> tuple[float, float]:
     """``(theta_z, theta_y)`` of an axis direction in a camera frame, in the estimator's convention.
 
@@ -80,7 +75,7 @@ def axis_angles(axis_cam: Sequence[float]) -> tuple[float, float]:
     make ``cos ty >= 0``.
     """
     ax, ay, az = (float(x) for x in axis_cam)
-    tz = _wrap_half_pi(math.atan2(ay, ax))
+    tz = wrap_half_pi(math.atan2(ay, ax))
     planar = ax * math.cos(tz) + ay * math.sin(tz)
     sign = 1.0 if planar >= 0.0 else -1.0
     return tz, math.atan2(-sign * az, sign * planar)

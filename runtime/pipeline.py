@@ -105,11 +105,6 @@ def interpolate_head(history: deque[HeadState], time: float) -> tuple[float, flo
     return pan, tilt
 
 
-def time_of(s1: Sighting, s2: Sighting) -> float:
-    """The time a pair's estimate refers to: the mean of the two exposures."""
-    return 0.5 * (s1.exposure_time + s2.exposure_time)
-
-
 class ViewTracker:
     """The per-view state of the tracking task."""
 
@@ -323,7 +318,7 @@ class TrackingTask:
             return None
         self.estimates += 1
         position = pose1.apply(np.asarray(spheroid.position_cam1))
-        time = time_of(s1, s2)
+        time = 0.5 * (s1.exposure_time + s2.exposure_time)  # the mean of the two exposures
         xyz = (float(position[0]), float(position[1]), float(position[2]))
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))

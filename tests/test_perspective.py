@@ -80,9 +80,8 @@ def _pair_moments():
 def test_the_corrected_covariance_matches_central_differences_in_the_moments() -> None:
     """The forward differences in ellipse space, chained with the analytic moment Jacobian, agree
     with plain central differences of the whole corrected estimator in the twelve moments."""
-    from runtime.tracking.calibration_uncertainty import parameters_of
     from runtime.tracking.perspective import corrected_covariance_steps, run_to_end, self_corrected_estimate
-    from runtime.tracking.uncertainty import PixelNoise, moment_covariance
+    from runtime.tracking.uncertainty import PixelNoise, moment_covariance, parameters_of
 
     rig, (m1, m2), (pose1, pose2) = _pair_moments()
     noise = PixelNoise.from_flip_prob(2e-4)

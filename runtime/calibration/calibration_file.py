@@ -169,14 +169,14 @@ def calibration_to_json(cal: Calibration) -> dict[str, Any]:
         out["intrinsics"] = _intrinsics_json(cal.intrinsics)
     if cal.distortion is not None:
         out["distortion"] = [float(c) for c in cal.distortion]
-    if cal.intrinsics_sigma is not None:
-        out["intrinsics_sigma"] = {k: float(v) for k, v in cal.intrinsics_sigma.items()}
+    for key in ("intrinsics_sigma", "stereo_sigma"):
+        table = getattr(cal, key)
+        if table is not None:
+            out[key] = {k: float(v) for k, v in table.items()}
     if cal.intrinsics_2 is not None:
         out["intrinsics_2"] = _intrinsics_json(cal.intrinsics_2)
     if cal.distortion_2 is not None:
         out["distortion_2"] = [float(c) for c in cal.distortion_2]
-    if cal.stereo_sigma is not None:
-        out["stereo_sigma"] = {k: float(v) for k, v in cal.stereo_sigma.items()}
     if cal.stereo is not None:
         out["stereo"] = _pose_json(cal.stereo)
     if cal.kind == "stereo":
@@ -299,6 +299,14 @@ def _numeric_tree(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def _number_table(r: _Reader, key: str) -> dict[str, float] | None:
+    """The optional table ``key`` of numbers (a sigma per calibrated value), or None."""
+    if not r.has(key):
+        return None
+    table = r.child(key)
+    return {name: table.number(name) for name in table.table}
+
+
 def calibration_from_json(table: Any) -> Calibration:
     """Validate a parsed calibration file; raises a one-line ``ConfigurationError``."""
     if not isinstance(table, dict):
@@ -317,14 +325,7 @@ def calibration_from_json(table: Any) -> Calibration:
     created = r.raw("created") if r.has("created") else {}
     if not isinstance(created, dict) or not all(isinstance(v, str) for v in created.values()):
         raise ConfigurationError("created: must be an object of strings")
-    sigma = None
-    if r.has("intrinsics_sigma"):
-        s = r.child("intrinsics_sigma")
-        sigma = {name: s.number(name) for name in s.table}
-    stereo_sigma = None
-    if r.has("stereo_sigma"):
-        s = r.child("stereo_sigma")
-        stereo_sigma = {name: s.number(name) for name in s.table}
+    sigma, stereo_sigma = (_number_table(r, key) for key in ("intrinsics_sigma", "stereo_sigma"))
     head_angles = None
     if r.has("head_angles_rad"):
         a = r.array("head_angles_rad", (2, 2))

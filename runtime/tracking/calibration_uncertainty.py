@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from drivers.geometry import CameraIntrinsics
 from runtime.tracking.ellipse import Ellipse, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate
+from runtime.tracking.uncertainty import parameter_change, parameters_of
 
 Matrix = NDArray[np.float64]
 Estimator = Callable[[Ellipse, Ellipse, Matrix, Matrix], SpheroidEstimate | None]
@@ -48,18 +49,6 @@ def _rotation(vector: tuple[float, float, float]) -> Matrix:
     k = np.asarray(vector) / angle
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
-
-
-def parameters_of(estimate: SpheroidEstimate) -> NDArray[np.float64]:
-    """``uncertainty.PARAMETERS`` of an estimate: position (camera 1), depths, theta_z, theta_y, a_s, b_s."""
-    values = [*estimate.position_cam1.tolist(), *estimate.depths, *estimate.theta_z, *estimate.theta_y]
-    return np.array([*values, *estimate.semi_axes])
-
-
-def _difference(moved: SpheroidEstimate, base: NDArray[np.float64]) -> NDArray[np.float64]:
-    diff = parameters_of(moved) - base
-    diff[5:9] = np.remainder(diff[5:9] + np.pi / 2, np.pi) - np.pi / 2  # the angles: an axis is a line
-    return diff
 
 
 def calibration_covariance_steps(
@@ -91,7 +80,7 @@ def calibration_covariance_steps(
             step = estimator(moved[0], moved[1], r_b, t_b)
             if step is None:
                 return None
-            d = _difference(step, base)
+            d = parameter_change(step, base)
             total += np.outer(d, d)
             yield
     for name, value in (sigma.stereo or {}).items():
@@ -104,7 +93,7 @@ def calibration_covariance_steps(
             step = estimator(ellipses[0], ellipses[1], r_b, t_b + np.asarray(unit))
         if step is None:
             return None
-        d = _difference(step, base)
+        d = parameter_change(step, base)
         total += np.outer(d, d)
         yield
     return total

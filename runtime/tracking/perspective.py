@@ -30,10 +30,9 @@ from numpy.typing import NDArray
 
 from drivers.geometry import Pose
 from drivers.types import Moments
-from runtime.tracking.calibration_uncertainty import parameters_of
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
-from runtime.tracking.uncertainty import EstimateCovariance, ellipse_jacobian
+from runtime.tracking.uncertainty import EstimateCovariance, ellipse_jacobian, parameter_change, parameters_of
 
 Matrix = NDArray[np.float64]
 
@@ -145,9 +144,7 @@ def corrected_covariance_steps(
         step = self_corrected_estimate(moved[0], moved[1], r_b, t_b)
         if step is None:
             return None
-        diff = parameters_of(step) - base
-        diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
-        from_ellipses[:, k] = diff / h
+        from_ellipses[:, k] = parameter_change(step, base) / h
         yield
     parameters = from_ellipses @ ellipse_cov @ from_ellipses.T
     rotation = pose1.rotation
@@ -167,6 +164,3 @@ def run_to_end(steps: Generator[None, None, EstimateCovariance | None]) -> Estim
 
 # The normalised ellipse's parameters, in ``uncertainty.ellipse_jacobian``'s row order.
 _ELLIPSE_FIELDS = ("u", "v", "a", "b", "theta")
-# Which of the 11 parameters are angles (theta_z1, theta_z2, theta_y1, theta_y2).
-_ANGLES = np.zeros(11, dtype=bool)
-_ANGLES[5:9] = True

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from runtime.tracking.ellipse import Ellipse
 
-__all__ = ["MIN_PLANE_SIN", "MIN_RAY_SIN2", "SpheroidEstimate", "estimate_spheroid"]
+__all__ = ["MIN_PLANE_SIN", "MIN_RAY_SIN2", "SpheroidEstimate", "estimate_spheroid", "wrap_half_pi"]
 
 #: Rays whose directions make an angle with ``sin^2 < MIN_RAY_SIN2`` count as
 #: parallel (the 2x2 normal equations are singular): target on the baseline,
@@ -63,7 +63,7 @@ class SpheroidEstimate(NamedTuple):
     axis_cam1: NDArray[np.float64]  # unit vector along the symmetry axis, camera-1 frame (sign meaningless)
 
 
-def _wrap_half_pi(angle: float) -> float:
+def wrap_half_pi(angle: float) -> float:
     """``angle`` modulo pi, into ``(-pi/2, pi/2]`` (angles of lines, not of vectors)."""
     if angle > _HALF_PI:
         return angle - math.pi
@@ -170,7 +170,7 @@ def estimate_spheroid(
         n2y = -r01 * s2 + r11 * c2
         if math.hypot(n2x, n2y) < min_plane_sin:
             return None
-        th_z1 = _wrap_half_pi(math.atan2(n2y, n2x))
+        th_z1 = wrap_half_pi(math.atan2(n2y, n2x))
     else:
         return None
     cz1, sz1 = math.cos(th_z1), math.sin(th_z1)
@@ -182,7 +182,7 @@ def estimate_spheroid(
         h1 = -r10 * sz1 + r11 * cz1
         if math.hypot(h0, h1) < min_plane_sin:
             return None
-        th_z2 = _wrap_half_pi(math.atan2(h1, h0))
+        th_z2 = wrap_half_pi(math.atan2(h1, h0))
     cz2, sz2 = math.cos(th_z2), math.sin(th_z2)
 
     # --- theta_y: M = Rz(th_z2)^T R_b Rz(th_z1); n = M e_x, a = M e_z ---
@@ -198,12 +198,12 @@ def estimate_spheroid(
     # M Ry(th_y1) e_x must have no y component: n1 cos - a1 sin = 0.
     if math.hypot(n1, a1) < min_plane_sin:
         return None
-    th_y1 = _wrap_half_pi(math.atan2(n1, a1))
+    th_y1 = wrap_half_pi(math.atan2(n1, a1))
     cy1, sy1 = math.cos(th_y1), math.sin(th_y1)
     # v = n cos - a sin = +-[cos th_y2, 0, -sin th_y2]
     vx = n0 * cy1 - a0 * sy1
     vz = n2 * cy1 - a2 * sy1
-    th_y2 = _wrap_half_pi(math.atan2(-vz, vx))
+    th_y2 = wrap_half_pi(math.atan2(-vz, vx))
     cy2, sy2 = math.cos(th_y2), math.sin(th_y2)
 
     # --- semi-axes ---

@@ -112,6 +112,8 @@ __all__ = [
     "estimate_covariance",
     "moment_covariance",
     "normalised_shape_jacobian",
+    "parameter_change",
+    "parameters_of",
 ]
 
 Matrix = NDArray[np.float64]
@@ -120,6 +122,22 @@ Matrix = NDArray[np.float64]
 #: centre in the camera-1 frame (m), the depths ``Tz1, Tz2`` (m, the seed's "distance to
 #: each camera"), ``theta_z``, ``theta_y`` of each view (rad), and ``a_s, b_s`` (m).
 PARAMETERS = ("x", "y", "z", "depth1", "depth2", "theta_z1", "theta_z2", "theta_y1", "theta_y2", "a_s", "b_s")
+# The angles among them: an axis is a line, so their differences are taken modulo pi.
+_ANGLES = slice(PARAMETERS.index("theta_z1"), PARAMETERS.index("theta_y2") + 1)
+
+
+def parameters_of(estimate: SpheroidEstimate) -> Matrix:
+    """An estimate's ``PARAMETERS``, as a vector."""
+    values = [*estimate.position_cam1.tolist(), *estimate.depths, *estimate.theta_z, *estimate.theta_y]
+    return np.array([*values, *estimate.semi_axes])
+
+
+def parameter_change(moved: SpheroidEstimate, base: Matrix) -> Matrix:
+    """``parameters_of(moved) - base``, the angles' differences reduced into (-pi/2, pi/2]."""
+    diff = parameters_of(moved) - base
+    diff[_ANGLES] = np.remainder(diff[_ANGLES] + np.pi / 2, np.pi) - np.pi / 2
+    return diff
+
 
 # (i, j) of m_ij, in Moments order.
 _ORDERS = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
