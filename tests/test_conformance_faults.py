@@ -63,7 +63,8 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         ("tests.test_conformance_faults:faulty_sim", ("drop=0.02",), None, {"C3.3"}),
         # A firmware that ignores MASK_UPDATE: only the mask clauses.
         ("tests.test_conformance_faults:mask_ignoring_sim", (), None, {"C6.7", "C7.7"}),
-        # A link too slow for the declared rate: the device drops (and counts) frames: the rate clause.
+        # A link too slow for the declared rate: the device drops (and counts) frames: the rate
+        # clause (and at times C7.3, ALSO_MAY_FAIL).
         ("sim_backends.cpv_firmware:make_device", (), 25000.0, {"C7.4"}),
         # A device clock 300 ppm fast: the clock clause.
         ("sim_backends.cpv_firmware:make_device", ("drift_ppm=300",), None, {"C7.8"}),
@@ -75,4 +76,10 @@ def test_injected_fault_fails_exactly_its_clauses(
 ) -> None:
     report = _run(factory, *BASE, *args, rate=rate)
     assert not report.fatal, format_table(report)
-    assert set(report.failed_clauses()) == expected, format_table(report)
+    failed = set(report.failed_clauses())
+    assert expected <= failed <= expected | ALSO_MAY_FAIL.get(rate, set()), format_table(report)
+
+
+# On the slow link a TIME_PONG can wait behind a feature frame already on the wire (~4 ms at
+# 25 kB/s), and then it misses C7.3's 5 ms: the same fault seen by a second clause, in some runs.
+ALSO_MAY_FAIL = {25000.0: {"C7.3"}}
