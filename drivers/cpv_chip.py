@@ -30,7 +30,12 @@ Defined edge cases (documented for the firmware team, tested):
   NO_POINT, and the moments are still sent.
 * a centroid exactly on one of the lines: that line does not restrict (neither side can be said to
   hold the centroid, and cutting the target in half would be worse than not masking).
-* ties between pixels of equal extreme angle: the first in row-major order (row, then column).
+* ties between pixels of equal extreme angle (as the C library's ``atan2`` computes it): the first
+  in row-major order (row, then column).  Pixels on one line through the epipole may come out an
+  ulp apart; whichever is reported, the host draws the same epipolar line through it.
+
+The per-pixel work runs in kernels compiled by numba (below), which the module compiles when it
+is imported and caches on disk: a lab's loop never waits for a compiler inside a cycle.
 """
 
 from __future__ import annotations
@@ -38,8 +43,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from firmware_protocol import NO_POINT, WindowFlags
@@ -85,119 +90,91 @@ class Wedge:
                 return f"{name} misses the epipole by {distance:.3g} px"
         return None
 
+    def parameters(self, out: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The wedge as the chip kernels take it, written into ``out`` (9 floats) and returned:
+        ``a1 b1 c1 1/|(a1, b1)| a2 b2 c2 1/|(a2, b2)| dilation``.  Only for a wedge without a
+        ``problem``."""
+        (a1, b1, c1), (a2, b2, c2) = self.line1, self.line2
+        inverse1, inverse2 = 1.0 / math.hypot(a1, b1), 1.0 / math.hypot(a2, b2)
+        out[:] = (a1, b1, c1, inverse1, a2, b2, c2, inverse2, self.dilation_px)
+        return out
+
     def keep(self, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]) -> U8:
         """0/1 mask (height x width) of the region at column ``x0``, row ``y0``: the dilated wedge."""
-        u = np.arange(x0, x0 + width, dtype=np.float64)
-        v = np.arange(y0, y0 + height, dtype=np.float64)
-        keep: NDArray[np.bool_] | None = None
-        cu, cv = centroid
-        for a, b, c in (self.line1, self.line2):
-            norm = math.hypot(a, b)
-            side = a * cu + b * cv + c
-            if side == 0.0:
-                continue  # the centroid lies on this line: it cannot choose a side (module docstring)
-            s = (1.0 if side > 0.0 else -1.0) / norm
-            # signed distance towards the centroid's side >= -dilation (the line moved outward),
-            # as one outer sum of a per-row and a per-column term: two passes over the region
-            half = np.add.outer((s * b) * v + (s * c + self.dilation_px), (s * a) * u) >= 0.0
-            keep = half if keep is None else keep & half
-        if keep is None:
-            return np.ones((height, width), dtype=np.uint8)
-        return keep.view(np.uint8)
+        keep = np.empty((height, width), dtype=np.uint8)
+        _keep_mask(self.parameters(np.empty(9)), x0, y0, centroid[0], centroid[1], keep)
+        return keep
 
 
 class WindowTracker:
     """One tracking window of the chip.  ``process`` once per captured frame, in order.
 
-    ``rect`` is the configured window ``(x0, y0, x1, y1)``, half-open (SPEC.md C4.3).
+    ``rect`` is the configured window ``(x0, y0, x1, y1)``, half-open (SPEC.md C4.3).  A pixel
+    of a frame is target (in ``S``) when its value is ``>= threshold``: the chip's grey
+    threshold, or 1 for frames that are already 0/1.
     """
 
-    def __init__(self, rect: tuple[int, int, int, int], width: int, height: int, mode: int, dilation: int):
+    def __init__(
+        self,
+        rect: tuple[int, int, int, int],
+        width: int,
+        height: int,
+        mode: int,
+        dilation: int,
+        threshold: int = 1,
+    ):
         self.rect = rect
         self.width, self.height = width, height
         self.mode = mode  # SelfWindowMode value: 0 NONE, 1 2D, 2 3D
         self.dilation = dilation
-        side = 2 * dilation + 1
-        self._kernel = np.ones((side, side), dtype=np.uint8)
-        self._target = np.zeros((height, width), dtype=np.uint8)  # T_prev, full frame
-        self._box: tuple[int, int, int, int] | None = None  # T_prev's bounding box, inclusive
+        self.threshold = threshold
         self.reacquire_next = True
-        u = np.arange(width, dtype=np.float64)
-        v = np.arange(height, dtype=np.float64)
-        self._rows = np.stack([np.ones_like(v), v, v * v], axis=0)  # 3 x height
-        self._cols = np.stack([np.ones_like(u), u, u * u], axis=1)  # width x 3
+        self._rect = np.array(rect, dtype=np.int64)
+        self._target = np.zeros((height, width), dtype=np.uint8)  # T_prev, full frame
+        self._scratch = np.zeros((height, width), dtype=np.uint8)  # P, then T, of the frame being processed
+        self._box = np.zeros(5, dtype=np.int64)  # has_box, then T_prev's box u0 u1 v0 v1, inclusive
+        self._wedge = np.zeros(9)
+        self._epipole = np.zeros(2)
+        self._out = np.zeros(11, dtype=np.int64)  # flags, 6 moments, 4 frontier coordinates
 
     def target(self) -> U8:
         """T of the last processed frame, 0/1, full frame (a copy)."""
         return self._target.copy()
 
     def process(
-        self, binary: U8, wedge: Wedge | None, epipole: tuple[float, float] | None
+        self, frame: U8, wedge: Wedge | None, epipole: tuple[float, float] | None
     ) -> tuple[int, tuple[int, int, int, int, int, int], tuple[int, int, int, int]]:
         """``(flags, (m00, m10, m01, m20, m11, m02), (f_max_u, f_max_v, f_min_u, f_min_v))`` of a frame.
 
-        ``binary`` is the full 0/1 frame; ``wedge`` the mask in force for this frame (3D mode), or
-        None; ``epipole`` the one frontier points are measured from (None: NO_POINT).
+        ``frame`` is the full frame (uint8, height x width); ``wedge`` the mask in force for this
+        frame (3D mode), or None; ``epipole`` the one frontier points are measured from (None:
+        NO_POINT).
         """
-        flags = 0
-        x0, y0, x1, y1 = self.rect
-        # Whether the region the pattern covers holds T_prev (the dilated window does): then writing
-        # T into that region also erases T_prev, and the target needs no separate clearing.
-        covers_previous = False
-        if self.mode == 0:
-            pattern = binary[y0:y1, x0:x1]
-        elif self.reacquire_next:
-            self.reacquire_next = False
-            flags |= _REACQUIRING
-            pattern = binary[y0:y1, x0:x1]
-        elif self._box is None:
-            pattern = None  # an empty self-window stays empty until REACQUIRE
-        else:
-            bx0, bx1, by0, by1 = self._box
-            r = self.dilation
-            x0, x1 = max(0, bx0 - r), min(self.width, bx1 + r + 1)
-            y0, y1 = max(0, by0 - r), min(self.height, by1 + r + 1)
-            window = self._target[y0:y1, x0:x1]
-            if r > 0:
-                # the box holds every pixel within r of T_prev; cv2's default border never adds
-                # pixels, so this is the full-frame dilation restricted to the box (as CpvEmulator)
-                window = cv2.dilate(window, self._kernel)
-            pattern = binary[y0:y1, x0:x1] & window
-            covers_previous = True
+        frame = np.ascontiguousarray(frame)  # the kernel's layout; a no-op for rendered frames
         if wedge is not None:
-            flags |= _MASKED
-        moments = (0, 0, 0, 0, 0, 0)
-        box = None
-        frontier = NO_FRONTIER
-        if pattern is not None:
-            m = self._moments(pattern, x0, y0)
-            if m[0] and wedge is not None:
-                centroid = (m[1] / m[0], m[2] / m[0])  # P's centroid, before masking (C4.6)
-                pattern = pattern & wedge.keep(x0, y0, x1 - x0, y1 - y0, centroid)
-                m = self._moments(pattern, x0, y0)
-            if m[0]:
-                moments = m
-                bx, by, bw, bh = cv2.boundingRect(pattern)
-                box = (x0 + bx, x0 + bx + bw - 1, y0 + by, y0 + by + bh - 1)
-                if self.mode == 2 and epipole is not None:
-                    frontier = frontier_points(pattern, x0, y0, (m[1] / m[0], m[2] / m[0]), epipole)
+            wedge.parameters(self._wedge)
+        if epipole is not None:
+            self._epipole[0], self._epipole[1] = epipole
+        _window_step(
+            frame,
+            self.threshold,
+            self._rect,
+            self.mode,
+            self.reacquire_next,
+            self.dilation,
+            self._target,
+            self._scratch,
+            self._box,
+            self._wedge,
+            wedge is not None,
+            self._epipole,
+            epipole is not None,
+            self._out,
+        )
         if self.mode != 0:
-            if self._box is not None and not covers_previous:
-                ox0, ox1, oy0, oy1 = self._box
-                self._target[oy0 : oy1 + 1, ox0 : ox1 + 1] = 0
-            if pattern is not None:
-                # T is the pattern, which is zero outside its bounding box: the whole region at once
-                self._target[y0:y1, x0:x1] = pattern
-            self._box = box
-        if moments[0] == 0:
-            flags |= _LOST
-        return flags, moments, frontier
-
-    def _moments(self, pattern: U8, x0: int, y0: int) -> tuple[int, int, int, int, int, int]:
-        """Exact moments of the 0/1 ``pattern`` placed at (x0, y0): float64 sums of integers < 2^53."""
-        y1, x1 = y0 + pattern.shape[0], x0 + pattern.shape[1]
-        m = (self._rows[:, y0:y1] @ (pattern @ self._cols[x0:x1])).tolist()
-        return int(m[0][0]), int(m[0][1]), int(m[1][0]), int(m[0][2]), int(m[1][1]), int(m[2][0])
+            self.reacquire_next = False
+        o = self._out.tolist()
+        return o[0], (o[1], o[2], o[3], o[4], o[5], o[6]), (o[7], o[8], o[9], o[10])
 
 
 def frontier_points(
@@ -209,20 +186,194 @@ def frontier_points(
     pattern that lies in a half-plane through the epipole.  NO_POINT when the pattern is empty or
     the epipole lies on or inside its convex hull (module docstring).
     """
-    vs, us = np.nonzero(pattern)
-    if us.size == 0:
-        return NO_FRONTIER
-    eu, ev = epipole
-    ru, rv = centroid[0] - eu, centroid[1] - ev
+    out = np.empty(4, dtype=np.int64)
+    _frontier(pattern, x0, y0, centroid[0], centroid[1], epipole[0], epipole[1], out)
+    f_max_u, f_max_v, f_min_u, f_min_v = out.tolist()
+    return (f_max_u, f_max_v, f_min_u, f_min_v) if f_max_u != NO_POINT else NO_FRONTIER
+
+
+# ------------------------------------------------------------------------------------ the kernels
+# Compiled by numba when this module is imported (explicit signatures: never inside a cycle) and
+# cached on disk; per frame they are ~10x faster than the same steps as numpy and cv2 calls, which
+# cost ~1 us each in call overhead alone.  No fastmath: every float operation is IEEE-rounded in
+# the order written, so results are the same on every machine.  Pixel order is row-major
+# throughout, which is what makes the frontier ties "the first in row-major order".
+
+
+@njit(cache=True, nogil=True)
+def _wedge_coefficients(wedge, cu, cv):
+    """``(ka, kb, kc)`` of both lines: a pixel is in the dilated wedge iff ``(kb v + kc) + ka u >= 0``
+    for each (``s (a u + b v + c) + dilation``, ``s`` the unit normal's sign towards the
+    centroid).  A line through the centroid gets zeros: it does not restrict."""
+    d = wedge[8]
+    out = [0.0] * 6
+    for k in range(2):
+        a, b, c, inverse_norm = wedge[4 * k], wedge[4 * k + 1], wedge[4 * k + 2], wedge[4 * k + 3]
+        side = a * cu + b * cv + c
+        if side != 0.0:
+            s = inverse_norm if side > 0.0 else -inverse_norm
+            out[3 * k], out[3 * k + 1], out[3 * k + 2] = s * a, s * b, s * c + d
+    return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+@njit("void(float64[::1], int64, int64, float64, float64, uint8[:, ::1])", cache=True, nogil=True)
+def _keep_mask(wedge, x0, y0, cu, cv, keep):
+    ka1, kb1, kc1, ka2, kb2, kc2 = _wedge_coefficients(wedge, cu, cv)
+    for i in range(keep.shape[0]):
+        v = float(y0 + i)
+        for j in range(keep.shape[1]):
+            u = float(x0 + j)
+            keep[i, j] = (kb1 * v + kc1) + ka1 * u >= 0.0 and (kb2 * v + kc2) + ka2 * u >= 0.0
+
+
+_FRONTIER_SIGNATURE = "void(uint8[:, :], int64, int64, float64, float64, float64, float64, int64[::1])"
+_STEP_SIGNATURE = (
+    "void(uint8[:, ::1], int64, int64[::1], int64, boolean, int64, uint8[:, ::1], uint8[:, ::1],"
+    " int64[::1], float64[::1], boolean, float64[::1], boolean, int64[::1])"
+)
+
+
+@njit(_FRONTIER_SIGNATURE, cache=True, nogil=True)
+def _frontier(pattern, x0, y0, cu, cv, eu, ev, out):
+    """``frontier_points`` into ``out``; ``out[0] == NO_POINT`` for none."""
+    out[:] = NO_POINT
+    ru, rv = cu - eu, cv - ev
     if ru == 0.0 and rv == 0.0:
-        return NO_FRONTIER
-    du = (us + x0) - eu
-    dv = (vs + y0) - ev
-    angle = np.arctan2(ru * dv - rv * du, ru * du + rv * dv)
-    i_max, i_min = int(np.argmax(angle)), int(np.argmin(angle))  # first in row-major order on ties
-    if angle[i_max] - angle[i_min] >= math.pi:
-        return NO_FRONTIER
-    return int(us[i_max]) + x0, int(vs[i_max]) + y0, int(us[i_min]) + x0, int(vs[i_min]) + y0
+        return
+    found = False
+    a_max = a_min = 0.0
+    for i in range(pattern.shape[0]):
+        dv = float(y0 + i) - ev
+        for j in range(pattern.shape[1]):
+            if pattern[i, j] == 0:
+                continue
+            du = float(x0 + j) - eu
+            angle = math.atan2(ru * dv - rv * du, ru * du + rv * dv)
+            if not found or angle > a_max:
+                a_max, out[0], out[1] = angle, x0 + j, y0 + i
+            if not found or angle < a_min:
+                a_min, out[2], out[3] = angle, x0 + j, y0 + i
+            found = True
+    if not found or a_max - a_min >= math.pi:
+        out[:] = NO_POINT
+
+
+@njit(cache=True, nogil=True)
+def _near_target(target, x, y, r):
+    """Whether ``target`` has a pixel within Chebyshev distance ``r`` of ``(x, y)``: the square
+    (2r+1)^2 dilation at one pixel.  The pixel itself first: inside the target it is the answer."""
+    if target[y, x]:
+        return True
+    height, width = target.shape
+    for yy in range(max(0, y - r), min(height, y + r + 1)):
+        for xx in range(max(0, x - r), min(width, x + r + 1)):
+            if target[yy, xx]:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _moments_and_box(pattern, x0, x1, y0, y1):
+    """``(m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max)`` of the 0/1 ``pattern`` in the
+    region, exact integers (row sums first); the box is (width, -1, height, -1) when empty."""
+    m00 = m10 = m01 = m20 = m11 = m02 = 0
+    u_min, u_max, v_min, v_max = pattern.shape[1], -1, pattern.shape[0], -1
+    for y in range(y0, y1):
+        s0 = s1 = s2 = 0
+        for x in range(x0, x1):
+            p = np.int64(pattern[y, x])
+            s0 += p
+            s1 += p * x
+            s2 += p * x * x
+        if s0:
+            m00 += s0
+            m10 += s1
+            m01 += y * s0
+            m20 += s2
+            m11 += y * s1
+            m02 += y * y * s0
+            v_min, v_max = min(v_min, y), y
+            first = x0
+            while pattern[y, first] == 0:
+                first += 1
+            last = x1 - 1
+            while pattern[y, last] == 0:
+                last -= 1
+            u_min, u_max = min(u_min, first), max(u_max, last)
+    return m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max
+
+
+@njit(_STEP_SIGNATURE, cache=True, nogil=True)
+def _window_step(
+    frame,
+    threshold,
+    rect,
+    mode,
+    reacquire,
+    r,
+    target,
+    scratch,
+    box,
+    wedge,
+    has_wedge,
+    epipole,
+    has_epipole,
+    out,
+):
+    """One frame of one window (the module docstring's algorithm); results into ``out``:
+    flags, m00 m10 m01 m20 m11 m02, f_max_u f_max_v f_min_u f_min_v.  ``target`` (T_prev, then T)
+    and ``box`` (has_box, u0 u1 v0 v1 of T) are the window's state; ``scratch`` is full-frame
+    work space."""
+    height, width = target.shape
+    flags = 0
+    x0, y0, x1, y1 = rect[0], rect[1], rect[2], rect[3]
+    windowed = False  # W = dilate(T_prev, r) rather than the configured rectangle
+    have_pattern = True
+    if mode == 0:
+        pass
+    elif reacquire:
+        flags |= _REACQUIRING
+    elif box[0] == 0:
+        have_pattern = False  # an empty self-window stays empty until REACQUIRE
+    else:
+        # The region holds every pixel within r of T_prev, so W restricted to it is all of W.
+        x0, x1 = max(0, box[1] - r), min(width, box[2] + r + 1)
+        y0, y1 = max(0, box[3] - r), min(height, box[4] + r + 1)
+        windowed = True
+    if has_wedge:
+        flags |= _MASKED
+    m00 = m10 = m01 = m20 = m11 = m02 = 0
+    u_min, u_max, v_min, v_max = width, -1, height, -1
+    if have_pattern:
+        # P = W AND S into scratch[region]; W only where S is set (T_prev is read, not written)
+        for y in range(y0, y1):
+            for x in range(x0, x1):
+                scratch[y, x] = frame[y, x] >= threshold and (not windowed or _near_target(target, x, y, r))
+        m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max = _moments_and_box(scratch, x0, x1, y0, y1)
+        if m00 and has_wedge:
+            # T = P AND M, the wedge's side chosen by P's centroid (C4.6); then T's moments
+            ka1, kb1, kc1, ka2, kb2, kc2 = _wedge_coefficients(wedge, m10 / m00, m01 / m00)
+            for y in range(y0, y1):
+                v = float(y)
+                for x in range(x0, x1):
+                    u = float(x)
+                    if not ((kb1 * v + kc1) + ka1 * u >= 0.0 and (kb2 * v + kc2) + ka2 * u >= 0.0):
+                        scratch[y, x] = 0
+            m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max = _moments_and_box(
+                scratch, x0, x1, y0, y1
+            )
+    out[7:] = NO_POINT
+    if m00 and mode == 2 and has_epipole:
+        _frontier(scratch[y0:y1, x0:x1], x0, y0, m10 / m00, m01 / m00, epipole[0], epipole[1], out[7:])
+    if mode != 0:
+        if box[0] and not windowed:
+            target[box[3] : box[4] + 1, box[1] : box[2] + 1] = 0  # T_prev outside the new region
+        if have_pattern:
+            target[y0:y1, x0:x1] = scratch[y0:y1, x0:x1]  # T is zero outside its box: all at once
+        box[0], box[1], box[2], box[3], box[4] = m00 != 0, u_min, u_max, v_min, v_max
+    if m00 == 0:
+        flags |= _LOST
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = flags, m00, m10, m01, m20, m11, m02
 
 
 def pack_rows(binary: U8) -> bytes:

@@ -22,7 +22,6 @@ cases), behind the ``drivers.types`` values the in-process ``sim://`` board hand
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -39,7 +38,7 @@ class CpvEmulator:
 
     ``mode``: 2D (section 8, the default) or 3D (section 9: ``set_mask`` applies the host's
     wedge from the next frame on, and frames carry frontier points).  ``ValueError`` for a
-    frame too large for exact float64 moments.
+    frame too large for exact int64 moments.
     """
 
     def __init__(
@@ -50,11 +49,11 @@ class CpvEmulator:
         dilation_px: int,
         mode: SelfWindowMode = SelfWindowMode.MODE_2D,
     ) -> None:
-        if width * height * max(width, height) ** 2 >= 2**53:
-            raise ValueError(f"a {width} x {height} frame is too large for exact float64 moments")
+        if width * height * max(width, height) ** 2 >= 2**63:
+            raise ValueError(f"a {width} x {height} frame is too large for exact int64 moments")
         self.threshold = threshold
         self.mode = mode
-        self._tracker = WindowTracker((0, 0, width, height), width, height, int(mode), dilation_px)
+        self._tracker = WindowTracker((0, 0, width, height), width, height, int(mode), dilation_px, threshold)
         self._wedge: Wedge | None = None
         self._epipole: tuple[float, float] | None = None
         self.refused_masks = 0
@@ -83,7 +82,5 @@ class CpvEmulator:
 
     def process(self, image: NDArray[np.uint8]) -> WindowFeatures:
         """Run one frame (uint8, height x width) through the chip; return the window's features."""
-        # S = I >= threshold as 0/1: cv2's strict > at threshold - 1 is the same for integers.
-        binary = cv2.threshold(image, self.threshold - 1, 1, cv2.THRESH_BINARY)[1]
-        flags, m, frontier = self._tracker.process(binary, self._wedge, self._epipole)
+        flags, m, frontier = self._tracker.process(image, self._wedge, self._epipole)
         return WindowFeatures(Moments(*m), _FLAGS[flags], None if frontier[0] == NO_POINT else frontier)
