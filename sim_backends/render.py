@@ -34,6 +34,7 @@ import math
 from collections.abc import Iterable
 
 import numpy as np
+from numba import njit, types
 from numpy.typing import NDArray
 
 from drivers.geometry import CameraIntrinsics, Pose
@@ -58,39 +59,6 @@ def ray_basis(inverse_intrinsics: Matrix, camera: Pose) -> Matrix:
     return rays
 
 
-def _conic_terms(
-    rays: Matrix, centre: Matrix, shape: Matrix, shift: Matrix | None = None
-) -> tuple[tuple[float, float, float, float, float, float], tuple[float, float, float]] | None:
-    """``((c00, c01, c02, c11, c12, c22), f)`` of ``C`` and ``f``, or None if the camera is inside.
-
-    One Gram matrix does it: with ``E = [B | o]`` (3 x 4), ``E^T Q E`` holds
-    ``B^T Q B``, ``f = B^T Q o`` and ``o^T Q o``, and
-    ``C = B^T (Q o o^T Q - k Q) B = f f^T - k B^T Q B``.
-
-    ``shift``: a 3 x 4 scratch array whose first three columns are zero, or None.
-    """
-    if shift is None:
-        shift = np.zeros((3, 4))
-    # E = rays - [0 | centre] in one subtraction: x - (+0.0) is x exactly, signed zeros included.
-    shift[:, 3] = centre
-    e = rays - shift
-    g = (e.T @ shape @ e).tolist()
-    k = g[3][3] - 1.0
-    if k <= 0.0:
-        return None
-    f0, f1, f2 = g[0][3], g[1][3], g[2][3]
-    g0, g1, g2 = g[0], g[1], g[2]
-    c = (
-        f0 * f0 - k * g0[0],
-        f0 * f1 - k * g0[1],
-        f0 * f2 - k * g0[2],
-        f1 * f1 - k * g1[1],
-        f1 * f2 - k * g1[2],
-        f2 * f2 - k * g2[2],
-    )
-    return c, (f0, f1, f2)
-
-
 def image_conic(
     inverse_intrinsics: Matrix, camera: Pose, centre: Matrix, shape: Matrix
 ) -> tuple[Matrix, Matrix] | None:
@@ -100,12 +68,14 @@ def image_conic(
     which case every pixel shows it.  ``camera`` is ``T_rig<-cam``; ``centre``
     (m) and ``shape`` (``Q``, 1/m^2) are in the rig frame.
     """
-    terms = _conic_terms(ray_basis(inverse_intrinsics, camera), np.asarray(centre, dtype=float), shape)
-    if terms is None:
+    rays = ray_basis(inverse_intrinsics, camera)
+    k, c00, c01, c02, c11, c12, c22, f0, f1, f2 = _conic_terms(
+        rays, np.ascontiguousarray(centre, dtype=float), np.ascontiguousarray(shape, dtype=float)
+    )
+    if k <= 0.0:
         return None
-    (c00, c01, c02, c11, c12, c22), f = terms
     conic = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
-    return conic, np.array(f)
+    return conic, np.array((f0, f1, f2))
 
 
 def conic_bounding_box(
@@ -118,23 +88,9 @@ def conic_bounding_box(
     """
     if isinstance(conic, np.ndarray):
         c = conic.tolist()
-        c00, c01, c02, c11, c12, c22 = c[0][0], c[0][1], c[0][2], c[1][1], c[1][2], c[2][2]
-    else:
-        c00, c01, c02, c11, c12, c22 = conic
-    # Adjugate entries (the dual conic up to scale): only these five are needed.
-    a00 = c11 * c22 - c12 * c12
-    a11 = c00 * c22 - c02 * c02
-    a22 = c00 * c11 - c01 * c01
-    a02 = c01 * c12 - c02 * c11
-    a12 = c01 * c02 - c00 * c12
-    if not (c00 < 0.0 and a22 > 0.0):
-        return None
-    du = a02 * a02 - a00 * a22
-    dv = a12 * a12 - a11 * a22
-    if du < 0.0 or dv < 0.0:
-        return None
-    su, sv = math.sqrt(du), math.sqrt(dv)
-    return (a02 - su) / a22, (a02 + su) / a22, (a12 - sv) / a22, (a12 + sv) / a22
+        conic = (c[0][0], c[0][1], c[0][2], c[1][1], c[1][2], c[2][2])
+    bounded, u_min, u_max, v_min, v_max = _bounding_box(*conic)
+    return (u_min, u_max, v_min, v_max) if bounded else None
 
 
 class FrameRenderer:
@@ -151,14 +107,6 @@ class FrameRenderer:
         self.object_level = object_level
         self.background_level = background_level
         self.inverse_intrinsics = intrinsics.inverse_matrix()
-        u = np.arange(intrinsics.width, dtype=np.float64)
-        v = np.arange(intrinsics.height, dtype=np.float64)
-        # p^T C p = sum_ij a_ij v^i u^j (i, j in 0..2): a (rows x 3) . A (3 x 3) . (3 x columns)
-        # product, so a whole box costs two small matrix products instead of a dozen ufunc passes.
-        self._row_powers = np.stack([np.ones_like(v), v, v * v], axis=1)
-        self._column_powers = np.stack([np.ones_like(u), u, u * u], axis=0)
-        self._coefficients = np.zeros((3, 3))
-        self._shift = np.zeros((3, 4))  # _conic_terms' scratch
 
     def render(self, camera: Pose, objects: Iterable[tuple[Matrix, Matrix]]) -> NDArray[np.uint8]:
         """A new frame showing each ``(centre, Q)`` of ``objects`` (rig frame, m) from ``camera``."""
@@ -175,55 +123,132 @@ class FrameRenderer:
         With ``out`` (uint8, height x width, C-contiguous) the frame is drawn into it and it is
         returned: a caller rendering every frame reuses one buffer instead of allocating.
         """
-        width, height = self.intrinsics.width, self.intrinsics.height
         if out is None:
-            image = np.full((height, width), self.background_level, dtype=np.uint8)
+            image = np.full((self.intrinsics.height, self.intrinsics.width), self.background_level, np.uint8)
         else:
             image = out
             image.fill(self.background_level)
         for centre, shape in objects:
-            terms = _conic_terms(rays, centre, shape, self._shift)
-            if terms is None:
-                image.fill(self.object_level)
-                continue
-            c, front = terms
-            box = conic_bounding_box(c)
-            if box is None:
-                self._fill(image, c, front, 0, width - 1, 0, height - 1, check_front=True)
-                continue
-            u0 = max(0, math.ceil(box[0] - _BOX_MARGIN_PX))
-            u1 = min(width - 1, math.floor(box[1] + _BOX_MARGIN_PX))
-            v0 = max(0, math.ceil(box[2] - _BOX_MARGIN_PX))
-            v1 = min(height - 1, math.floor(box[3] + _BOX_MARGIN_PX))
-            if u0 > u1 or v0 > v1:
-                continue  # entirely outside the frame
-            # An ellipse lies in one nappe of the cone: test the front condition once, at its centre.
-            uc, vc = 0.5 * (box[0] + box[1]), 0.5 * (box[2] + box[3])
-            if front[0] * uc + front[1] * vc + front[2] >= 0.0:
-                continue  # the object is behind the camera
-            self._fill(image, c, front, u0, u1, v0, v1, check_front=False)
+            _render_object(rays, centre, shape, image, self.object_level)
         return image
 
-    def _fill(
-        self,
-        image: NDArray[np.uint8],
-        c: tuple[float, float, float, float, float, float],
-        front: tuple[float, float, float],
-        u0: int,
-        u1: int,
-        v0: int,
-        v1: int,
-        *,
-        check_front: bool,
-    ) -> None:
-        c00, c01, c02, c11, c12, c22 = c
-        a = self._coefficients
-        a[0, 0], a[0, 1], a[0, 2] = c22, 2.0 * c02, c00
-        a[1, 0], a[1, 1], a[2, 0] = 2.0 * c12, 2.0 * c01, c11
-        q = self._row_powers[v0 : v1 + 1] @ a @ self._column_powers[:, u0 : u1 + 1]
-        inside = q >= 0.0
-        if check_front:
-            u = self._column_powers[1, u0 : u1 + 1]
-            v = self._row_powers[v0 : v1 + 1, 1:2]
-            inside &= (front[0] * u + front[1] * v + front[2]) < 0.0
-        image[v0 : v1 + 1, u0 : u1 + 1][inside] = self.object_level
+
+# ------------------------------------------------------------------------------------ the kernels
+# Compiled by numba at import (explicit signatures; cached on disk).  One object costs ~30 numpy
+# calls' worth of call overhead as numpy, far more than its ~1000 pixels of arithmetic.  No
+# fastmath: every operation is IEEE-rounded in the order written, on every machine.
+_SHAPES = (types.Array(types.float64, 2, "C"), types.Array(types.float64, 2, "C", readonly=True))
+
+
+@njit(
+    [types.UniTuple(types.float64, 10)(types.float64[:, ::1], types.float64[::1], q) for q in _SHAPES],
+    cache=True,
+    nogil=True,
+)
+def _conic_terms(rays, centre, shape):
+    """``(k, c00, c01, c02, c11, c12, c22, f0, f1, f2)``: ``C``'s entries and ``f``, for ``k > 0``;
+    ``k <= 0``: the camera is inside (the rest is then meaningless).
+
+    One Gram matrix does it: with ``E = [B | o]`` (3 x 4), ``E^T Q E`` holds
+    ``B^T Q B``, ``f = B^T Q o`` and ``o^T Q o``, and
+    ``C = B^T (Q o o^T Q - k Q) B = f f^T - k B^T Q B``.
+    """
+    e = np.empty((3, 4))
+    for i in range(3):
+        e[i, 0], e[i, 1], e[i, 2] = rays[i, 0], rays[i, 1], rays[i, 2]
+        e[i, 3] = rays[i, 3] - centre[i]
+    qe = np.zeros((3, 4))  # Q E
+    for i in range(3):
+        for j in range(4):
+            for m in range(3):
+                qe[i, j] += shape[i, m] * e[m, j]
+    g = np.zeros((4, 4))  # E^T Q E
+    for i in range(4):
+        for j in range(i, 4):
+            for m in range(3):
+                g[i, j] += e[m, i] * qe[m, j]
+    k = g[3, 3] - 1.0
+    f0, f1, f2 = g[0, 3], g[1, 3], g[2, 3]
+    return (
+        k,
+        f0 * f0 - k * g[0, 0],
+        f0 * f1 - k * g[0, 1],
+        f0 * f2 - k * g[0, 2],
+        f1 * f1 - k * g[1, 1],
+        f1 * f2 - k * g[1, 2],
+        f2 * f2 - k * g[2, 2],
+        f0,
+        f1,
+        f2,
+    )
+
+
+@njit(
+    types.Tuple((types.boolean, *[types.float64] * 4))(*[types.float64] * 6),
+    cache=True,
+    nogil=True,
+)
+def _bounding_box(c00, c01, c02, c11, c12, c22):
+    """``(bounded, u_min, u_max, v_min, v_max)`` of the conic (module docstring: the dual conic)."""
+    # Adjugate entries (the dual conic up to scale): only these five are needed.
+    a00 = c11 * c22 - c12 * c12
+    a11 = c00 * c22 - c02 * c02
+    a22 = c00 * c11 - c01 * c01
+    a02 = c01 * c12 - c02 * c11
+    a12 = c01 * c02 - c00 * c12
+    if not (c00 < 0.0 and a22 > 0.0):
+        return False, 0.0, 0.0, 0.0, 0.0
+    du = a02 * a02 - a00 * a22
+    dv = a12 * a12 - a11 * a22
+    if du < 0.0 or dv < 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    su, sv = math.sqrt(du), math.sqrt(dv)
+    return True, (a02 - su) / a22, (a02 + su) / a22, (a12 - sv) / a22, (a12 + sv) / a22
+
+
+@njit(cache=True, nogil=True)
+def _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, check_front, level):
+    """Set the pixels of the box ``[u0, u1] x [v0, v1]`` (inclusive) that show the object to ``level``:
+    ``p^T C p >= 0``, and with ``check_front`` also ``f . p < 0``."""
+    for v in range(v0, v1 + 1):
+        fv = float(v)
+        # p^T C p = c00 u^2 + 2 (c01 v + c02) u + (c11 v^2 + 2 c12 v + c22), in Horner form
+        linear = 2.0 * (c01 * fv + c02)
+        constant = (c11 * fv + 2.0 * c12) * fv + c22
+        for u in range(u0, u1 + 1):
+            fu = float(u)
+            inside = (c00 * fu + linear) * fu + constant >= 0.0
+            if inside and (not check_front or f0 * fu + f1 * fv + f2 < 0.0):
+                image[v, u] = level
+
+
+@njit(
+    [
+        types.void(types.float64[:, ::1], types.float64[::1], q, types.uint8[:, ::1], types.uint8)
+        for q in _SHAPES
+    ],
+    cache=True,
+    nogil=True,
+)
+def _render_object(rays, centre, shape, image, level):
+    """Draw one ellipsoid ``(centre, Q)`` into ``image`` at ``level`` (``FrameRenderer.render_rays``)."""
+    height, width = image.shape
+    k, c00, c01, c02, c11, c12, c22, f0, f1, f2 = _conic_terms(rays, centre, shape)
+    if k <= 0.0:
+        image[:, :] = level  # the camera is inside: every pixel shows the object
+        return
+    bounded, bu0, bu1, bv0, bv1 = _bounding_box(c00, c01, c02, c11, c12, c22)
+    if not bounded:
+        _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, 0, width - 1, 0, height - 1, True, level)
+        return
+    u0 = max(0, math.ceil(bu0 - _BOX_MARGIN_PX))
+    u1 = min(width - 1, math.floor(bu1 + _BOX_MARGIN_PX))
+    v0 = max(0, math.ceil(bv0 - _BOX_MARGIN_PX))
+    v1 = min(height - 1, math.floor(bv1 + _BOX_MARGIN_PX))
+    if u0 > u1 or v0 > v1:
+        return  # entirely outside the frame
+    # An ellipse lies in one nappe of the cone: test the front condition once, at its centre.
+    uc, vc = 0.5 * (bu0 + bu1), 0.5 * (bv0 + bv1)
+    if f0 * uc + f1 * vc + f2 >= 0.0:
+        return  # the object is behind the camera
+    _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, False, level)

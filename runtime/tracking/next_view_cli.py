@@ -23,7 +23,6 @@ import argparse
 import math
 from typing import Any, NamedTuple
 
-from drivers.cpv_emulator import CpvEmulator
 from drivers.geometry import Pose, camera_pose, look_at_angles, relative_pose
 from runtime.cli_types import non_negative_float, positive_float, seed
 from runtime.config import RigConfig, mock_rig
@@ -35,10 +34,6 @@ from runtime.tracking.uncertainty import (
     estimate_covariance,
     moment_covariance,
 )
-from sim_backends.noise import BoardNoise
-from sim_backends.render import FrameRenderer
-from sim_backends.scene import Scene
-from sim_backends.settings import NoiseSettings
 
 __all__ = ["MockEstimate", "add_next_view_parser", "mock_estimate", "run_next_view"]
 
@@ -89,6 +84,14 @@ def mock_estimate(rig: RigConfig, seed: int, *, noise_free: bool = False) -> Moc
 
     ``ValueError`` when the estimator has no solution or no covariance for them.
     """
+    # The simulator (and the chip's compiled kernels) loads only when a mock estimate is asked
+    # for: every other gazeloop command starts without it.
+    from drivers.cpv_emulator import CpvEmulator
+    from sim_backends.noise import BoardNoise
+    from sim_backends.render import FrameRenderer
+    from sim_backends.scene import Scene
+    from sim_backends.settings import NoiseSettings
+
     sim = rig.sim
     board = sim.board
     centre, shape = Scene(sim, seed).target_shape(0.0)
