@@ -385,3 +385,18 @@ def unpack_rows(data: bytes, width: int, rows: int) -> U8:
     """Inverse of ``pack_rows`` for ``rows`` rows of ``width`` pixels (0/1 uint8)."""
     packed = np.frombuffer(data, dtype=np.uint8).reshape(rows, (width + 7) // 8)
     return np.unpackbits(packed, axis=1, bitorder="little")[:, :width]
+
+
+def _warm_up() -> None:
+    """Call the kernels once at import: numba's first call of a dispatcher imports ``numpy.ma``
+    and fills its type caches (~10 ms), which must not happen inside a 1 ms cycle."""
+    tracker = WindowTracker((0, 0, 4, 4), 4, 4, 2, 1)
+    frame = np.ones((4, 4), dtype=np.uint8)
+    wedge = Wedge((2.0, -100.0), (1.0, 0.0, -2.0), (1.0, 0.01, -1.0), 1)
+    for _ in range(2):  # the second frame runs the self-windowed path
+        tracker.process(frame, wedge, wedge.epipole)
+    frontier_points(frame, 0, 0, (1.5, 1.5), (1.5, -100.0))
+    wedge.keep(0, 0, 4, 4, (1.5, 1.5))
+
+
+_warm_up()

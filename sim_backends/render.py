@@ -252,3 +252,18 @@ def _render_object(rays, centre, shape, image, level):
     if f0 * uc + f1 * vc + f2 >= 0.0:
         return  # the object is behind the camera
     _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, False, level)
+
+
+def _warm_up() -> None:
+    """Call the kernels once at import: numba's first call of a dispatcher imports ``numpy.ma``
+    and fills its type caches (~10 ms), which must not happen inside a 1 ms cycle."""
+    rays = np.array([[1.0, 0.0, -2.0, 0.0], [0.0, 1.0, -2.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    image = np.zeros((4, 4), dtype=np.uint8)
+    shape = sphere_shape(0.1)
+    for q in (shape, shape.copy()):
+        q.flags.writeable = q is shape  # both signatures: shared shapes are read-only
+        _render_object(rays, np.array([0.0, 0.0, 1.0]), q, image, np.uint8(1))
+    conic_bounding_box((-1.0, 0.0, 2.0, -1.0, 2.0, -3.0))
+
+
+_warm_up()
