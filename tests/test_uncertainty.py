@@ -148,7 +148,7 @@ def test_flip_covariance_equals_a_per_pixel_raster_with_dilation() -> None:
         a = rng.uniform(1.0, 40.0)
         e = ellipse_shape(a, a * rng.uniform(0.3, 1.0), rng.uniform(-2.0, 2.0))
         centre = rng.uniform(-10.0, 138.0, 2)  # some cut by the frame's edges
-        r = int(rng.integers(0, 5))
+        r = int(rng.choice([0, 1, 2, 3, 4, 126, 127, 128]))  # 127 and up: a re-acquired whole frame
         model = moment_covariance(moments_of_filled(centre, e), noise, dilation_px=r, width=128, height=120)
         expected = brute_force_sums(centre, e, noise, r, 128, 120)
         np.testing.assert_allclose(model, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max() + 1e-300)

@@ -95,6 +95,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
 from drivers.geometry import Pose
@@ -281,22 +282,22 @@ def _flip_sums(
     empty = left > right
     if empty.any():
         left[empty], right[empty] = np.inf, -np.inf
-    # Window rows v0 - r .. v1 + r: window row j sees target rows j - 2r .. j of the padded arrays.
-    n = rows.size + 2 * r
-    pad = np.full(2 * r, np.inf)
-    padded_left = np.concatenate([pad, left, pad])
-    padded_right = np.concatenate([-pad, right, -pad])
-    w_left = padded_left[:n].copy()
-    w_right = padded_right[:n].copy()
-    for k in range(1, 2 * r + 1):
-        np.minimum(w_left, padded_left[k : k + n], out=w_left)
-        np.maximum(w_right, padded_right[k : k + n], out=w_right)
-    w_rows = np.arange(v0 - r, v1 + r + 1, dtype=float)
-    if v0 - r < 0 or v1 + r > height - 1:
-        inside = (w_rows >= 0.0) & (w_rows <= height - 1.0)
-        w_rows, w_left, w_right = w_rows[inside], w_left[inside], w_right[inside]
-    w_left = np.maximum(w_left - r, 0.0)
-    w_right = np.minimum(w_right + r, width - 1.0)
+    if r >= max(width, height) - 1 and not empty.all():
+        # the window of a re-acquired frame: every pixel is within r of a target pixel
+        w_rows = np.arange(height, dtype=float)
+        w_left, w_right = np.zeros(height), np.full(height, width - 1.0)
+    else:
+        # Window rows v0 - r .. v1 + r: window row j sees target rows j - 2r .. j of the padded
+        # arrays, one sliding-window reduction each.
+        pad = np.full(2 * r, np.inf)
+        w_left = sliding_window_view(np.concatenate([pad, left, pad]), 2 * r + 1).min(axis=1)
+        w_right = sliding_window_view(np.concatenate([-pad, right, -pad]), 2 * r + 1).max(axis=1)
+        w_rows = np.arange(v0 - r, v1 + r + 1, dtype=float)
+        if v0 - r < 0 or v1 + r > height - 1:
+            inside = (w_rows >= 0.0) & (w_rows <= height - 1.0)
+            w_rows, w_left, w_right = w_rows[inside], w_left[inside], w_right[inside]
+        w_left = np.maximum(w_left - r, 0.0)
+        w_right = np.minimum(w_right + r, width - 1.0)
     table = _prefix_powers(width)
     wr = noise.remove_prob * (1.0 - noise.remove_prob)
     wa = noise.add_prob * (1.0 - noise.add_prob)
