@@ -34,8 +34,8 @@ Defined edge cases (documented for the firmware team, tested):
   in row-major order (row, then column).  Pixels on one line through the epipole may come out an
   ulp apart; whichever is reported, the host draws the same epipolar line through it.
 
-The per-pixel work runs in kernels compiled by numba (below), which the module compiles when it
-is imported and caches on disk: a lab's loop never waits for a compiler inside a cycle.
+The per-pixel work runs in compiled kernels (below; the rules they follow are ``drivers.kernels``'):
+a lab's loop never waits for a compiler inside a cycle.
 """
 
 from __future__ import annotations
@@ -44,9 +44,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from drivers.kernels import kernel
 from firmware_protocol import NO_POINT, WindowFlags
 
 U8 = NDArray[np.uint8]
@@ -193,14 +193,11 @@ def frontier_points(
 
 
 # ------------------------------------------------------------------------------------ the kernels
-# Compiled by numba when this module is imported (explicit signatures: never inside a cycle) and
-# cached on disk; per frame they are ~10x faster than the same steps as numpy and cv2 calls, which
-# cost ~1 us each in call overhead alone.  No fastmath: every float operation is IEEE-rounded in
-# the order written, so results are the same on every machine.  Pixel order is row-major
-# throughout, which is what makes the frontier ties "the first in row-major order".
+# See drivers.kernels.  Pixel order is row-major throughout, which is what makes the frontier ties
+# "the first in row-major order".
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _wedge_coefficients(wedge, cu, cv):
     """``(ka, kb, kc)`` of both lines: a pixel is in the dilated wedge iff ``(kb v + kc) + ka u >= 0``
     for each (``s (a u + b v + c) + dilation``, ``s`` the unit normal's sign towards the
@@ -216,7 +213,7 @@ def _wedge_coefficients(wedge, cu, cv):
     return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
-@njit("void(float64[::1], int64, int64, float64, float64, uint8[:, ::1])", cache=True, nogil=True)
+@kernel("void(float64[::1], int64, int64, float64, float64, uint8[:, ::1])")
 def _keep_mask(wedge, x0, y0, cu, cv, keep):
     ka1, kb1, kc1, ka2, kb2, kc2 = _wedge_coefficients(wedge, cu, cv)
     for i in range(keep.shape[0]):
@@ -233,7 +230,7 @@ _STEP_SIGNATURE = (
 )
 
 
-@njit(_FRONTIER_SIGNATURE, cache=True, nogil=True)
+@kernel(_FRONTIER_SIGNATURE)
 def _frontier(pattern, x0, y0, cu, cv, eu, ev, out):
     """``frontier_points`` into ``out``; ``out[0] == NO_POINT`` for none."""
     out[:] = NO_POINT
@@ -258,7 +255,7 @@ def _frontier(pattern, x0, y0, cu, cv, eu, ev, out):
         out[:] = NO_POINT
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _near_target(target, x, y, r):
     """Whether ``target`` has a pixel within Chebyshev distance ``r`` of ``(x, y)``: the square
     (2r+1)^2 dilation at one pixel.  The pixel itself first: inside the target it is the answer."""
@@ -272,7 +269,7 @@ def _near_target(target, x, y, r):
     return False
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _moments_and_box(pattern, x0, x1, y0, y1):
     """``(m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max)`` of the 0/1 ``pattern`` in the
     region, exact integers (row sums first); the box is (width, -1, height, -1) when empty."""
@@ -303,7 +300,7 @@ def _moments_and_box(pattern, x0, x1, y0, y1):
     return m00, m10, m01, m20, m11, m02, u_min, u_max, v_min, v_max
 
 
-@njit(_STEP_SIGNATURE, cache=True, nogil=True)
+@kernel(_STEP_SIGNATURE)
 def _window_step(
     frame,
     threshold,
@@ -388,8 +385,8 @@ def unpack_rows(data: bytes, width: int, rows: int) -> U8:
 
 
 def _warm_up() -> None:
-    """Call the kernels once at import: numba's first call of a dispatcher imports ``numpy.ma``
-    and fills its type caches (~10 ms), which must not happen inside a 1 ms cycle."""
+    """Call the kernels once at import: a dispatcher's first call fills its type caches (~0.3 ms,
+    ``drivers.kernels``), which must not happen inside a 1 ms cycle."""
     tracker = WindowTracker((0, 0, 4, 4), 4, 4, 2, 1)
     frame = np.ones((4, 4), dtype=np.uint8)
     wedge = Wedge((2.0, -100.0), (1.0, 0.0, -2.0), (1.0, 0.01, -1.0), 1)

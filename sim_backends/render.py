@@ -34,10 +34,11 @@ import math
 from collections.abc import Iterable
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numpy.typing import NDArray
 
 from drivers.geometry import CameraIntrinsics, Pose
+from drivers.kernels import kernel
 
 Matrix = NDArray[np.float64]
 
@@ -134,16 +135,13 @@ class FrameRenderer:
 
 
 # ------------------------------------------------------------------------------------ the kernels
-# Compiled by numba at import (explicit signatures; cached on disk).  One object costs ~30 numpy
-# calls' worth of call overhead as numpy, far more than its ~1000 pixels of arithmetic.  No
-# fastmath: every operation is IEEE-rounded in the order written, on every machine.
+# See drivers.kernels.  As numpy, one object cost ~30 calls' worth of call overhead, far more than
+# its ~1000 pixels of arithmetic.
 _SHAPES = (types.Array(types.float64, 2, "C"), types.Array(types.float64, 2, "C", readonly=True))
 
 
-@njit(
+@kernel(
     [types.UniTuple(types.float64, 10)(types.float64[:, ::1], types.float64[::1], q) for q in _SHAPES],
-    cache=True,
-    nogil=True,
 )
 def _conic_terms(rays, centre, shape):
     """``(k, c00, c01, c02, c11, c12, c22, f0, f1, f2)``: ``C``'s entries and ``f``, for ``k > 0``;
@@ -183,10 +181,8 @@ def _conic_terms(rays, centre, shape):
     )
 
 
-@njit(
+@kernel(
     types.Tuple((types.boolean, *[types.float64] * 4))(*[types.float64] * 6),
-    cache=True,
-    nogil=True,
 )
 def _bounding_box(c00, c01, c02, c11, c12, c22):
     """``(bounded, u_min, u_max, v_min, v_max)`` of the conic (module docstring: the dual conic)."""
@@ -206,7 +202,7 @@ def _bounding_box(c00, c01, c02, c11, c12, c22):
     return True, (a02 - su) / a22, (a02 + su) / a22, (a12 - sv) / a22, (a12 + sv) / a22
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, check_front, level):
     """Set the pixels of the box ``[u0, u1] x [v0, v1]`` (inclusive) that show the object to ``level``:
     ``p^T C p >= 0``, and with ``check_front`` also ``f . p < 0``."""
@@ -222,13 +218,11 @@ def _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, check
                 image[v, u] = level
 
 
-@njit(
+@kernel(
     [
         types.void(types.float64[:, ::1], types.float64[::1], q, types.uint8[:, ::1], types.uint8)
         for q in _SHAPES
     ],
-    cache=True,
-    nogil=True,
 )
 def _render_object(rays, centre, shape, image, level):
     """Draw one ellipsoid ``(centre, Q)`` into ``image`` at ``level`` (``FrameRenderer.render_rays``)."""
@@ -255,8 +249,8 @@ def _render_object(rays, centre, shape, image, level):
 
 
 def _warm_up() -> None:
-    """Call the kernels once at import: numba's first call of a dispatcher imports ``numpy.ma``
-    and fills its type caches (~10 ms), which must not happen inside a 1 ms cycle."""
+    """Call the kernels once at import: a dispatcher's first call fills its type caches (~0.3 ms,
+    ``drivers.kernels``), which must not happen inside a 1 ms cycle."""
     rays = np.array([[1.0, 0.0, -2.0, 0.0], [0.0, 1.0, -2.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     image = np.zeros((4, 4), dtype=np.uint8)
     shape = sphere_shape(0.1)

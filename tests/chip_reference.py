@@ -140,12 +140,7 @@ class ReferenceTracker:
 def frontier_points(
     pattern: U8, x0: int, y0: int, centroid: tuple[float, float], epipole: tuple[float, float]
 ) -> tuple[int, int, int, int]:
-    """``(f_max_u, f_max_v, f_min_u, f_min_v)`` of the pattern's pixels about ``epipole`` (section 9 step 2).
-
-    Angles are measured from the direction epipole -> centroid, in (-pi, pi]: no wrap for any
-    pattern that lies in a half-plane through the epipole.  NO_POINT when the pattern is empty or
-    the epipole lies on or inside its convex hull (module docstring).
-    """
+    """``drivers.cpv_chip.frontier_points`` with numpy's arctan2 (the same contract)."""
     vs, us = np.nonzero(pattern)
     if us.size == 0:
         return NO_FRONTIER

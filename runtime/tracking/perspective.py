@@ -108,9 +108,10 @@ def corrected_covariance_steps(
     pose1: Pose,
 ) -> Generator[None, None, EstimateCovariance | None]:
     """The first-order covariance of ``self_corrected_estimate`` from both views' raw moments, in
-    eleven slices of a few tens of microseconds: a generator that yields after the base solve
-    and after each Jacobian column and returns the result (``run_to_end`` runs it at once).
-    The loop advances it once a cycle, so the covariance never takes a cycle's budget at once.
+    twelve slices of a few tens of microseconds: a generator that yields after the moment ->
+    ellipse Jacobians, after the base solve and after each Jacobian column and returns the
+    result (``run_to_end`` runs it at once).  The loop advances it once a cycle, so the
+    covariance never takes a cycle's budget at once.
 
     Arguments as ``uncertainty.estimate_covariance`` (whose result type this is).  The chain is
     moments -> normalised ellipses (the analytic ``uncertainty.ellipse_jacobian``) -> corrected
@@ -124,14 +125,15 @@ def corrected_covariance_steps(
     if raw1 is None or raw2 is None or jac1 is None or jac2 is None:
         return None
     ellipses = [normalise_ellipse(raw1, k_inv1), normalise_ellipse(raw2, k_inv2)]
-    centre = self_corrected_estimate(ellipses[0], ellipses[1], r_b, t_b)
-    if centre is None:
-        return None
     to_ellipses = np.zeros((10, 12))
     to_ellipses[:5, :6], to_ellipses[5:, 6:] = jac1, jac2
     cov_in = np.zeros((12, 12))
     cov_in[:6, :6], cov_in[6:, 6:] = cov1, cov2
     ellipse_cov = to_ellipses @ cov_in @ to_ellipses.T
+    yield
+    centre = self_corrected_estimate(ellipses[0], ellipses[1], r_b, t_b)
+    if centre is None:
+        return None
     base = parameters_of(centre)
     from_ellipses = np.empty((11, 10))
     yield

@@ -73,9 +73,9 @@ Limits of the model, measured with the simulator (``tests/test_uncertainty.py``)
   puts the mock's estimate ~6 mm from the true centre (depth +0.66 %), several
   sigma of this covariance (``runtime.tracking.sensitivity`` reports it).
 
-Cost (best of 7 x 2000 calls on the 2-core development machine, mock-rig frames):
-``moment_covariance`` ~65 us per view (flips ~38, quantisation ~29),
-``estimate_covariance`` ~65 us; the three calls of one estimate ~220 us.
+Cost (best of 5 x 2000 calls on the 2-core development machine, mock-rig frames):
+``moment_covariance`` ~31 us per view (flips ~2, compiled; quantisation ~25),
+``estimate_covariance`` ~65 us.
 
 Jacobians
 ---------
@@ -95,10 +95,11 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numba import types
 from numpy.typing import NDArray
 
 from drivers.geometry import Pose
+from drivers.kernels import kernel
 from drivers.types import Moments
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
@@ -264,52 +265,68 @@ def _flip_sums(
     per-pixel raster followed by ``cv2.dilate``, at a fraction of the cost.
     """
     _, cu, cv, e00, e01, e11 = shape
-    r = dilation_px
+    wr = noise.remove_prob * (1.0 - noise.remove_prob)
+    wa = noise.add_prob * (1.0 - noise.add_prob)
+    table = _prefix_powers(width)
+    return _flip_sums_kernel(cu, cv, e00, e01, e11, dilation_px, width, height, wr - wa, wa, table)
+
+
+_TABLE = types.Array(types.float64, 2, "C", readonly=True)  # _prefix_powers' (shared, read-only)
+
+
+@kernel(
+    types.void(types.float64[:, ::1], types.int64, types.float64, types.float64, types.float64, _TABLE),
+)
+def _add_row(sums, v, lo, hi, weight, table):
+    """``sums[j, i] += weight v^j sum_{u = lo..hi} u^i`` (``table``: ``_prefix_powers``)."""
+    a, b = int(lo), int(hi) + 1
+    vj = weight
+    for j in range(5):
+        for i in range(5):
+            sums[j, i] += vj * (table[b, i] - table[a, i])
+        vj *= v
+
+
+@kernel(
+    types.float64[:, ::1](*[types.float64] * 5, *[types.int64] * 3, types.float64, types.float64, _TABLE),
+)
+def _flip_sums_kernel(cu, cv, e00, e01, e11, r, width, height, target_weight, window_weight, table):
+    """``_flip_sums`` compiled (``drivers.kernels``): row intervals of the ellipse ``T0``, weighted
+    ``target_weight``, and of its dilation ``W = T0 + B``, weighted ``window_weight``.  As
+    numpy calls on ~40-row arrays this was ~60 us of call overhead, the longest slice of the
+    loop's covariance work."""
+    sums = np.zeros((5, 5))
     det = e00 * e11 - e01 * e01
     half_height = math.sqrt(e11)
     v0 = max(0, math.ceil(cv - half_height))
     v1 = min(height - 1, math.floor(cv + half_height))
     if v0 > v1:
-        return np.zeros((5, 5))
-    rows = np.arange(v0, v1 + 1, dtype=float)
-    dv = rows - cv
-    # Row v of (d^T E^-1 d <= 1): u - cu in (e01 dv +- sqrt(det (e11 - dv^2))) / e11.
-    half = np.sqrt(np.maximum(det / e11 - (det / (e11 * e11)) * (dv * dv), 0.0))
-    mid = (e01 / e11) * dv + cu
-    left = np.maximum(np.ceil(mid - half), 0.0)
-    right = np.minimum(np.floor(mid + half), width - 1.0)
-    # A row without a lattice point (a tip, or a thin slanted ellipse) must not feed the dilation.
-    empty = left > right
-    if empty.any():
-        left[empty], right[empty] = np.inf, -np.inf
-    if r >= max(width, height) - 1 and not empty.all():
-        # the window of a re-acquired frame: every pixel is within r of a target pixel
-        w_rows = np.arange(height, dtype=float)
-        w_left, w_right = np.zeros(height), np.full(height, width - 1.0)
-    else:
-        # Window rows v0 - r .. v1 + r: window row j sees target rows j - 2r .. j of the padded
-        # arrays, one sliding-window reduction each.
-        pad = np.full(2 * r, np.inf)
-        w_left = sliding_window_view(np.concatenate([pad, left, pad]), 2 * r + 1).min(axis=1)
-        w_right = sliding_window_view(np.concatenate([-pad, right, -pad]), 2 * r + 1).max(axis=1)
-        w_rows = np.arange(v0 - r, v1 + r + 1, dtype=float)
-        if v0 - r < 0 or v1 + r > height - 1:
-            inside = (w_rows >= 0.0) & (w_rows <= height - 1.0)
-            w_rows, w_left, w_right = w_rows[inside], w_left[inside], w_right[inside]
-        w_left = np.maximum(w_left - r, 0.0)
-        w_right = np.minimum(w_right + r, width - 1.0)
-    table = _prefix_powers(width)
-    wr = noise.remove_prob * (1.0 - noise.remove_prob)
-    wa = noise.add_prob * (1.0 - noise.add_prob)
-    sums = np.zeros((5, 5))
-    for weight, v, lo, hi in ((wr - wa, rows, left, right), (wa, w_rows, w_left, w_right)):
-        if weight == 0.0:
-            continue
-        keep = lo <= hi
-        if not keep.all():
-            v, lo, hi = v[keep], lo[keep], hi[keep]
-        row_sums = table[hi.astype(np.intp) + 1] - table[lo.astype(np.intp)]  # (rows, 5): sum of u^i
-        sums += (weight * _power_columns(v)).T @ row_sums
+        return sums
+    n = v1 - v0 + 1
+    left = np.empty(n)
+    right = np.empty(n)
+    for k in range(n):
+        dv = (v0 + k) - cv
+        # Row v of (d^T E^-1 d <= 1): u - cu in (e01 dv +- sqrt(det (e11 - dv^2))) / e11.
+        half = math.sqrt(max(det / e11 - (det / (e11 * e11)) * (dv * dv), 0.0))
+        mid = (e01 / e11) * dv + cu
+        left[k] = max(math.ceil(mid - half), 0.0)
+        right[k] = min(math.floor(mid + half), width - 1.0)
+        if left[k] > right[k]:
+            # a row without a lattice point (a tip, a thin slanted ellipse) must not feed the dilation
+            left[k], right[k] = math.inf, -math.inf
+        elif target_weight != 0.0:
+            _add_row(sums, v0 + k, left[k], right[k], target_weight, table)
+    if window_weight == 0.0:
+        return sums
+    # window row j: the union of the target rows j - r .. j + r, grown by r and clipped
+    for j in range(max(0, v0 - r), min(height - 1, v1 + r) + 1):
+        lo, hi = math.inf, -math.inf
+        for k in range(max(0, j - r - v0), min(n - 1, j + r - v0) + 1):
+            lo, hi = min(lo, left[k]), max(hi, right[k])
+        lo, hi = max(lo - r, 0.0), min(hi + r, width - 1.0)
+        if lo <= hi:
+            _add_row(sums, j, lo, hi, window_weight, table)
     return sums
 
 
@@ -621,3 +638,12 @@ def ellipsoid_volume(cov: Matrix, sigma: float = 3.0) -> float:
     semi_axes, _ = error_ellipsoid(cov, sigma)
     n = len(semi_axes)
     return math.pi ** (0.5 * n) / math.gamma(0.5 * n + 1.0) * float(np.prod(semi_axes))
+
+
+def _warm_up() -> None:
+    """Call the compiled raster once at import: a dispatcher's first call fills its type caches
+    (~0.3 ms, ``drivers.kernels``), which must not land in a cycle's covariance slice."""
+    _flip_sums((100.0, 10.0, 10.0, 20.0, 1.0, 10.0), PixelNoise(1e-3, 1e-3), 1, 32, 32)
+
+
+_warm_up()
