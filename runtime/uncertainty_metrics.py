@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from drivers.interfaces import GroundTruthSource
 from runtime.covariance_work import Uncertainty
@@ -38,8 +39,7 @@ class UncertaintyMetrics:
 
     def __init__(self, truth: GroundTruthSource) -> None:
         self.truth = truth
-        self.d2: list[float] = []
-        self.semi_axes_mm: list[tuple[float, float, float]] = []
+        self._errors: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # (error, covariance)
         self._last: Uncertainty | None = None
 
     def record(self, cycle: Cycle) -> None:
@@ -49,22 +49,24 @@ class UncertaintyMetrics:
         if estimate is None or estimate.uncertainty is None or estimate.uncertainty is self._last:
             return
         uncertainty = self._last = estimate.uncertainty
-        cov = uncertainty.covariance.position
         error = np.subtract(uncertainty.position, self.truth.target_truth(uncertainty.time).position)
-        try:
-            self.d2.append(float(error @ np.linalg.solve(cov, error)))
-        except np.linalg.LinAlgError:
-            return  # a singular covariance predicts nothing about this error
-        semi_axes, _ = error_ellipsoid(cov, 3.0)
-        self.semi_axes_mm.append(tuple(1000.0 * semi_axes))  # type: ignore[arg-type]
+        # the solves wait for the summary: cold LAPACK calls cost ~0.2 ms, too much inside a cycle
+        self._errors.append((error, uncertainty.covariance.position))
 
     def summary(self) -> dict[str, object]:
-        n = len(self.d2)
+        d2s, semi_axes_mm = [], []
+        for error, cov in self._errors:
+            try:
+                d2s.append(float(error @ np.linalg.solve(cov, error)))
+            except np.linalg.LinAlgError:
+                continue  # a singular covariance predicts nothing about this error
+            semi_axes_mm.append(1000.0 * error_ellipsoid(cov, 3.0)[0])
+        n = len(d2s)
         if n == 0:
             return dict.fromkeys(("position_3sigma_mm", "position_nees", "within_3sigma_pct"))
-        d2 = np.asarray(self.d2)
+        d2 = np.asarray(d2s)
         return {
-            "position_3sigma_mm": [round(float(x), 3) for x in np.median(self.semi_axes_mm, axis=0)],
+            "position_3sigma_mm": [round(float(x), 3) for x in np.median(semi_axes_mm, axis=0)],
             "position_nees": round(float(d2.mean()), 3),
             "within_3sigma_pct": round(100.0 * float(np.mean(d2 <= 9.0)), 2),
             "within_3sigma_expected_pct": round(100.0 * EXPECTED_WITHIN_3SIGMA, 2),
