@@ -184,6 +184,7 @@ class SimDrive:
         self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
         self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
         self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
+        self._variables: dict[tuple[int, int], ODVariable] = {}  # see _variable
         self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
@@ -401,12 +402,28 @@ class SimDrive:
         key = (index, subindex)
         value = self._stored_values.get(key, _UNCACHED)
         if value is _UNCACHED:
-            entry = self.node.object_dictionary[index]
-            var = entry if isinstance(entry, ODVariable) else entry[subindex]
-            value = var.decode_raw(self.node.get_data(index, subindex))
+            value = self._variable(index, subindex).decode_raw(self.node.get_data(index, subindex))
             if index not in self._readers:  # computed on every read (statusword, positions): never kept
                 self._stored_values[key] = value
         return value
+
+    def _pdo_read(self, index: int, subindex: int) -> bytes:
+        """``node.get_data`` for a TPDO, our computed objects read directly: canopen's lookup and
+        callback dispatch were most of a SYNC's TPDO cost (~6 us an object), for the same bytes."""
+        reader = self._readers.get(index)
+        value = None if reader is None else reader(subindex)
+        if value is None:
+            return self.node.get_data(index, subindex)
+        return self._variable(index, subindex).encode_raw(value)
+
+    def _variable(self, index: int, subindex: int) -> ODVariable:
+        """The object dictionary's entry for ``(index, subindex)``, looked up once."""
+        var = self._variables.get((index, subindex))
+        if var is None:
+            entry = self.node.object_dictionary[index]
+            var = entry if isinstance(entry, ODVariable) else entry[subindex]
+            self._variables[index, subindex] = var
+        return var
 
     def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
         reader = self._readers.get(index)
@@ -537,12 +554,12 @@ class SimDrive:
         return frames
 
     def _tpdo_frame(self, number: int, channel: PdoChannel) -> tuple[int, bytes]:
-        data = channel.pack(self.node.get_data)
+        data = channel.pack(self._pdo_read)
         self._tpdo_last[number] = data
         return channel.cob_id, data
 
     def _changed_tpdo(self, number: int, channel: PdoChannel) -> list[tuple[int, bytes]]:
-        data = channel.pack(self.node.get_data)
+        data = channel.pack(self._pdo_read)
         if self._tpdo_last.get(number) == data:
             return []
         self._tpdo_last[number] = data
