@@ -1,10 +1,12 @@
 """How gazeloop compiles its per-pixel loops: one decorator, and the rules every kernel follows.
 
 A 128 x 128 frame is small enough that numpy and OpenCV calls spend more time in call overhead
-(~1 us each) than in arithmetic, so the loops that touch pixels (the CPV chip's window,
-``drivers.cpv_chip``; the simulator's renderer, ``sim_backends.render``; the moment-noise raster,
-``runtime.tracking.uncertainty``) are written as plain loops, as a chip or its firmware would run
-them, and compiled by numba.  Every kernel is declared with :func:`kernel`:
+(~1 us each) than in arithmetic, and a simulated drive runs eight servo steps per 1 ms SYNC, so
+the loops that touch pixels (the CPV chip's window, ``drivers.cpv_chip``; the simulator's
+renderer, ``sim_backends.render``; the moment-noise raster, ``runtime.tracking.uncertainty``) and
+the simulated drives' servo loop (``sim_backends.cia402.physics``) are written as plain loops, as a
+chip or a drive's firmware would run them, and compiled by numba.  Every kernel is declared with
+:func:`kernel`:
 
 * an explicit signature: compiled when its module is imported (or loaded from numba's on-disk
   cache, next to the module), never at a first call inside a 1 ms cycle.  Helpers that only

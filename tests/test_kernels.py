@@ -12,10 +12,18 @@ from numba.core.registry import CPUDispatcher
 from drivers.cpv_chip import Wedge, WindowTracker, frontier_points
 from drivers.geometry import CameraIntrinsics, Pose
 from runtime.tracking.uncertainty import PixelNoise, moment_covariance
+from sim_backends.cia402.motion import Segment
+from sim_backends.cia402.physics import Axis, FollowingErrorMonitor, servo_period
 from sim_backends.render import FrameRenderer, sphere_shape
+from sim_backends.settings import AxisPhysics
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNEL_MODULES = ("drivers.cpv_chip", "sim_backends.render", "runtime.tracking.uncertainty")
+KERNEL_MODULES = (
+    "drivers.cpv_chip",
+    "sim_backends.render",
+    "runtime.tracking.uncertainty",
+    "sim_backends.cia402.physics",
+)
 
 
 def compiled() -> dict[str, int]:
@@ -49,6 +57,13 @@ def test_using_the_kernels_compiles_nothing_after_import() -> None:
     moments = (150.0, 150.0 * 32, 150.0 * 25, 150.0 * 32**2 + 600, 150.0 * 32 * 25 + 40, 150.0 * 25**2 + 300)
     for dilation in (0, 3, 64):
         moment_covariance(moments, PixelNoise(1e-3, 2e-3), dilation_px=dilation, width=64, height=64)
+    axis, monitor = Axis(AxisPhysics()), FollowingErrorMonitor()
+    inputs = np.zeros(1, dtype=np.int64)
+    for segment in (Segment(0.0, 5.0), Segment(0.0, 1.0, -2.0, 0.5), None):
+        servo_period(axis, monitor, inputs, segment, 0.0, 0, 8, 1.25e-4, 1, 0.0, True)  # faults at once
+        servo_period(axis, monitor, inputs, segment, 0.0, 0, 8, 1.25e-4, 1 << 20, 1.0, False)
+    axis.step(0.1, 0.0, 1.25e-4, powered=True)
+    monitor.update(5.0, 1e-3, 2, 0.0)
     after = compiled()
     grown = sorted(k for k, n in after.items() if n != before.get(k))
     assert not grown, f"compiled at a first call, not at import: {grown}"

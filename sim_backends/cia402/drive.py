@@ -76,10 +76,11 @@ from sim_backends.cia402.faults import FaultSettings, TpdoFaults
 from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment
 from sim_backends.cia402.pdo import PDO_NOT_VALID, PdoChannel, check_write, is_pdo_object, read_channel
 from sim_backends.cia402.physics import (
-    NEGATIVE_LIMIT_BIT,
-    POSITIVE_LIMIT_BIT,
+    FOLLOWING_ERROR_FAULT,
+    NO_FAULT,
     Axis,
     FollowingErrorMonitor,
+    servo_period,
 )
 from sim_backends.cia402.port import NodePort
 from sim_backends.cia402.state_machine import HALT_BIT, Command, PowerState, PowerStateMachine
@@ -166,7 +167,7 @@ class SimDrive:
         self._stopping = False  # a stop ramp has begun (and been placed at the axis)
         self._internal_limit = False
         self._following_error = False
-        self._inputs = self._axis.limit_switches
+        self._inputs = np.array([self._axis.limit_switches], dtype=np.int64)  # the switch bits last seen
         self._sync_count = 0
         self._time_s = 0.0
         self._history: deque[SyncSample] = deque(maxlen=history_length)
@@ -705,22 +706,24 @@ class SimDrive:
         window = self._value(obj.FOLLOWING_ERROR_WINDOW)
         timeout_s = self._value(obj.FOLLOWING_ERROR_TIMEOUT) / 1000.0
         segment, limited = self._segment(period)
-        start = 0.0  # time into the period at which ``segment`` began
-        for i in range(steps):
-            if segment is None:
-                self._axis.step(0.0, 0.0, dt, powered=False)
-                self._inputs = self._axis.limit_switches
-                continue
-            t = i * dt
-            position, velocity = segment.at(t - start)
-            if self._supervise(position, velocity, dt, window, timeout_s):
-                # a fault: the reaction ramps from where the axis is, for the rest of the period
-                self._place_demand_at_axis(moving=True)
-                segment = self._demand.stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period - t)
-                start = t
-                position, velocity = segment.at(0.0)
-            self._axis.step(position, velocity, dt, powered=True)
-            limited = limited or self._axis.torque_saturated
+        supervise = self._machine.state is not PowerState.FAULT_REACTION_ACTIVE
+        run = (self._axis, self._monitor, self._inputs)
+        first, event, saturated = servo_period(*run, segment, 0.0, 0, steps, dt, window, timeout_s, supervise)
+        limited = limited or saturated
+        if event != NO_FAULT:
+            if event == FOLLOWING_ERROR_FAULT:
+                self._following_error = True
+                self._fault(obj.EMCY_FOLLOWING_ERROR)
+            else:
+                self._fault(obj.EMCY_REFERENCE_LIMIT)
+            # The reaction ramps from where the axis is, from this step for the rest of the period,
+            # with the monitors quiet: the fault (the power stage on) made the state FAULT REACTION
+            # ACTIVE, in which a second fault changes nothing.
+            t = first * dt
+            self._place_demand_at_axis(moving=True)
+            segment = self._demand.stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period - t)
+            _, _, saturated = servo_period(*run, segment, t, first, steps, dt, window, timeout_s, False)
+            limited = limited or saturated
         if segment is None:
             self._power_off()
         self._internal_limit = limited
@@ -772,31 +775,6 @@ class SimDrive:
             max_acceleration_rad_s2=self._value(obj.MAX_ACCELERATION) / scale,
             max_deceleration_rad_s2=self._value(obj.MAX_DECELERATION) / scale,
         )
-
-    def _supervise(
-        self, demand_rad: float, demand_velocity: float, dt: float, window: int, timeout_s: float
-    ) -> bool:
-        """Following error (0x6065 ``window``, 0x6066 timeout) and limit switches at a servo sample.
-
-        Returns whether the drive faulted.
-        """
-        inputs = self._axis.limit_switches
-        rising = inputs & ~self._inputs
-        self._inputs = inputs
-        if self._machine.state is PowerState.FAULT_REACTION_ACTIVE:
-            return False
-        into = (inputs & POSITIVE_LIMIT_BIT and demand_velocity > 0.0) or (
-            inputs & NEGATIVE_LIMIT_BIT and demand_velocity < 0.0
-        )
-        if rising or into:
-            self._fault(obj.EMCY_REFERENCE_LIMIT)
-            return True
-        error = demand_rad * self._counts_per_rad - self._axis.position_counts
-        if self._monitor.update(error, dt, window, timeout_s):
-            self._following_error = True
-            self._fault(obj.EMCY_FOLLOWING_ERROR)
-            return True
-        return False
 
     def _velocity_counts(self) -> int:
         return max(-(1 << 31), min((1 << 31) - 1, round(self._axis.velocity_counts_s)))
