@@ -109,9 +109,10 @@ class Wedge:
 class WindowTracker:
     """One tracking window of the chip.  ``process`` once per captured frame, in order.
 
-    ``rect`` is the configured window ``(x0, y0, x1, y1)``, half-open (SPEC.md C4.3).  A pixel
-    of a frame is target (in ``S``) when its value is ``>= threshold``: the chip's grey
-    threshold, or 1 for frames that are already 0/1.
+    ``rect`` is the configured window ``(x0, y0, x1, y1)``, half-open (SPEC.md C4.3), inside the
+    ``width`` x ``height`` sensor (else ``ValueError``).  A pixel of a frame is target (in ``S``)
+    when its value is ``>= threshold``: the chip's grey threshold, or 1 for frames that are
+    already 0/1.  The kernels index without bounds checks, so both are checked here.
     """
 
     def __init__(
@@ -123,6 +124,9 @@ class WindowTracker:
         dilation: int,
         threshold: int = 1,
     ):
+        x0, y0, x1, y1 = rect
+        if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+            raise ValueError(f"window {rect} is not inside the {width} x {height} sensor")
         self.rect = rect
         self.width, self.height = width, height
         self.mode = mode  # SelfWindowMode value: 0 NONE, 1 2D, 2 3D
@@ -146,10 +150,12 @@ class WindowTracker:
     ) -> tuple[int, tuple[int, int, int, int, int, int], tuple[int, int, int, int]]:
         """``(flags, (m00, m10, m01, m20, m11, m02), (f_max_u, f_max_v, f_min_u, f_min_v))`` of a frame.
 
-        ``frame`` is the full frame (uint8, height x width); ``wedge`` the mask in force for this
-        frame (3D mode), or None; ``epipole`` the one frontier points are measured from (None:
-        NO_POINT).
+        ``frame`` is the full frame (uint8, height x width, else ``ValueError``); ``wedge`` the
+        mask in force for this frame (3D mode), or None; ``epipole`` the one frontier points are
+        measured from (None: NO_POINT).
         """
+        if frame.shape != self._target.shape:
+            raise ValueError(f"a {frame.shape} frame for a {self.height} x {self.width} sensor")
         frame = np.ascontiguousarray(frame)  # the kernel's layout; a no-op for rendered frames
         if wedge is not None:
             wedge.parameters(self._wedge)

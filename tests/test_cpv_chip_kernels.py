@@ -100,3 +100,13 @@ def test_wedge_keep_and_frontier_points_match_the_reference() -> None:
         expected = reference_frontier_points(pattern, x0, y0, centroid, wedge.epipole)
         assert same_lines(ours, expected, wedge.epipole)
         assert all(type(v) is int for v in ours)  # plain ints, as the codec and the digest need
+
+
+def test_the_tracker_refuses_what_the_unchecked_kernels_could_overrun() -> None:
+    with pytest.raises(ValueError, match="not inside"):
+        WindowTracker((0, 0, WIDTH + 1, HEIGHT), WIDTH, HEIGHT, 1, 1)
+    with pytest.raises(ValueError, match="not inside"):
+        WindowTracker((10, 10, 10, 20), WIDTH, HEIGHT, 0, 1)  # empty
+    tracker = WindowTracker((0, 0, WIDTH, HEIGHT), WIDTH, HEIGHT, 1, 1)
+    with pytest.raises(ValueError, match="frame"):
+        tracker.process(np.zeros((HEIGHT - 1, WIDTH), dtype=np.uint8), None, None)
