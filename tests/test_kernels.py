@@ -23,6 +23,7 @@ KERNEL_MODULES = (
     "sim_backends.render",
     "runtime.tracking.uncertainty",
     "sim_backends.cia402.physics",
+    "sim_backends.cia402.motion",
 )
 
 

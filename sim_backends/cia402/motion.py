@@ -17,6 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from numba import types
+
+from drivers.kernels import kernel
+
 
 @dataclass(frozen=True)
 class Segment:
@@ -29,13 +33,7 @@ class Segment:
 
     def at(self, t: float) -> tuple[float, float]:
         """Demand position and velocity ``t`` seconds into the segment."""
-        if t >= self.stop_s:
-            t = self.stop_s
-            end_velocity = 0.0
-        else:
-            end_velocity = self.velocity_rad_s + self.acceleration_rad_s2 * t
-        position = self.start_rad + self.velocity_rad_s * t + 0.5 * self.acceleration_rad_s2 * t * t
-        return position, end_velocity
+        return segment_at(self.start_rad, self.velocity_rad_s, self.acceleration_rad_s2, self.stop_s, t)
 
 
 @dataclass(frozen=True)
@@ -94,3 +92,20 @@ class DemandGenerator:
 
     def _end(self, segment: Segment, t: float) -> None:
         self.position_rad, self.velocity_rad_s = segment.at(t)
+
+
+@kernel(types.UniTuple(types.float64, 2)(*[types.float64] * 5))
+def segment_at(start_rad, velocity_rad_s, acceleration_rad_s2, stop_s, t):
+    """``Segment.at`` on the segment's fields: compiled, so the drive's servo loop
+    (``physics.servo_period``) samples the demand with the same code."""
+    if t >= stop_s:
+        t = stop_s
+        end_velocity = 0.0
+    else:
+        end_velocity = velocity_rad_s + acceleration_rad_s2 * t
+    return start_rad + velocity_rad_s * t + 0.5 * acceleration_rad_s2 * t * t, end_velocity
+
+
+# A dispatcher's first call fills its type caches (~0.3 ms, ``drivers.kernels``): here, at import,
+# not in a drive's first SYNC.
+segment_at(0.0, 1.0, 0.0, math.inf, 0.5)

@@ -37,7 +37,7 @@ import numpy as np
 from numba import types
 
 from drivers.kernels import kernel
-from sim_backends.cia402.motion import Segment
+from sim_backends.cia402.motion import Segment, segment_at
 from sim_backends.settings import AxisPhysics
 
 NEGATIVE_LIMIT_BIT = 1 << 0  # 0x60FD bit 0
@@ -204,7 +204,8 @@ def servo_period(
 
 
 # ------------------------------------------------------------------------------------ the kernels
-# See drivers.kernels; each is the Python version's arithmetic in the same order.
+# See drivers.kernels.  The arithmetic is the Python's it replaced, in the same order
+# (bit-identical states).
 
 
 @kernel(types.int64(types.float64[::1], types.float64[::1]))
@@ -295,14 +296,7 @@ def _servo_period(
             _step(s, p, 0.0, 0.0, dt, False)
             inputs[0] = _limit_bits(s, p)
             continue
-        t = i * dt - start_s
-        # motion.Segment.at
-        if t >= stop:
-            t = stop
-            velocity = 0.0
-        else:
-            velocity = v0 + a0 * t
-        position = x0 + v0 * t + 0.5 * a0 * t * t
+        position, velocity = segment_at(x0, v0, a0, stop, i * dt - start_s)
         # the monitors, at the step's start
         switches = _limit_bits(s, p)
         rising = switches & ~inputs[0]
