@@ -127,8 +127,6 @@ class WindowTracker:
         x0, y0, x1, y1 = rect
         if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
             raise ValueError(f"window {rect} is not inside the {width} x {height} sensor")
-        self.rect = rect
-        self.width, self.height = width, height
         self.mode = mode  # SelfWindowMode value: 0 NONE, 1 2D, 2 3D
         self.dilation = dilation
         self.threshold = threshold
@@ -155,7 +153,8 @@ class WindowTracker:
         measured from (None: NO_POINT).
         """
         if frame.shape != self._target.shape:
-            raise ValueError(f"a {frame.shape} frame for a {self.height} x {self.width} sensor")
+            height, width = self._target.shape
+            raise ValueError(f"a {frame.shape} frame for a {height} x {width} sensor")
         frame = np.ascontiguousarray(frame)  # the kernel's layout; a no-op for rendered frames
         if wedge is not None:
             wedge.parameters(self._wedge)

@@ -51,7 +51,6 @@ class CpvEmulator:
     ) -> None:
         if width * height * max(width, height) ** 2 >= 2**63:
             raise ValueError(f"a {width} x {height} frame is too large for exact int64 moments")
-        self.threshold = threshold
         self.mode = mode
         self._tracker = WindowTracker((0, 0, width, height), width, height, int(mode), dilation_px, threshold)
         self._wedge: Wedge | None = None

@@ -31,6 +31,4 @@ from numba import njit
 
 def kernel(signature: Any = None) -> Callable[[Callable[..., Any]], Any]:
     """numba's ``njit`` with gazeloop's settings (module docstring): cached, GIL released."""
-    if signature is None:
-        return njit(cache=True, nogil=True)
-    return njit(signature, cache=True, nogil=True)
+    return njit(signature, cache=True, nogil=True)  # no signature: compiled with its kernel callers

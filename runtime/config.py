@@ -19,6 +19,7 @@ from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.types import SELF_WINDOW_MODES, AxisLimits
 from runtime.calibration.rig_geometry import resolve_path, tracking_geometry
 from runtime.config_schema import doc, dump, load
+from runtime.text_file import read_text_file
 from sim_backends.settings import SimSettings
 
 
@@ -319,13 +320,7 @@ def address_scheme(address: str) -> str:
 def load_rig(path: str | Path) -> RigConfig:
     """Read and validate a rig file; every problem is a one-line ``ConfigurationError``."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigurationError(f"{path}: no such rig file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigurationError(f"{path}: cannot read rig file ({err})") from None
-    return parse_rig(text, str(path), base_dir=path.parent)
+    return parse_rig(read_text_file(path, "rig"), str(path), base_dir=path.parent)
 
 
 def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = None) -> RigConfig:

@@ -34,6 +34,11 @@ def _calibrate(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str
     return status, captured.out, captured.err
 
 
+def _calibrate_files(paths: list[str], out: Path) -> int:
+    """``gazeloop calibrate intrinsics`` on image files of the mock's 6x5, 10 mm board."""
+    return main(["calibrate", "intrinsics", *paths, "--board", "6x5", "--square-m", "0.01", "-o", str(out)])
+
+
 def _save(images: list[np.ndarray], folder: Path, stem: str) -> list[str]:
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -49,22 +54,7 @@ def left_cal(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``calibrate intrinsics`` on PNG files of the mock's left camera, as a user would run it."""
     folder = tmp_path_factory.mktemp("left")
     paths = _save(intrinsics_views(LEFT, count=16, seed=4).images, folder, "board")
-    assert (
-        main(
-            [
-                "calibrate",
-                "intrinsics",
-                *paths,
-                "--board",
-                "6x5",
-                "--square-m",
-                "0.01",
-                "-o",
-                str(folder / "cal.json"),
-            ]
-        )
-        == 0
-    )
+    assert _calibrate_files(paths, folder / "cal.json") == 0
     return folder / "cal.json"
 
 
@@ -125,22 +115,7 @@ def test_real_files_intrinsics_then_hand_eye(capsys, tmp_path: Path, left_cal: P
 def test_real_files_stereo(capsys, tmp_path: Path, left_cal: Path) -> None:
     right_folder = tmp_path / "right"
     right_paths = _save(intrinsics_views(RIGHT, count=16, seed=4).images, right_folder, "board")
-    assert (
-        main(
-            [
-                "calibrate",
-                "intrinsics",
-                *right_paths,
-                "--board",
-                "6x5",
-                "--square-m",
-                "0.01",
-                "-o",
-                str(tmp_path / "right.json"),
-            ]
-        )
-        == 0
-    )
+    assert _calibrate_files(right_paths, tmp_path / "right.json") == 0
     rendered = stereo_views(RIG, count=10, seed=3)
     left = _save(rendered.images[0], tmp_path / "pairs", "l")
     right = _save(rendered.images[1], tmp_path / "pairs", "r")

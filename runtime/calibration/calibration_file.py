@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, Pose
+from runtime.text_file import read_text_file
 
 Matrix = NDArray[np.float64]
 
@@ -370,12 +371,7 @@ def load_calibration(path: str | Path, kinds: Iterable[str] | None = None) -> Ca
     ``ConfigurationError`` that starts with the path.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigurationError(f"{path}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigurationError(f"{path}: cannot read calibration file ({err})") from None
+    text = read_text_file(path, "calibration")
     try:
         table = json.loads(text)
     except json.JSONDecodeError as err:

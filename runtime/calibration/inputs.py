@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import Pose
+from runtime.text_file import read_text_file
 
 POSE_ROTATION_TOLERANCE = 1e-3
 
@@ -49,19 +50,10 @@ def read_images(paths: Sequence[str | Path]) -> list[NDArray[np.uint8]]:
     return images
 
 
-def _read_text(path: str | Path, what: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigurationError(f"{path}: no such {what} file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigurationError(f"{path}: cannot read {what} file ({err})") from None
-
-
 def read_angles(path: str | Path) -> list[tuple[float, float]]:
     """The ``(pan, tilt)`` rows (rad) of an angles CSV file."""
     angles: list[tuple[float, float]] = []
-    for number, line in enumerate(_read_text(path, "angles").splitlines(), start=1):
+    for number, line in enumerate(read_text_file(path, "angles").splitlines(), start=1):
         text = line.split("#", 1)[0].strip()
         if not text or (not angles and text.replace(" ", "").lower() == "pan,tilt"):
             continue
@@ -96,7 +88,7 @@ def _matrix(value: Any, shape: tuple[int, ...], where: str) -> NDArray[np.float6
 def read_poses(path: str | Path) -> list[Pose]:
     """The tool poses of a pivot-poses JSON file."""
     try:
-        table = json.loads(_read_text(path, "poses"))
+        table = json.loads(read_text_file(path, "poses"))
     except json.JSONDecodeError as err:
         raise ConfigurationError(f"{path}: invalid JSON at line {err.lineno} column {err.colno}") from None
     if not isinstance(table, list) or not table:

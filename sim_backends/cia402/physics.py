@@ -62,7 +62,6 @@ class Axis:
 
     def __init__(self, physics: AxisPhysics) -> None:
         self.physics = physics
-        self._counts_per_rad = physics.counts_per_rad
         p = physics
         self.parameters = np.array(
             (
@@ -82,7 +81,7 @@ class Axis:
         )
         self.state = np.zeros(_STATE_SIZE)
         self.state[_POSITION] = p.initial_position_rad
-        self.state[_COUNTS] = math.floor(p.initial_position_rad * self._counts_per_rad)
+        self.state[_COUNTS] = math.floor(p.initial_position_rad * p.counts_per_rad)
 
     @property
     def position_rad(self) -> float:
