@@ -2,7 +2,7 @@
 
 The simulated firmware (``sim_backends.cpv_firmware``) must pass every host-testable clause over
 a pty served from a child process, over TCP (``serial://socket://``) and over the in-process
-simulated USB device.  Runs are short (``duration_s`` 0.6 s at 500 Hz: about 2.5 s each) and the
+simulated USB device.  Runs are short (``duration_s`` 0.6 s at 250 Hz: about 2.5 s each) and the
 rate is below the sim's default so a busy CI machine does not make the simulator drop frames.
 """
 
@@ -30,7 +30,7 @@ from sim_backends.links.pty_server import spawn_pty_device
 
 REPO = Path(__file__).resolve().parents[1]
 SIM = "sim_backends.cpv_firmware:make_device"
-SIM_ARGS = ("frame_rate=500", "seed=3")
+SIM_ARGS = ("frame_rate=250", "seed=3")
 DURATION = 0.6
 
 
@@ -57,7 +57,7 @@ def pty_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[ConformanceRep
 def test_sim_passes_every_clause_over_pty(pty_report: tuple[ConformanceReport, Path]) -> None:
     report, _ = pty_report
     _assert_all_pass(report)
-    assert "500 Hz" in report.verdict("C7.4").measured
+    assert "250 Hz" in report.verdict("C7.4").measured
     assert "jitter p99" in report.verdict("C7.4").measured
     assert "drift" in report.verdict("C9.2").measured
 

@@ -17,12 +17,12 @@ from sim_backends.links.faults import FaultyDevice
 from sim_backends.links.pty_server import spawn_pty_device
 
 REPO = Path(__file__).resolve().parents[1]
-BASE = ("frame_rate=500", "seed=5")
+BASE = ("frame_rate=250", "seed=5")
 _FAULT_KEYS = {"corrupt", "drop", "truncate", "duplicate", "byte_drop"}
 
 
 def faulty_sim(*args: str) -> FaultyDevice:
-    """The sim firmware behind a ``FaultyDevice``: ``corrupt=5e-5 drop=0.02 ...`` plus sim options."""
+    """The sim firmware behind a ``FaultyDevice``: ``corrupt=1e-4 drop=0.02 ...`` plus sim options."""
     faults = {k: float(v) for k, _, v in (a.partition("=") for a in args) if k in _FAULT_KEYS}
     rest = [a for a in args if a.partition("=")[0] not in _FAULT_KEYS]
     return FaultyDevice(make_device(*rest), seed=11, **faults)
@@ -55,8 +55,8 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         # Bit flips on the device->host stream: frames fail their CRC and vanish from the seq.
         (
             "tests.test_conformance_faults:faulty_sim",
-            ("corrupt=5e-5",),  # ~10 damaged frames a run: enough to see, rare enough to spare answers
-            None,
+            ("corrupt=1e-4",),  # ~10 damaged frames a run; the suite resends what a damaged answer
+            None,  # left unanswered, so only the stream's clauses fail
             {"C1.1", "C2.1", "C2.2", "C3.3"},
         ),
         # Whole frames lost on the link: only the sequence numbers show it (resends cover answers).
@@ -65,9 +65,11 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         ("tests.test_conformance_faults:mask_ignoring_sim", (), None, {"C6.7", "C7.7"}),
         # A link too slow for the declared rate: the device drops (and counts) frames: the rate
         # clause (and at times C7.3, ALSO_MAY_FAIL).
-        ("sim_backends.cpv_firmware:make_device", (), 25000.0, {"C7.4"}),
-        # A device clock 300 ppm fast: the clock clause.
-        ("sim_backends.cpv_firmware:make_device", ("drift_ppm=300",), None, {"C7.8"}),
+        ("sim_backends.cpv_firmware:make_device", (), 12500.0, {"C7.4"}),
+        # A device clock 0.2 % fast (an MCU left on an untrimmed RC oscillator): the clock clause. A
+        # clock nearer the 100 ppm limit is out of spec too, but ~1 s of pings on a loaded host resolves
+        # the rate only to ±60 ppm or so, and C7.8 fails a clock only beyond 100 ppm + 3 sigma.
+        ("sim_backends.cpv_firmware:make_device", ("drift_ppm=2000",), None, {"C7.8"}),
     ],
     ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift"],
 )
@@ -80,6 +82,6 @@ def test_injected_fault_fails_exactly_its_clauses(
     assert expected <= failed <= expected | ALSO_MAY_FAIL.get(rate, set()), format_table(report)
 
 
-# On the slow link a TIME_PONG can wait behind a feature frame already on the wire (~4 ms at
-# 25 kB/s), and then it misses C7.3's 5 ms: the same fault seen by a second clause, in some runs.
-ALSO_MAY_FAIL = {25000.0: {"C7.3"}}
+# On the slow link a TIME_PONG can wait behind a feature frame already on the wire (~8 ms at
+# 12.5 kB/s), and then it misses C7.3's 5 ms: the same fault seen by a second clause, in some runs.
+ALSO_MAY_FAIL = {12500.0: {"C7.3"}}

@@ -3,6 +3,8 @@ C2.3, C3.2, C5.1, C5.2, C6.12): each is NAKed as SPEC.md says and changes nothin
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
     DeviceState,
@@ -14,7 +16,7 @@ from firmware_protocol import (
     encode_frame,
 )
 from firmware_protocol import cobs as _cobs
-from firmware_protocol.clauses import STATUS_PERIOD_STREAMING_S
+from firmware_protocol.clauses import HOST_RETRIES, HOST_RETRY_S, STATUS_PERIOD_STREAMING_S
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _payload, _seq_gap, _wire, raw_frame
 from runtime.conformance.cpv.session import _Exchange, _Rx, _Sent
@@ -105,71 +107,38 @@ class RefusedFrameChecks(SuiteBase):
             version=0x20,
         )
         # C1.3: garbage, then a delimiter, then a good frame: the good frame is served.
-        before = len(s.rx)
-        ping = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
-        s.pings[ping["host_time_us"]] = ping.device_time_us
-        s.write(
-            b"\x13\x37\xc0\xff\xee\x00" + encode(ping),
-            _Sent(ping.seq, int(ping.type), 0, True, "TIME_PING after garbage"),
-        )
-        damaged += 1
-        pong = s.wait_for(
-            lambda r: r.msg.type is MessageType.TIME_PONG and r.msg["host_time_us"] == ping["host_time_us"],
-            0.3,
-            before,
-        )
+        ex = self._ping_after("TIME_PING after garbage", lambda m: b"\x13\x37\xc0\xff\xee\x00" + encode(m))
+        damaged += ex.attempts  # each attempt's garbage is one damaged frame for the device
         self.check(
             "good frame after garbage is served",
             ("C1.3",),
-            pong is not None,
-            "TIME_PONG received" if pong else "no TIME_PONG",
-            "the TIME_PING after garbage and 0x00 was not answered",
+            _is_pong(ex),
+            "TIME_PONG received" if _is_pong(ex) else "no TIME_PONG",
+            f"the TIME_PING after garbage and 0x00 drew {_answer_name(ex)} ({ex.attempts} tries)",
         )
         # C1.4: empty frames draw no NAK and count no error.
-        before = len(s.rx)
-        ping = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
-        s.pings[ping["host_time_us"]] = ping.device_time_us
-        s.write(
-            b"\x00\x00\x00" + encode(ping),
-            _Sent(ping.seq, int(ping.type), 0, True, "TIME_PING after empty frames"),
-        )
-        pong = s.wait_for(
-            lambda r: r.msg.type is MessageType.TIME_PONG and r.msg["host_time_us"] == ping["host_time_us"],
-            0.3,
-            before,
-        )
+        ex = self._ping_after("TIME_PING after empty frames", lambda m: b"\x00\x00\x00" + encode(m))
         s.drain(0.01)
-        naks = [r for r in s.rx[before:] if r.msg.type is MessageType.NAK]
+        naks = [r for r in s.rx[ex.start :] if r.msg.type is MessageType.NAK]
         self.check(
             "empty frames ignored",
             ("C1.4",),
-            pong is not None and not naks,
-            f"TIME_PONG {'received' if pong else 'missing'}, {len(naks)} NAK",
+            _is_pong(ex) and not naks,
+            f"TIME_PONG {'received' if _is_pong(ex) else 'missing'}, {len(naks)} NAK",
             "empty frames drew a NAK" if naks else "the TIME_PING after empty frames was not answered",
         )
         # C5.2: a newer minor version with appended bytes is accepted.
-        ping = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
-        s.pings[ping["host_time_us"]] = ping.device_time_us
-        before = len(s.rx)
-        s.write(
-            raw_frame(
-                0x11, int(ping.type), ping.seq, ping.device_time_us, _payload(ping) + b"\x07\x07\x07\x07"
+        ex = self._ping_after(
+            "TIME_PING v1.1",
+            lambda m: raw_frame(
+                0x11, int(m.type), m.seq, m.device_time_us, _payload(m) + b"\x07\x07\x07\x07"
             ),
-            _Sent(ping.seq, int(ping.type), 0, True, "TIME_PING v1.1"),
-        )
-        got = s.wait_for(
-            lambda r: (
-                (r.msg.type is MessageType.TIME_PONG and r.msg["host_time_us"] == ping["host_time_us"])
-                or (r.msg.type is MessageType.NAK and r.msg["offending_seq"] == ping.seq)
-            ),
-            0.3,
-            before,
         )
         self.check(
             "newer minor version accepted",
             ("C5.2",),
-            got is not None and got.msg.type is MessageType.TIME_PONG,
-            "v1.1 TIME_PING with 4 extra bytes: " + (got.msg.name if got else "no answer"),
+            _is_pong(ex),
+            "v1.1 TIME_PING with 4 extra bytes: " + _answer_name(ex),
             "a v1.1 TIME_PING with appended bytes was not answered by TIME_PONG",
         )
         # Commands the state refuses or ignores while streaming.
@@ -177,23 +146,30 @@ class RefusedFrameChecks(SuiteBase):
         self._expect_nak("CONFIGURE while streaming", ("C6.4",), ex, NakCode.BAD_STATE)
         ex = s.command(MessageType.MASK_UPDATE, **self._mask_fields(0, 0))
         self._expect_nak("MASK_UPDATE in mode NONE", ("C6.7",), ex, NakCode.BAD_STATE)
-        before = len(s.rx)
         ex = s.command(MessageType.START, "START while streaming")
         self._expect_ack("START while streaming", ("C6.5",), ex)
-        # C6.12: a burst of damaged frames; NAKs may be limited, every frame is counted.
+        # C6.12: a burst of damaged frames; NAKs may be limited, every frame is counted.  A burst
+        # whose NAKs all went missing is sent again, as an unanswered command would be (C8.2): a
+        # lossy link may lose the one NAK a rate-limiting device sends.
         burst = 10
-        seqs = []
-        data = bytearray()
-        for _ in range(burst):
-            m = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
-            seqs.append(m.seq)
-            data += flip_crc(m)
-            s.sent[m.seq] = _Sent(m.seq, int(m.type), s.host_us(), False, "burst")
-        b0 = len(s.rx)
-        s.write(bytes(data))
-        damaged += burst
-        s.drain(0.1)
-        nak_burst = [r for r in s.rx[b0:] if r.msg.type is MessageType.NAK and r.msg["offending_seq"] in seqs]
+        nak_burst: list[_Rx] = []
+        bursts = 0
+        while not nak_burst and bursts <= HOST_RETRIES:
+            bursts += 1
+            seqs = []
+            data = bytearray()
+            for _ in range(burst):
+                m = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
+                seqs.append(m.seq)
+                data += flip_crc(m)
+                s.sent[m.seq] = _Sent(m.seq, int(m.type), s.host_us(), False, "burst")
+            b0 = len(s.rx)
+            s.write(bytes(data))
+            damaged += burst
+            s.drain(HOST_RETRY_S)
+            nak_burst = [
+                r for r in s.rx[b0:] if r.msg.type is MessageType.NAK and r.msg["offending_seq"] in seqs
+            ]
         bad = [r for r in nak_burst if r.msg["code"] != NakCode.BAD_CRC]
         ctx.damaged_sent = damaged
         st2 = s.next_status(STATUS_PERIOD_STREAMING_S + 0.2)
@@ -231,9 +207,27 @@ class RefusedFrameChecks(SuiteBase):
             "NAK rate limit",
             ("C6.12",),
             1 <= len(nak_burst) <= burst and not bad and ok is not False,
-            f"{burst} damaged frames in one write: {len(nak_burst)} NAKs; {counted}",
+            f"{burst} damaged frames in one write: {len(nak_burst)} NAKs ({bursts} bursts); {counted}",
             f"{len(nak_burst)} NAKs ({len(bad)} not BAD_CRC) for {burst} damaged frames; {counted}",
         )
+
+    def _ping_after(self, label: str, wire: Callable[[Message], bytes]) -> _Exchange:
+        """A TIME_PING sent as ``wire`` frames it, resent (C8.2) until its TIME_PONG or a NAK naming it."""
+        s = self.s
+        echo: dict[int, int] = {}  # seq -> the host_time_us its pong must echo
+
+        def build() -> tuple[bytes, _Sent]:
+            m = s.next_message(MessageType.TIME_PING, host_time_us=s.host_us())
+            s.pings[m["host_time_us"]] = m.device_time_us
+            echo[m.seq] = m["host_time_us"]
+            return wire(m), _Sent(m.seq, int(m.type), 0, True, label)
+
+        def match(r: _Rx, sent: _Sent) -> bool:
+            if r.msg.type is MessageType.NAK:
+                return r.msg["offending_seq"] == sent.seq
+            return r.msg.type is MessageType.TIME_PONG and r.msg["host_time_us"] == echo[sent.seq]
+
+        return s.exchange(label, build, match)
 
     def _raw_typed(self, name: str, msg: Message, type_id: int) -> _Exchange:
         s = self.s
@@ -248,6 +242,14 @@ class RefusedFrameChecks(SuiteBase):
             return r.msg.type is MessageType.NAK and r.msg["offending_seq"] == sent.seq
 
         return s.exchange(name, build, match)
+
+
+def _is_pong(ex: _Exchange) -> bool:
+    return ex.answer is not None and ex.answer.msg.type is MessageType.TIME_PONG
+
+
+def _answer_name(ex: _Exchange) -> str:
+    return ex.answer.msg.name if ex.answer is not None else "no answer"
 
 
 def _reference_nak(chunk: bytes) -> NakCode:
