@@ -358,6 +358,7 @@ class CpvBoard(VisionBoard):
                 thread.join(timeout=2.0)
         session, self._session = self._session, None
         if session is not None:
+            self._retire(session)  # counters() after close still includes this session's decoder
             session.link.close()
 
     # -- the cycle ----------------------------------------------------------------------------------

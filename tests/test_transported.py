@@ -47,6 +47,10 @@ def test_mock_rig_tracks_through_real_ptys(tmp_path: Path, capsys) -> None:
     for view in ("left", "right"):
         board = summary["counters"][f"board.{view}"]
         assert board["feature_frames"] > 2000 and board["crc_errors"] == 0 and board["reconnects"] == 0
+        # The link counters outlive the closed link (they were 0 in the summary once).
+        assert (
+            board["frames"] >= board["feature_frames"] and board["bytes"] > 16 * board["frames"]
+        )  # 16: the header alone
 
 
 def test_geometry_the_firmware_cannot_reproduce_is_refused() -> None:
