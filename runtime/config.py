@@ -69,6 +69,13 @@ class RealtimeSettings:
         default=100.0,
         metadata=doc("a driver's I/O thread gets the GIL from the busy-waiting loop within this, us"),
     )
+    cpu_dma_latency_us: int = field(
+        default=-1,
+        metadata=doc(
+            "hold /dev/cpu_dma_latency at this, us, for the run: idle CPUs poll instead of"
+            " sleeping (0 helps rigs with child processes and threads); -1 = leave it"
+        ),
+    )
 
     def __post_init__(self) -> None:
         if not 0 <= self.priority <= 99:
@@ -77,6 +84,10 @@ class RealtimeSettings:
             raise ConfigurationError(f"realtime.spin_us = {self.spin_us}: must be >= 0")
         if not self.gil_switch_us > 0:
             raise ConfigurationError(f"realtime.gil_switch_us = {self.gil_switch_us}: must be > 0")
+        if self.cpu_dma_latency_us < -1:
+            raise ConfigurationError(
+                f"realtime.cpu_dma_latency_us = {self.cpu_dma_latency_us}: must be >= 0, or -1 (leave it)"
+            )
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ import ctypes.util
 import gc
 import logging
 import os
+import struct
 import sys
 from collections.abc import Iterator
 
@@ -25,6 +26,7 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
 _RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+_PM_QOS = "/dev/cpu_dma_latency"
 
 
 @contextlib.contextmanager
@@ -40,6 +42,8 @@ def realtime_process(options: RealtimeSettings, period_ns: int) -> Iterator[list
             stack.enter_context(_fifo(options.priority, busy_share, applied))
         if options.cpu >= 0:
             stack.enter_context(_affinity(options.cpu, applied))
+        if options.cpu_dma_latency_us >= 0:
+            stack.enter_context(_cpu_latency(options.cpu_dma_latency_us, applied))
         if options.lock_memory:
             stack.enter_context(_mlockall(applied))
         if options.disable_gc:
@@ -95,6 +99,30 @@ def _affinity(cpu: int, applied: list[str]) -> Iterator[None]:
     finally:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, before)
+
+
+@contextlib.contextmanager
+def _cpu_latency(latency_us: int, applied: list[str]) -> Iterator[None]:
+    # Linux's PM QoS request: while the file stays open, no CPU enters an idle state that takes
+    # longer than latency_us to leave.  At 0 an idle CPU polls.  Why it matters: a reader thread
+    # or a child process wakes on a CPU that went idle, and on a VM leaving the halt state is a
+    # round trip through the hypervisor; so is the loop's own wake-up after it waited for the GIL.
+    # Closing the file (process exit included) withdraws the request.
+    fd = -1
+    try:
+        fd = os.open(_PM_QOS, os.O_WRONLY)  # no O_CREAT: a missing device is an error, not a file
+        os.write(fd, struct.pack("=i", latency_us))
+    except OSError as err:
+        if fd >= 0:
+            os.close(fd)
+        log.warning("cannot hold %s at %d us (%s); CPUs may sleep between cycles", _PM_QOS, latency_us, err)
+        yield
+        return
+    applied.append(f"CPU latency {latency_us} us")
+    try:
+        yield
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
