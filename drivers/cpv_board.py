@@ -25,8 +25,8 @@ Lifecycle (SPEC.md §8, C8.1-C8.3):
 
 Time base.  The driver's host clock is ``time.monotonic``.  Device timestamps
 map to it through the clock fit (``ClockFit.to_host``).  The run's clock is
-learnt once, at the first ``read(time, ...)``: ``run_offset = monotonic() -
-time`` (the only clock read on the loop's path, once per run), and every
+learnt from the ``read(time, ...)`` calls (``drivers.run_time``: the smallest
+``monotonic() - time``, the only clock read on the loop's path), and every
 frame's ``exposure_time = host_exposure - run_offset``.  The fit is
 offset-only until its samples span ``DRIFT_MIN_SPAN_S`` (a drift estimated
 from a 10 ms burst would be noise); after that it fits offset and drift over
@@ -60,6 +60,7 @@ from drivers.cpv_link import ByteLink, open_link
 from drivers.errors import ConfigurationError, DeviceTimeoutError, GazeloopError, LinkBrokenError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
+from drivers.run_time import RunTimeAxis
 from drivers.types import BoardRequest, FeatureFrame, Moments, WindowFeatures, WindowFlags
 from firmware_protocol import (
     COUNTERS,
@@ -265,7 +266,7 @@ class CpvBoard(VisionBoard):
         self._write_lock = threading.Lock()
         self._frame_lock = threading.Lock()
         self._latest: tuple[int, float, tuple[WindowFeatures, ...]] | None = None
-        self._run_offset: float | None = None
+        self._run_time = RunTimeAxis()
         self._answers: dict[int, Message] = {}
         self._answer_cond = threading.Condition()
         self._sendq: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue(maxsize=SEND_QUEUE)
@@ -365,15 +366,13 @@ class CpvBoard(VisionBoard):
 
     def read(self, time: float, period: float) -> FeatureFrame | None:
         """The newest complete frame since the last call, or None.  Never blocks."""
-        if self._run_offset is None:
-            # The run's clock is learnt once: host monotonic time minus run time.
-            self._run_offset = _time.monotonic() - time
+        run_offset = self._run_time.offset(time)
         with self._frame_lock:
             item, self._latest = self._latest, None
         if item is None:
             return None
         frame_id, host_s, windows = item
-        return FeatureFrame(frame_id, host_s - self._run_offset, windows)
+        return FeatureFrame(frame_id, host_s - run_offset, windows)
 
     def write(self, time: float, period: float, request: BoardRequest) -> None:
         """Queue a REACQUIRE (all windows) when asked and the board self-windows, and a 3D mask

@@ -71,8 +71,8 @@ The thread never dies with a traceback.
 Time base (as ``drivers.cpv_board``).  Frames are stamped with ``time.monotonic`` on the
 capture thread: a camera's frame when ``VideoCapture.read`` returns it (the driver's
 latency before that is not known to OpenCV), a file's frame at its presentation time.
-The run's clock is learnt once, at the first ``read(time, ...)``: ``run_offset =
-monotonic() - time``, and ``exposure_time = stamp - run_offset``.
+The run's clock is learnt from the ``read(time, ...)`` calls (``drivers.run_time``):
+``exposure_time = stamp - run_offset``.
 """
 
 from __future__ import annotations
@@ -102,6 +102,7 @@ from drivers.errors import (
 )
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
+from drivers.run_time import RunTimeAxis
 from drivers.types import BoardRequest, EpipolarMask, FeatureFrame, WindowFeatures, WindowFlags
 from firmware_protocol import SELF_WINDOW_MODE_NAMES, SelfWindowMode
 
@@ -316,7 +317,7 @@ class OpenCvBoard(VisionBoard):
         self._frame_lock = threading.Lock()
         self._latest: tuple[int, float, tuple[WindowFeatures, ...]] | None = None
         self._next_id = 0
-        self._run_offset: float | None = None
+        self._run_time = RunTimeAxis()
         self._asked = _Asked()  # replaced by the loop's thread only
         self._applied = _Asked()  # the counts the capture thread has applied (its own)
         self._fault: Callable[[], GazeloopError] | None = None
@@ -472,9 +473,7 @@ class OpenCvBoard(VisionBoard):
 
         Never blocks.
         """
-        if self._run_offset is None:
-            # The run's clock is learnt once: host monotonic time minus run time.
-            self._run_offset = _time.monotonic() - time
+        run_offset = self._run_time.offset(time)
         if self._fault is not None:
             raise self._fault()
         with self._frame_lock:
@@ -483,7 +482,7 @@ class OpenCvBoard(VisionBoard):
             return None
         self._counts["delivered"] += 1
         frame_id, stamp, windows = item
-        return FeatureFrame(frame_id, stamp - self._run_offset, windows)
+        return FeatureFrame(frame_id, stamp - run_offset, windows)
 
     def write(self, time: float, period: float, request: BoardRequest) -> None:
         """Hand ``reacquire`` and ``mask`` to the capture thread for its next frame.  Never blocks."""

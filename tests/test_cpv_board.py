@@ -220,11 +220,11 @@ def test_pty_handshake_frames_newest_wins_and_time_sync(
     assert devices[-1].received[:2] == ["HELLO", "CONFIGURE"]
     board.activate()
     t0 = time.monotonic()
-    assert board.read(0.0, 0.001) is None or True  # first read fixes the run clock at monotonic t0
+    assert board.read(0.0, 0.001) is None or True  # the run clock's epoch: monotonic t0
     # Let frames pile up unread: read must hand over only the newest and count the rest.
     assert wait_until(lambda: board.counters()["feature_frames"] >= 30)
     before = board.counters()["feature_frames"]
-    frame = board.read(0.5, 0.001)
+    frame = board.read(time.monotonic() - t0, 0.001)  # called on time, as a real-time loop calls
     assert frame is not None
     assert frame.frame_id >= before - 1
     assert board.counters()["superseded"] >= before - 2
