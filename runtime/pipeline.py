@@ -132,6 +132,7 @@ class ViewTracker:
         self.command = (0.0, 0.0)  # pan, tilt rad/s
         self.reacquire_requests = 0
         self.lost_frames = 0
+        self.unposed_frames = 0  # frames older than the encoder history, not used
 
     def observe(self, time: float, head: HeadState, frame: FeatureFrame | None) -> BoardRequest:
         """Take in this cycle's head state and frame; return the request for the board.
@@ -149,6 +150,12 @@ class ViewTracker:
             if time - self.last_frame_time > self.vision_timeout:
                 self.command = (0.0, 0.0)
                 self.controller.reset()
+            return _KEEP
+        if len(self.heads) == HISTORY and frame.exposure_time < self.heads[0].stamp:
+            # Exposed before the oldest encoder sample kept (a link that fell behind): the head's
+            # pose then is unknown, and the oldest sample held in its place threw 3D estimates off
+            # by decimetres.  Not a sighting, and not a sign of life for the vision timeout.
+            self.unposed_frames += 1
             return _KEEP
         self.last_frame_time = time
         window = frame.windows[0]
@@ -205,7 +212,11 @@ class ViewTracker:
         return best
 
     def counters(self) -> dict[str, int]:
-        counts = {"lost_frames": self.lost_frames, "reacquire_requests": self.reacquire_requests}
+        counts = {
+            "lost_frames": self.lost_frames,
+            "unposed_frames": self.unposed_frames,
+            "reacquire_requests": self.reacquire_requests,
+        }
         for axis, limiter in (("pan", self.pan), ("tilt", self.tilt)):
             if limiter is not None:
                 counts.update({f"{axis}_{k}": v for k, v in limiter.counters().items()})

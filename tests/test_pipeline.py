@@ -140,3 +140,25 @@ def test_3d_masks_go_to_the_other_board_and_never_carry_nan() -> None:
     task.step(bad)
     assert all(request.mask is None for request in bad.requests.values())
     assert task.masker.masks_sent == sent and task.masker.masks_skipped >= 1
+
+
+def test_a_frame_older_than_the_encoder_history_is_not_used() -> None:
+    """A link that fell behind delivers a frame exposed before the oldest head sample kept: its
+    pose is unknown, so it is counted and dropped, never posed with the oldest sample held."""
+    from runtime.pipeline import HISTORY
+
+    task = TrackingTask(mock_rig(), 1e-3)
+    pans = {"left": 0.0625, "right": -0.0625}
+    for k in range(HISTORY):
+        task.step(_cycle(k, {"left": None, "right": None}, pans))
+    k = HISTORY
+    oldest = (k - HISTORY + 1) * 1e-3  # the history now spans cycles 1 .. HISTORY
+    task.step(_cycle(k, {"left": _frame(1, oldest - 1e-4), "right": _frame(1, oldest - 1e-4, u=64)}, pans))
+    left, right = task.views
+    assert left.unposed_frames == right.unposed_frames == 1
+    assert not left.sightings and not right.sightings and task.estimates == 0
+    task.step(
+        _cycle(k + 1, {"left": _frame(2, oldest + 1e-3), "right": _frame(2, oldest + 1e-3, u=64)}, pans)
+    )
+    assert len(left.sightings) == len(right.sightings) == 1  # a frame inside the history is used
+    assert task.counters()["left.unposed_frames"] == 1
