@@ -171,8 +171,9 @@ class SimCpvFirmware:
     fixed, unless ``viewpoint`` is given), ``max_frame_rate_hz`` (declared in CAPABILITIES),
     ``clock_offset_s``/``drift_ppm``
     (the device clock, module docstring), ``serial`` (board serial, <= 16 UTF-8 bytes).
-    ``viewpoint`` maps a frame's device exposure time (s) to ``(scene time s, ray basis
-    [R K^-1 | t])``, replacing the fixed camera: a board that sees through a moving head.
+    ``viewpoint`` maps a frame's exposure time on the transport's clock (the ``now`` of the calls,
+    s) to ``(scene time s, ray basis [R K^-1 | t])``, replacing the fixed camera: a board that
+    sees through a moving head.
     """
 
     def __init__(
@@ -400,7 +401,7 @@ class SimCpvFirmware:
         if self._viewpoint is None:
             t, rays = exposure - self._epoch, self._rays
         else:
-            t, rays = self._viewpoint(exposure)
+            t, rays = self._viewpoint(self._to_host(exposure))
         objects = [self.scene.target_shape(t)]
         obstacle = self.scene.obstacle_at(t)
         if obstacle is not None:
@@ -896,10 +897,10 @@ def make_device(*args: str) -> SimCpvFirmware:
 def _head_viewpoint(path: str, view: str) -> Callable[[float], tuple[float, NDArray[np.float64]]]:
     """Render through the mock rig head ``view`` whose angles another process publishes at ``path``.
 
-    Each frame shows the scene at the latest published loop time, through the
-    head at its angles then (at most one loop period older than the frame's
-    exposure stamp).  The publisher writes the head's starting angles before
-    the board is started.
+    Each frame shows the scene at the loop time of its exposure, through the head's angles then
+    (``AngleReader.angles_at``: the latest published record moved on at its rates).  The
+    transport's clock must be the publisher's (both ``time.monotonic``).  The publisher writes
+    the head's starting angles before the board is started.
     """
     from drivers.geometry import camera_matrix
     from sim_backends.head_angles import AngleReader
@@ -915,8 +916,8 @@ def _head_viewpoint(path: str, view: str) -> Callable[[float], tuple[float, NDAr
     # camera_matrix with the hand-eye rotation times K^-1 gives [R K^-1 | t] directly
     ray_mount = HeadMount(mount.base, Pose(mount.hand_eye.rotation @ k_inv, mount.hand_eye.translation))
 
-    def look(exposure_device_s: float) -> tuple[float, NDArray[np.float64]]:
-        time, pan, tilt = reader.read() or (0.0, 0.0, 0.0)
+    def look(exposure_s: float) -> tuple[float, NDArray[np.float64]]:
+        time, pan, tilt = reader.angles_at(exposure_s) or (0.0, 0.0, 0.0)
         return time, camera_matrix(ray_mount, pan, tilt)[:3]
 
     return look

@@ -66,7 +66,7 @@ class TransportedBoard(VisionBoard):
         """Start the firmware process, then configure the driver on the device it prints."""
         publisher = AnglePublisher(self.view)
         self._resources.callback(publisher.close)
-        publisher.publish(0.0, *self.world.views[self.view].angles_at(0.0))
+        publisher.publish(0.0, *self.world.views[self.view].angles_at(0.0), running=False)
         self.world.angle_sinks[self.view] = publisher.publish
         self._resources.callback(self.world.angle_sinks.pop, self.view, None)
         try:

@@ -17,7 +17,7 @@ from drivers.registry import open_board
 from firmware_protocol import SelfWindowMode
 from runtime.cli import main
 from runtime.config import dump_rig, mock_rig
-from sim_backends.head_angles import AnglePublisher, AngleReader
+from sim_backends.head_angles import MAX_EXTRAPOLATION_S, AnglePublisher, AngleReader
 from tests.sim_contexts import mock_context
 
 
@@ -63,17 +63,46 @@ def test_geometry_the_firmware_cannot_reproduce_is_refused() -> None:
 
 
 def test_head_angles_round_trip_between_writer_and_reader() -> None:
-    publisher = AnglePublisher("test")
+    now = [100.0]
+    publisher = AnglePublisher("test", clock=lambda: now[0])
     try:
         reader = AngleReader(publisher.path)
-        assert reader.read() is None
-        publisher.publish(0.25, 0.1, -0.2)
-        assert reader.read() == (0.25, 0.1, -0.2)
-        publisher.publish(0.5, 0.3, 0.4)
-        assert reader.read() == (0.5, 0.3, 0.4)
+        assert reader.read() is None and reader.angles_at(100.0) is None
+        publisher.publish(0.0, 0.1, -0.2, running=False)  # the starting angles: no write time
+        assert reader.angles_at(123.0) == (0.0, 0.1, -0.2)  # loop time unknown yet: the record's
+        now[0] = 100.0002
+        publisher.publish(0.0, 0.1, -0.2)  # cycle 0, run at monotonic 100.0002
+        now[0] = 100.0013
+        publisher.publish(0.001, 0.2, -0.1)  # cycle 1, 0.1 ms later than cycle 0's lag
+        record = reader.read()
+        assert record is not None and record[:3] == (0.001, 0.2, -0.1)
+        assert record.pan_rate == pytest.approx(100.0) and record.tilt_rate == pytest.approx(100.0)
     finally:
         publisher.close()
     assert not Path(publisher.path).exists()
+
+
+def test_head_angles_place_an_exposure_on_the_loop_time_axis() -> None:
+    """The loop epoch is the smallest write lag seen; an exposure is rendered at its loop time with
+    the head moved on at the record's rates, also when the loop stalled (bounded extrapolation)."""
+    now = [50.0]
+    publisher = AnglePublisher("test", clock=lambda: now[0])
+    try:
+        reader = AngleReader(publisher.path)
+        for k, lag in enumerate((0.0003, 0.0001, 0.0002)):  # cycle k at loop time k ms
+            now[0] = 50.0 + k * 0.001 + lag
+            publisher.publish(k * 0.001, 0.01 * k, -0.02 * k)  # 10 rad/s and -20 rad/s
+            reader.read()
+        # the epoch is 50.0001 (cycle 1's lag); an exposure at monotonic 50.0026 is loop time 2.5 ms
+        time, pan, tilt = reader.angles_at(50.0026)
+        assert time == pytest.approx(0.0025)
+        assert pan == pytest.approx(0.02 + 10 * 0.0005) and tilt == pytest.approx(-0.04 - 20 * 0.0005)
+        # a loop stalled 40 ms after cycle 2: the head is moved on by at most MAX_EXTRAPOLATION_S
+        time, pan, _ = reader.angles_at(50.0421)
+        assert time == pytest.approx(0.042)
+        assert pan == pytest.approx(0.02 + 10 * MAX_EXTRAPOLATION_S)
+    finally:
+        publisher.close()
 
 
 def test_the_rig_self_window_mode_reaches_the_driver_of_the_child_board() -> None:
