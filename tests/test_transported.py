@@ -7,6 +7,8 @@ driver's reader thread of the interpreter lock (``sim_backends/transported.py``)
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -110,3 +112,44 @@ def test_the_rig_self_window_mode_reaches_the_driver_of_the_child_board() -> Non
     board = open_board("sim+pty://board/left", replace(mock_context("left"), self_window="3d"))
     assert board.options.mode == SelfWindowMode.MODE_3D  # type: ignore[attr-defined]
     board.close()  # never configured: no child process was started
+
+
+_TORN_READER = """
+import sys, time
+from sim_backends.head_angles import AngleReader
+reader = AngleReader(sys.argv[1])
+missing = torn = reads = 0
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    record = reader.read()
+    reads += 1
+    if record is None:
+        missing += 1
+    elif not (record.pan == 2 * record.time and record.tilt == -record.time):
+        torn += 1
+print(reads, missing, torn)
+"""
+
+
+def test_a_reader_in_another_process_never_sees_a_partial_record() -> None:
+    """The writer publishes as fast as it can while a child process reads: every read is a whole
+    record (its fields belong together) and never "nothing published" once something was."""
+    publisher = AnglePublisher("torn")
+    try:
+        publisher.publish(0.0, 0.0, -0.0, running=False)
+        child = subprocess.Popen(
+            [sys.executable, "-c", _TORN_READER, publisher.path, "1.0"],
+            cwd=Path(__file__).resolve().parents[1],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        k = 0
+        while child.poll() is None:
+            k += 1
+            t = k * 1e-3
+            publisher.publish(t, 2 * t, -t)
+        reads, missing, torn = map(int, child.communicate()[0].split())
+    finally:
+        publisher.close()
+    assert reads > 1000 and k > 1000
+    assert (missing, torn) == (0, 0)
