@@ -36,16 +36,19 @@ def _transported_rig(tmp_path: Path, scheme: str) -> Path:
 def test_mock_rig_tracks_through_real_ptys(tmp_path: Path, capsys) -> None:
     """Frames cross the ptys intact and the loop tracks with them.
 
-    Bounds are loose on purpose: on this 2-core VM the share of cycles with a
-    pair of fresh frames varies from run to run (30-95 %) with how promptly the
-    driver threads get the interpreter lock; a 5 s run's accuracy matches the
-    in-process mock (0.73 % of range), see the issue 3 note.
+    The estimate count is loosely bounded: on this 2-core VM the share of cycles
+    with a pair of fresh frames varies from run to run (30-95 %) with how promptly
+    the driver threads get the interpreter lock.  The accuracy is not: 5 s runs
+    give 0.27-0.31 % of range, as in process (0.27 %); runs of 0.5-1.6 % were a
+    bug (the head angles' shared record read torn, now its own test below),
+    docs/benchmarks.md.  With a busy process beside it a 3 s run gave up to
+    0.75 %: the bound leaves room for a loaded CI machine.
     """
     main(["run", str(_transported_rig(tmp_path, "sim+pty")), "--duration", "3", "--json"])
     summary = json.loads(capsys.readouterr().out)
     tracking = summary["counters"]["tracking"]
     assert tracking["estimates"] > 0.25 * summary["cycles"], summary["error"]
-    assert summary["position_rms_error_pct"] < 3.0
+    assert summary["position_rms_error_pct"] < 1.5
     for view in ("left", "right"):
         board = summary["counters"][f"board.{view}"]
         assert board["feature_frames"] > 2000 and board["crc_errors"] == 0 and board["reconnects"] == 0
