@@ -64,6 +64,11 @@ def test_killing_the_drives_process_mid_run_names_the_lost_drives_and_stops(tmp_
         assert run.returncode == 1
         assert "Traceback" not in err
         failure = out.strip().splitlines()[-1]
-        assert failure.startswith("run failed: CAN bus slcan/")
-        assert failure.endswith("lost left pan (node 1), left tilt (node 2)")
+        # Which watchdog speaks first depends on the machine: usually the broken pty ("CAN bus
+        # slcan/...: lost left pan (node 1), left tilt (node 2)"), on a loaded one the TPDO timeout
+        # ("head left: left pan (node 1): no position (TPDO1) ...; left tilt (node 2): ...").
+        # Either way one line naming both lost drives and none of the other head's.
+        assert failure.startswith(("run failed: CAN bus slcan/", "run failed: head left: ")), failure
+        assert "left pan (node 1)" in failure and "left tilt (node 2)" in failure, failure
+        assert "node 3" not in failure and "node 4" not in failure, failure
     assert left.process.poll() is not None and right.process.poll() is not None  # nothing left running

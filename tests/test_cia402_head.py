@@ -270,11 +270,30 @@ def test_lost_tpdos_are_counted_and_fault_after_the_timeout(rack: DriveRack, hea
         loop.cycle(still)
     rack[1].update_faults(tpdo_drop_probability=1.0)
     state = loop.until_fault(still, 50, wait=False)
-    assert (
-        state.fault
-        == "left pan (node 1): no position (TPDO1) for the last 6 SYNCs (can.tpdo_timeout_cycles = 5)"
+    # first the axis whose TPDOs are dropped; without waiting for TPDOs (wait=False) the tilt's
+    # last one may be missing in the same read too, and is then named after it
+    assert state.fault is not None and state.fault.startswith(
+        "left pan (node 1): no position (TPDO1) for the last 6 SYNCs (can.tpdo_timeout_cycles = 5)"
     )
     assert head.counters()["missing_tpdos"] >= 5
+    assert head.counters()["faults"] == 1
+
+
+def test_both_axes_silent_in_one_read_are_named_in_one_fault(rack: DriveRack, head: Cia402Head) -> None:
+    """A drives' process that dies silences both axes at once: the fault names both, once each."""
+    loop = Loop(head)
+    still = hold(head)
+    for _ in range(5):
+        loop.cycle(still)
+    for node in (1, 2):
+        rack[node].update_faults(tpdo_drop_probability=1.0)
+    fault = loop.until_fault(still, 50, wait=False).fault
+    assert fault is not None
+    assert fault.startswith("left pan (node 1): no position (TPDO1)") and fault.count("left pan") == 1
+    assert "; left tilt (node 2): no position (TPDO1)" in fault and fault.count("left tilt") == 1
+    for _ in range(3):  # latched: later reads repeat it, they add nothing
+        (state,) = loop.cycle(still, wait=False)
+        assert state.fault == fault
 
 
 def test_a_vanished_bus_is_a_link_broken_error_and_cleanup_still_works(head: Cia402Head) -> None:

@@ -194,6 +194,8 @@ class Cia402Head(PanTiltHead):
         self._events: deque[tuple[int, bytearray, tuple[int, float]]] = deque(maxlen=EVENT_QUEUE)
         self._tpdos_received = 0  # written by the reader thread only
         self._fault: str | None = None
+        self._fault_axes: set[str] = set()  # the axes _fault names
+        self._collecting_faults = False  # True inside a read() that latched the first fault
         self._state = "constructed"
         self._network: canopen.Network | None = None
         self._counts = dict.fromkeys(_COUNTERS, 0)
@@ -349,6 +351,7 @@ class Cia402Head(PanTiltHead):
         self._require_active("read")
         self._bus.poll()
         self._bus.check()
+        self._collecting_faults = self._fault is None
         events = self._events
         while events:
             can_id, data, (tag, tag_time) = events.popleft()
@@ -368,6 +371,7 @@ class Cia402Head(PanTiltHead):
         sync_index = self._bus.sync[0]
         for axis in self._axes:
             self._update(axis, time, sync_index)
+        self._collecting_faults = False
         pan, tilt = self.pan, self.tilt
         stamp = min(time if pan.stamp is None else pan.stamp, time if tilt.stamp is None else tilt.stamp)
         return HeadState(
@@ -513,11 +517,17 @@ class Cia402Head(PanTiltHead):
             )
 
     def _set_fault(self, axis: _Axis, what: str) -> None:
-        """Latch the first fault of this activation."""
+        """Latch the first fault of this activation, and the other axis' if the same ``read`` finds
+        one too (a drives' process that died silences both at once: the message names both)."""
         if self._fault is None:
             self._fault = f"{axis.label}: {what}"
+            self._fault_axes = {axis.label}
             self._counts["faults"] += 1
             log.error("%s: %s", self.name, self._fault)
+        elif self._collecting_faults and axis.label not in self._fault_axes:
+            self._fault += f"; {axis.label}: {what}"
+            self._fault_axes.add(axis.label)
+            log.error("%s: %s: %s", self.name, axis.label, what)
 
     def _require_active(self, call: str) -> None:
         if self._state != "active":
