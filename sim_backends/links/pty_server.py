@@ -120,13 +120,15 @@ class PtyServer(LinkServer):
                 # exactly when no host has the port open.
                 os.close(slave)
             os.set_blocking(master, False)
-            self._master, self._slave_name = master, name
             if self._symlink is not None:
                 tmp = self._symlink.with_name(self._symlink.name + ".tmp")
                 with contextlib.suppress(FileNotFoundError):
                     tmp.unlink()
                 tmp.symlink_to(name)
                 tmp.replace(self._symlink)  # atomic: a host never sees a half-made link
+            # Open only once the link is in place: a host that waits for is_open (the replug
+            # test did) then finds the path (it once met FileNotFoundError in between).
+            self._master, self._slave_name = master, name
             self._notify()
         return self.path
 
