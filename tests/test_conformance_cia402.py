@@ -173,6 +173,19 @@ def test_tpdos_are_matched_to_the_sync_they_answer() -> None:
     # a lost answer leaves its SYNC empty; nothing moves
     frames = [(0.2, b"a"), (2.2, b"c"), (3.2, b"d")]
     assert [[d for _, d in f] for f in run.answers(frames)] == [[b"a"], [], [b"c"], [b"d"]]
+    # a host that caught up after a stall sent SYNCs 2-4 back to back, before any of their
+    # answers came: one answer per SYNC, so they pair in order (arrival times would put all
+    # three after SYNC 4)
+    run = CyclicRun(1.0, sync_at=[0.0, 1.0, 2.0, 2.001, 2.002, 3.0])
+    frames = [(0.2, b"a"), (1.2, b"b"), (2.01, b"c"), (2.011, b"d"), (2.012, b"e"), (3.2, b"f")]
+    assert [[d for _, d in f] for f in run.answers(frames)] == [
+        [b"a"],
+        [b"b"],
+        [b"c"],
+        [b"d"],
+        [b"e"],
+        [b"f"],
+    ]
 
 
 def test_delay_estimate_finds_the_shift_between_setpoints_and_positions() -> None:

@@ -281,6 +281,23 @@ def test_error_ellipsoid_and_volume_of_a_known_matrix() -> None:
         error_ellipsoid(np.diag([1.0, -1.0]))
 
 
+def test_error_ellipsoid_takes_a_covariance_symmetric_to_its_own_rounding() -> None:
+    """A rotated covariance is symmetric only to rounding, and an entry that nearly cancels can
+    differ from its mirror by more than 1e-9 of itself: judged against the matrix's scale it is
+    symmetric (a pty-rig run's summary once failed on such a matrix)."""
+    cov = np.array(
+        [
+            [3.35441545e-07, 1.93565798e-07, -4.60468746e-08],
+            [1.93565798e-07, 1.19871051e-07, 2.53485732e-12],
+            [-4.60468746e-08, 2.53485732e-12 + 1e-20, 4.71903240e-06],
+        ]
+    )
+    semi_axes, _ = error_ellipsoid(cov, sigma=3.0)
+    assert semi_axes[0] == pytest.approx(3.0 * np.sqrt(np.linalg.eigvalsh(cov)[-1]))
+    with pytest.raises(ValueError, match="symmetric"):  # asymmetric at the matrix's scale: refused
+        error_ellipsoid(cov + np.array([[0.0, 1e-12, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+
+
 # --- NEES over seeded noisy trials ---
 
 

@@ -86,10 +86,22 @@ class CyclicRun:
     def answers(self, frames: Sequence[tuple[float, bytes]]) -> list[list[tuple[float, bytes]]]:
         """``frames`` as the answers of each SYNC, in order.
 
-        Each frame goes to the last SYNC sent before it arrived; then, where a SYNC got none and the
-        next one more than one, the first of those moves back: it answered the earlier SYNC and
-        arrived after the next one was sent (late, or the host sent that SYNC early, catching up).
+        When every SYNC got one answer (as many frames after the first SYNC as SYNCs, each after
+        its own SYNC) they pair in order: a drive answers SYNCs in order, and a host that caught up
+        after a stall sent several SYNCs before the first answer came, which arrival times alone
+        misassign (the likely cause of a CI run's D6.1 failure: "following error up to 234",
+        three cycles' motion, with the host's SYNC jitter p99 at a whole period).
+        Otherwise each frame goes to the last SYNC sent before it arrived; then, where a SYNC got
+        none and the next one more than one, the first of those moves back: it answered the
+        earlier SYNC and arrived after the next one was sent (late, or the host sent that SYNC
+        early, catching up).
         """
+        if self.sync_at:
+            inside = [f for f in frames if f[0] >= self.sync_at[0]]
+            if len(inside) == len(self.sync_at) and all(
+                f[0] >= sent for f, sent in zip(inside, self.sync_at, strict=True)
+            ):
+                return [[f] for f in inside]
         out = self.per_cycle(frames)
         moved = True
         while moved:
