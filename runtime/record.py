@@ -122,6 +122,7 @@ class TruthMetrics:
         self.gaze_samples = 0
         self.compared = 0
         self.target_behind_camera = 0
+        self.worst = (0.0, math.nan)  # (largest position error m, its estimate's time s)
 
     def record(self, cycle: Cycle) -> None:
         estimate = cycle.estimate
@@ -132,6 +133,8 @@ class TruthMetrics:
         ex, ey, ez = estimate.position[0] - cx, estimate.position[1] - cy, estimate.position[2] - cz
         rx, ry, rz = cx - self.origin[0], cy - self.origin[1], cz - self.origin[2]
         error_sq = ex * ex + ey * ey + ez * ez
+        if error_sq > self.worst[0] ** 2:
+            self.worst = (math.sqrt(error_sq), estimate.time)
         self.position_sq += error_sq
         self.position_pct_sq += error_sq / (rx * rx + ry * ry + rz * rz)
         self.compared += 1
@@ -156,6 +159,9 @@ class TruthMetrics:
         return {
             "position_rms_error_m": math.sqrt(self.position_sq / n) if n else None,
             "position_rms_error_pct": 100.0 * math.sqrt(self.position_pct_sq / n) if n else None,
+            # the RMS is only as good as its worst estimate: say which and when
+            "position_max_error_m": self.worst[0] if n else None,
+            "position_max_error_at_s": self.worst[1] if n else None,
             "gaze_rms_error_px": math.sqrt(self.gaze_sq / self.gaze_samples) if self.gaze_samples else None,
             "estimates_compared": n,
             "target_behind_camera": self.target_behind_camera,

@@ -248,7 +248,13 @@ def _summary(
     truth = (
         loop.metrics.summary()
         if loop.metrics
-        else {"position_rms_error_m": None, "position_rms_error_pct": None, "gaze_rms_error_px": None}
+        else {
+            "position_rms_error_m": None,
+            "position_rms_error_pct": None,
+            "position_max_error_m": None,
+            "position_max_error_at_s": None,
+            "gaze_rms_error_px": None,
+        }
     )
     if loop.uncertainty is not None:
         truth.update(loop.uncertainty.summary())

@@ -48,7 +48,8 @@ def test_mock_rig_tracks_through_real_ptys(tmp_path: Path, capsys) -> None:
     summary = json.loads(capsys.readouterr().out)
     tracking = summary["counters"]["tracking"]
     assert tracking["estimates"] > 0.25 * summary["cycles"], summary["error"]
-    assert summary["position_rms_error_pct"] < 1.5
+    worst = {k: summary[k] for k in ("position_max_error_m", "position_max_error_at_s", "missed_deadlines")}
+    assert summary["position_rms_error_pct"] < 1.5, (worst, tracking, summary["counters"]["board.left"])
     for view in ("left", "right"):
         board = summary["counters"][f"board.{view}"]
         assert board["feature_frames"] > 2000 and board["crc_errors"] == 0 and board["reconnects"] == 0
