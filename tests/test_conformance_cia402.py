@@ -1,10 +1,12 @@
 """The CiA 402 conformance suite: its catalogue and pure parts, and runs against the simulated drives.
 
 The simulated drives (``sim_backends.cia402.DriveRack``) sit on python-can's in-process ``virtual``
-bus, one fresh channel per test.  A run takes about a second: a 0.4 s trajectory at 200 Hz and 20 ms
+bus, one fresh channel per test.  A run takes under two seconds: a 1 s trajectory at 200 Hz and 20 ms
 heartbeats.  The drives run in this process, in Python: at 1 kHz a busy machine makes them, not the
 suite, miss a cycle now and then (a few of a thousand TPDOs late), which would fail D7.2; at 200 Hz
-they keep up even with two more such runs on the same two cores.  A healthy drive passes every
+they keep up even with two more such runs on the same two cores.  D7.2 lets 1 % of the TPDOs be
+late: over 0.4 s (~160 TPDOs) one stall of the machine with two late ones failed a CI run; over 1 s
+it takes five.  A healthy drive passes every
 clause; a drive with an injected fault fails the clauses that judge what the fault breaks, and only
 those.
 """
@@ -43,8 +45,8 @@ from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings, PowerStat
 
 REPO = Path(__file__).resolve().parents[1]
 IDS = [c.id for c in CLAUSES]
-OPTIONS = SuiteOptions(period_s=0.005, duration_s=0.4, heartbeat_ms=20)
-FAST_ARGS = ["--period", "0.005", "--duration", "0.4", "--heartbeat-ms", "20"]
+OPTIONS = SuiteOptions(period_s=0.005, duration_s=1.0, heartbeat_ms=20)
+FAST_ARGS = ["--period", "0.005", "--duration", "1.0", "--heartbeat-ms", "20"]
 FAULT_CLAUSES = {"D5.7", "D8.1", "D8.2"}
 # Follows a 200-count step within the suite's 10-count following error window: the drive never faults.
 STIFF_AXIS = AxisPhysics(inertia_kg_m2=5e-5, torque_limit_nm=2.0, position_gain_per_s=500.0)
@@ -186,6 +188,16 @@ def test_tpdos_are_matched_to_the_sync_they_answer() -> None:
         [b"e"],
         [b"f"],
     ]
+    # answer 1 lost and the drive behind: answers 2-4 came in one burst after SYNC 4; they are the
+    # answers to SYNCs 2-4 (SYNC 1 lost its answer), not one moved back and two extras on SYNC 4
+    run = CyclicRun(1.0, sync_at=[0.0, 1.0, 2.0, 3.0, 4.0, 5.0])
+    frames = [(0.2, b"a"), (4.1, b"c"), (4.2, b"d"), (4.3, b"e"), (5.2, b"f")]
+    got = [[d for _, d in f] for f in run.answers(frames)]
+    assert got == [[b"a"], [], [b"c"], [b"d"], [b"e"], [b"f"]]
+    # a duplicated answer: the extra stays with the SYNC it came after
+    run = CyclicRun(1.0, sync_at=[0.0, 1.0])
+    frames = [(0.2, b"a"), (1.2, b"b"), (1.3, b"b2")]
+    assert [[d for _, d in f] for f in run.answers(frames)] == [[b"a"], [b"b", b"b2"]]
 
 
 def test_delay_estimate_finds_the_shift_between_setpoints_and_positions() -> None:

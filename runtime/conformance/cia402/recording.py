@@ -91,10 +91,11 @@ class CyclicRun:
         after a stall sent several SYNCs before the first answer came, which arrival times alone
         misassign (the likely cause of a CI run's D6.1 failure: "following error up to 234",
         three cycles' motion, with the host's SYNC jitter p99 at a whole period).
-        Otherwise each frame goes to the last SYNC sent before it arrived; then, where a SYNC got
-        none and the next one more than one, the first of those moves back: it answered the
-        earlier SYNC and arrived after the next one was sent (late, or the host sent that SYNC
-        early, catching up).
+
+        Otherwise (answers lost or extra) the ``m`` frames that arrived after SYNC ``j`` and before
+        the next one answer the last ``m`` SYNCs up to ``j`` not yet answered: a drive that fell
+        behind answers a backlog in one burst, and a SYNC left without an answer lost it.  A
+        frame with no such SYNC left (more frames than SYNCs) stays with ``j`` as an extra.
         """
         if self.sync_at:
             inside = [f for f in frames if f[0] >= self.sync_at[0]]
@@ -102,14 +103,14 @@ class CyclicRun:
                 f[0] >= sent for f, sent in zip(inside, self.sync_at, strict=True)
             ):
                 return [[f] for f in inside]
-        out = self.per_cycle(frames)
-        moved = True
-        while moved:
-            moved = False
-            for k in range(len(out) - 1, 0, -1):
-                if len(out[k]) > 1 and not out[k - 1]:
-                    out[k - 1].append(out[k].pop(0))
-                    moved = True
+        out: list[list[tuple[float, bytes]]] = [[] for _ in self.sync_at]
+        answered = -1  # the last SYNC given an answer
+        for j, group in enumerate(self.per_cycle(frames)):
+            first = max(answered + 1, j - len(group) + 1)
+            for n, frame in enumerate(group):
+                k = min(first + n, j)
+                out[k].append(frame)
+                answered = max(answered, k)
         return out
 
     def due(self, k: int) -> float:
