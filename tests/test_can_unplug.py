@@ -35,6 +35,10 @@ def _rig_file(tmp_path: Path, left: str, right: str) -> Path:
     text = text.replace('clock = "virtual"', 'clock = "realtime"').replace(
         "rate_hz = 1000.0", f"rate_hz = {RATE_HZ}"
     )
+    # 5 cycles (10 ms at 500 Hz) is what a lab sets; a stall of this VM once outlasted it a quarter
+    # second into a CI run, before the kill.  The test is about the kill: 50 cycles (0.1 s).
+    text = text.replace("tpdo_timeout_cycles = 5", "tpdo_timeout_cycles = 50")
+    assert "tpdo_timeout_cycles = 50" in text
     parse_rig(text)  # the edits made a valid rig
     path = tmp_path / "can-rig.toml"
     path.write_text(text)
