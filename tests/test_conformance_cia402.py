@@ -339,11 +339,14 @@ def test_cli_tests_every_node_and_writes_one_junit_suite_per_node(
     failing = [
         [c.get("name") for c in s.findall("testcase") if c.find("failure") is not None] for s in suites
     ]
-    assert [s.get("failures") for s in suites] == ["0", "2"], (failing, out)
     failed = [
         c.get("name", "").split()[0] for c in suites[1].findall("testcase") if c.find("failure") is not None
     ]
-    assert failed == ["D1.2", "D1.3"]
+    # Node 2 fails its heartbeat clauses.  In two CI runs a stall of the machine during its run also
+    # made a few TPDOs late (D7.2, a timing clause): allowed here, where the subject is the CLI and
+    # its JUnit file (whose failure counts must match its failed cases), not the drive's timing.
+    assert {"D1.2", "D1.3"} <= set(failed) <= {"D1.2", "D1.3", "D7.2"}, (failing, out)
+    assert suites[0].get("failures") == "0" and suites[1].get("failures") == str(len(failed)), (failing, out)
 
 
 def test_nothing_at_the_address_is_exit_2_and_one_line_even_with_logging_on() -> None:
