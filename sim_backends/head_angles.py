@@ -13,8 +13,9 @@ when it was written on the monotonic clock both processes share.  The reader
 needs that stamp to place its own exposure times on the loop's time axis: a
 real-time loop runs cycle ``k`` (loop time ``t``) at ``epoch + t`` or later,
 never earlier, so the smallest ``written - t`` seen is the epoch plus the
-quickest publish.  A frame is then rendered at the loop time of its exposure,
-with the head extrapolated from the last record: also when the loop stalled
+quickest publish (``drivers.run_time.RunTimeAxis``, as the board drivers
+use).  A frame is then rendered at the loop time of its exposure, with the
+head extrapolated from the last record: also when the loop stalled
 for a few periods and its record is old (rendering the old record's instant
 instead stamped stale images with a fresh exposure time, which put the two
 views out of step and threw 3D estimates off by up to 0.2 m).
@@ -31,6 +32,8 @@ import time as _time
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
+
+from drivers.run_time import RunTimeAxis
 
 _RECORD = struct.Struct("<Q6d")  # sequence, loop time s, pan, tilt rad, their rates rad/s, written s
 _SEQ = struct.Struct("<Q")
@@ -105,7 +108,7 @@ class AngleReader:
     def __init__(self, path: str) -> None:
         with open(path, "rb") as f:
             self._map = mmap.mmap(f.fileno(), _RECORD.size, access=mmap.ACCESS_READ)
-        self._epoch = math.inf  # the smallest written - time seen: loop time 0 on the monotonic clock
+        self._run_time = RunTimeAxis()  # loop time 0 on the monotonic clock, from the records' stamps
 
     def read(self) -> HeadRecord | None:
         """The latest whole record, or None before the first publish."""
@@ -115,8 +118,7 @@ class AngleReader:
                 return None
             if seq % 2 == 0 and _SEQ.unpack(self._map[: _SEQ.size])[0] == seq:
                 record = HeadRecord(*fields)
-                if record.written - record.time < self._epoch:  # False for a NaN stamp
-                    self._epoch = record.written - record.time
+                self._run_time.observe(record.written, record.time)  # a NaN stamp is not seen
                 return record
 
     def angles_at(self, monotonic_s: float) -> tuple[float, float, float] | None:
@@ -127,8 +129,9 @@ class AngleReader:
         record = self.read()
         if record is None:
             return None
-        if math.isinf(self._epoch):
+        epoch = self._run_time.epoch
+        if math.isinf(epoch):
             return record.time, record.pan, record.tilt
-        loop_time = monotonic_s - self._epoch
+        loop_time = monotonic_s - epoch
         step = min(max(loop_time - record.time, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
         return loop_time, record.pan + record.pan_rate * step, record.tilt + record.tilt_rate * step
