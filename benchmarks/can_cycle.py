@@ -1,12 +1,16 @@
-"""A CAN head's host cost per cycle and its setpoint -> TPDO round trip: virtual bus and slcan pty.
+"""A CAN head's host cost per cycle and its setpoint -> TPDO round trip: direct link, virtual bus, slcan pty.
 
     python benchmarks/can_cycle.py [--cycles N]
 
 One head (two simulated CiA 402 drives, ``sim_backends.cia402``) driven by
 the real driver (``drivers.cia402.head.Cia402Head``) at 1 kHz on absolute
-deadlines: (a) in process, drives on python-can's ``virtual`` bus; (b) the
-drives in a child process behind the simulated slcan adapter on a pty
-(``gazeloop sim pantilt --slcan-pty``), the host on ``BufferedSlcanBus``.
+deadlines: (a) the mock rig's ``sim+can://`` head, the drives on a
+``DirectLink`` handling each frame inside the driver's send, so ``write()``
+includes both drives' SYNC (what a whole-loop run with simulated drives
+pays); (b) in process, drives on python-can's ``virtual`` bus, answering on
+its notifier thread; (c) the drives in a child process behind the simulated
+slcan adapter on a pty (``gazeloop sim pantilt --slcan-pty``), the host on
+``BufferedSlcanBus``.
 Per cycle it times ``read()`` and ``write()`` (the host's cost), and the
 round trip from ``write()`` (RPDOs, then the SYNC) until ``read()`` has taken
 both drives' TPDOs answering that SYNC (it is called back to back to see
@@ -28,13 +32,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from drivers.cia402.head import Cia402Head, open_can_head
+from drivers.cia402.head import open_can_head
 from drivers.cia402.settings import CanHeadConfig, CanSettings
+from drivers.interfaces import PanTiltHead
 from drivers.registry import parse_address
 from drivers.types import HeadSetpoint
 from runtime.config import RealtimeSettings, mock_rig
 from runtime.realtime import realtime_process
 from runtime.session import device_context
+from sim_backends.can_heads import open_sim_can_head
 from sim_backends.cia402 import AxisPhysics, DriveRack
 from sim_backends.links.pty_server import spawn_device_process
 
@@ -42,14 +48,17 @@ ROOT = Path(__file__).resolve().parent.parent
 PERIOD = 1e-3
 
 
-def _head(address: str) -> Cia402Head:
+def _head(address: str) -> PanTiltHead:
     rig = mock_rig()
     context = device_context(rig, rig.view[0], seed=0, shared={})
     config = CanHeadConfig(can=CanSettings(heartbeat_timeout_s=1.0))
-    return open_can_head(parse_address(address), replace(context, settings=config))
+    context = replace(context, settings=config, shared={"sim.settings": rig.sim})
+    if address.startswith("sim+can://"):
+        return open_sim_can_head(parse_address(address), context)
+    return open_can_head(parse_address(address), context)
 
 
-def _cycles(head: Cia402Head, n: int) -> dict[str, dict[str, float]]:
+def _cycles(head: PanTiltHead, n: int) -> dict[str, dict[str, float]]:
     """``n`` cycles at 1 kHz of a slow sine; per-cycle read/write cost and SYNC -> TPDO round trip, us."""
     reads, writes, trips = [], [], []
     start = time.perf_counter()
@@ -101,7 +110,7 @@ def _run(address: str, cycles: int) -> dict[str, dict[str, float]]:
 
 def run(cycles: int = 2000) -> dict[str, dict[str, dict[str, float]]]:
     canopen.Network.NOTIFIER_CYCLE = 0.05  # the racks' notifiers stop within 50 ms, not 1 s
-    results = {}
+    results = {"direct link, drives in the loop": _run("sim+can://head/left", cycles)}
     physics = {1: AxisPhysics(), 2: AxisPhysics()}
     with DriveRack(physics, interface="virtual", channel="gazeloop-bench-can"):
         results["virtual bus, drives in process"] = _run("can://virtual/gazeloop-bench-can", cycles)

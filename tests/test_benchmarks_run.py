@@ -24,7 +24,11 @@ def test_pty_latency_benchmark_streams_frames_over_a_real_pty() -> None:
     assert "CpvBoard.read()" in pty_latency.table(result)
 
 
-def test_can_cycle_benchmark_drives_a_head_over_both_transports() -> None:
+def test_can_cycle_benchmark_drives_a_head_over_every_transport() -> None:
     result = can_cycle.run(cycles=50)
-    assert set(result) == {"virtual bus, drives in process", "slcan pty, drives in a child"}
+    assert set(result) == {
+        "direct link, drives in the loop",
+        "virtual bus, drives in process",
+        "slcan pty, drives in a child",
+    }
     assert "round trip" in can_cycle.table(result)  # the figures themselves are not asserted
