@@ -21,10 +21,13 @@ from dataclasses import dataclass
 import can
 import canopen
 import pytest
+from canopen.objectdictionary import UNSIGNED24, VISIBLE_STRING, ODVariable
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from sim_backends.cia402 import EDS_PATH, AxisPhysics, DriveRack, FaultSettings, PowerState, SimDrive
+from sim_backends.cia402.objects import load_object_dictionary
+from sim_backends.cia402.pdo import check_write, read_channel
 from sim_backends.cia402.state_machine import Command, decode
 from sim_backends.noise import rng_stream
 
@@ -436,6 +439,44 @@ def test_mapping_rules_are_enforced(bench: Bench) -> None:
     sdo[0x1400][1].raw = 0x80000200 + NODE
     sdo[0x1600][0].raw = 0
     assert aborts(lambda: setattr(sdo[0x1600][1], "raw", 0x60410010)) == 0x06040041  # RPDO: read-only object
+
+
+def _node_with(*extra: ODVariable) -> canopen.LocalNode:
+    od = load_object_dictionary(NODE)
+    for variable in extra:
+        od.add_object(variable)
+    return canopen.LocalNode(NODE, od)
+
+
+def test_a_pdo_frame_is_packed_and_unpacked_as_the_dictionary_encodes() -> None:
+    # the drive packs a TPDO's values at once and hands an RPDO's bytes to its objects' writes:
+    # the same bytes, object by object, as canopen's own encoding of each value
+    node = _node_with()
+    tpdo, rpdo = read_channel(node, 1, receive=False), read_channel(node, 1, receive=True)
+    values = [0x1637, -123456]  # statusword, position actual (UNSIGNED16, INTEGER32)
+    data = tpdo.pack(values)
+    assert data == b"".join(m.od.encode_raw(v) for m, v in zip(tpdo.objects, values, strict=True))
+    unpacked = rpdo.unpack(data + b"extra")  # controlword, target position: the same layout
+    assert [(m.index, m.od.decode_raw(raw)) for m, raw in unpacked] == [(0x6040, 0x1637), (0x607A, -123456)]
+    with pytest.raises(struct.error):
+        tpdo.pack([0x10000, 0])  # beyond UNSIGNED16: refused, never wrapped
+
+
+def test_only_whole_numbers_are_mapped() -> None:
+    # a frame is packed by struct: strings and canopen's odd-sized integers (24 bits here) have no
+    # struct layout, so they are not mappable
+    text = ODVariable("Name", 0x2100)
+    text.data_type, text.access_type, text.pdo_mappable = VISIBLE_STRING, "ro", True
+    text.default = b"a"
+    wide = ODVariable("Wide", 0x2101)
+    wide.data_type, wide.access_type, wide.pdo_mappable = UNSIGNED24, "ro", True
+    node = _node_with(text, wide)
+    node.data_store[0x1A00] = {0: b"\x00"}  # TPDO1's mapping being rewritten
+    for entry in (0x21000008, 0x21010018):
+        with pytest.raises(SdoAbortedError) as err:
+            check_write(node, 0x1A00, 1, struct.pack("<I", entry))
+        assert err.value.code == 0x06040041
+    check_write(node, 0x1A00, 1, struct.pack("<I", 0x60410010))  # the statusword is
 
 
 def test_rpdo_acts_on_the_next_sync_with_its_latest_value(bench: Bench) -> None:

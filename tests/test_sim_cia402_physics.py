@@ -7,12 +7,14 @@ import math
 
 import pytest
 
-from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment
+from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment, compiled_segment_at, segment_at
 from sim_backends.cia402.physics import (
     NEGATIVE_LIMIT_BIT,
     POSITIVE_LIMIT_BIT,
     Axis,
     FollowingErrorMonitor,
+    _switch_bits,
+    switch_bits,
 )
 from sim_backends.settings import AxisPhysics
 
@@ -106,6 +108,18 @@ def test_limit_switches_are_hardware_positions() -> None:
     assert axis.limit_switches == POSITIVE_LIMIT_BIT
     _run(axis, -0.03, 0.2)
     assert axis.limit_switches == NEGATIVE_LIMIT_BIT
+
+
+def test_the_python_and_compiled_forms_of_a_rule_agree_exactly() -> None:
+    # Python callers (the drive's status, Segment.at) and the servo kernel run the same source:
+    # the results must be the same floats, or a SYNC's demand would drift from its servo loop's.
+    values = (-1.5, -0.02, -1e-300, 0.0, 0.02, 0.3, 1.5, math.inf)
+    for position, low, high in itertools.product(values, repeat=3):
+        assert switch_bits(position, low, high) == _switch_bits(position, low, high)
+    for args in itertools.product(
+        (0.1, -0.7), (2.0, -3.3), (0.0, -25.0), (0.013, math.inf), (0.0, 0.0007, 0.05)
+    ):
+        assert segment_at(*args) == compiled_segment_at(*args)
 
 
 def test_same_inputs_give_bit_identical_outputs() -> None:

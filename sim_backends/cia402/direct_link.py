@@ -53,7 +53,12 @@ class _DrivesEnd(can.BusABC):
         super().__init__(channel="direct")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._link.from_drives.put(_stamped(msg))
+        # Stamped in place, not copied: the only sender here is the drives' canopen Network,
+        # which builds a new Message for every frame (the host's end copies: its driver
+        # reuses its RPDO and SYNC messages).
+        msg.timestamp = time.time()
+        msg.is_rx = True
+        self._link.from_drives.put(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if timeout:
@@ -62,7 +67,7 @@ class _DrivesEnd(can.BusABC):
 
 
 def _stamped(msg: can.Message) -> can.Message:
-    """A copy with a receive timestamp, as a bus delivers it (the sender may reuse its object)."""
+    """A copy with a receive timestamp, as a bus delivers it (the host's driver reuses its objects)."""
     return can.Message(
         timestamp=time.time(),
         arbitration_id=msg.arbitration_id,

@@ -74,7 +74,14 @@ from sim_backends.cia402 import objects as obj
 from sim_backends.cia402.error_log import ErrorLog
 from sim_backends.cia402.faults import FaultSettings, TpdoFaults
 from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment
-from sim_backends.cia402.pdo import PDO_NOT_VALID, PdoChannel, check_write, is_pdo_object, read_channel
+from sim_backends.cia402.pdo import (
+    PDO_NOT_VALID,
+    MappedObject,
+    PdoChannel,
+    check_write,
+    is_pdo_object,
+    read_channel,
+)
 from sim_backends.cia402.physics import (
     FOLLOWING_ERROR_FAULT,
     NO_FAULT,
@@ -100,6 +107,9 @@ _NMT_RESET_NODE = 0x81
 _NMT_RESET_COMMUNICATION = 0x82
 _EMCY_NMT_STATES = ("PRE-OPERATIONAL", "OPERATIONAL")
 _PERIOD_RANGE_S = (1e-4, 1.0)  # interpolation periods the drive accepts
+_LIMIT_OBJECTS = frozenset(
+    (obj.SOFTWARE_POSITION_LIMIT, obj.MAX_PROFILE_VELOCITY, obj.MAX_ACCELERATION, obj.MAX_DECELERATION)
+)  # what the demand's limits are made of (SimDrive._limits)
 
 
 class SyncSample(NamedTuple):
@@ -121,16 +131,31 @@ class _DriveNode(LocalNode):
     """A ``LocalNode`` that also reports each value after storing it.
 
     ``LocalNode.set_data`` runs its write callbacks before it stores the value; the drive needs to
-    act on the stored state too (rebuild its PDOs from the mapping just written).
+    act on the stored state too (rebuild its PDOs from the mapping just written), and is told
+    ``on_stored(index, subindex, data)``.
     """
 
-    def __init__(self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int], None]) -> None:
+    def __init__(
+        self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int, bytes], None]
+    ) -> None:
         super().__init__(node_id, od)
         self._on_stored = on_stored
 
     def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
         super().set_data(index, subindex, data, check_writable)
-        self._on_stored(index, subindex)
+        self._on_stored(index, subindex, bytes(data))
+
+    def store_mapped(self, mapped: MappedObject, data: bytes) -> None:
+        """``set_data`` of an RPDO's mapped object: the write callbacks, the store, the report.
+
+        Without ``LocalNode``'s lookup and length check, which the mapping did when it was
+        written (the object exists, and ``data`` is its size): two objects a SYNC, four drives.
+        """
+        index, subindex = mapped.index, mapped.subindex
+        for callback in self._write_callbacks:
+            callback(index=index, subindex=subindex, od=mapped.od, data=data)
+        self.data_store.setdefault(index, {})[subindex] = data
+        self._on_stored(index, subindex, data)
 
 
 class SimDrive:
@@ -185,6 +210,7 @@ class SimDrive:
         self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
         self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
         self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
+        self._demand_limits: DemandLimits | None = None  # from _LIMIT_OBJECTS, read once (_limits)
         self._variables: dict[tuple[int, int], ODVariable] = {}  # see _variable
         self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
         self.node.add_read_callback(self._on_read)
@@ -372,6 +398,7 @@ class SimDrive:
         """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
         self.node.nmt.stop_heartbeat()
         self._stored_values.clear()
+        self._demand_limits = None
         if reset == _NMT_RESET_NODE:
             self.node.data_store.clear()
             self._errors = ErrorLog()
@@ -398,8 +425,9 @@ class SimDrive:
     # ------------------------------------------------------------------ object dictionary
 
     def _value(self, index: int, subindex: int = 0) -> Any:
-        # A stored value is decoded once and kept until the next store or reset: every SYNC reads
-        # a dozen objects, and canopen's get_data + decode cost ~4 us each, most of a SYNC's time.
+        # A stored value is decoded once and kept until the next reset (a store replaces it,
+        # _on_stored): every SYNC reads a dozen objects, and canopen's get_data + decode cost ~4 us
+        # each, most of a SYNC's time.
         key = (index, subindex)
         value = self._stored_values.get(key, _UNCACHED)
         if value is _UNCACHED:
@@ -408,14 +436,16 @@ class SimDrive:
                 self._stored_values[key] = value
         return value
 
-    def _pdo_read(self, index: int, subindex: int) -> bytes:
-        """``node.get_data`` for a TPDO, our computed objects read directly: canopen's lookup and
-        callback dispatch were most of a SYNC's TPDO cost (~6 us an object), for the same bytes."""
-        reader = self._readers.get(index)
-        value = None if reader is None else reader(subindex)
-        if value is None:
-            return self.node.get_data(index, subindex)
-        return self._variable(index, subindex).encode_raw(value)
+    def _tpdo_data(self, channel: PdoChannel) -> bytes:
+        """A TPDO's data: each mapped object's value as ``node.get_data`` would give it, our
+        computed objects read directly and the frame packed at once (canopen's lookup, callback
+        dispatch and per-object encoding were most of a SYNC's TPDO cost, for the same bytes)."""
+        values = []
+        for mapped in channel.objects:
+            reader = self._readers.get(mapped.index)
+            value = None if reader is None else reader(mapped.subindex)
+            values.append(self._value(mapped.index, mapped.subindex) if value is None else value)
+        return channel.pack(values)
 
     def _variable(self, index: int, subindex: int) -> ODVariable:
         """The object dictionary's entry for ``(index, subindex)``, looked up once."""
@@ -473,9 +503,14 @@ class SimDrive:
             elif index == obj.CONTROLWORD:
                 self._controlword(value)
 
-    def _on_stored(self, index: int, subindex: int) -> None:
+    def _on_stored(self, index: int, subindex: int, data: bytes) -> None:
         with self._lock:
-            self._stored_values.pop((index, subindex), None)
+            # _value's cache, decoded now: the controlword and target, stored every SYNC, are read
+            # in the same SYNC (computed objects are never cached)
+            if index not in self._readers:
+                self._stored_values[index, subindex] = self._variable(index, subindex).decode_raw(data)
+            if index in _LIMIT_OBJECTS:
+                self._demand_limits = None
             if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
                 self._apply_communication()
             if index == obj.CONTROLWORD:
@@ -535,10 +570,10 @@ class SimDrive:
                     self._event_tpdos()
 
     def _write_rpdo(self, channel: PdoChannel, data: bytes) -> None:
-        for index, subindex, value in channel.unpack(data):
+        for mapped, value in channel.unpack(data):
             # a value the drive refuses (e.g. an unsupported mode) is ignored, as over SDO
             with contextlib.suppress(SdoAbortedError):
-                self.node.set_data(index, subindex, value)
+                self.node.store_mapped(mapped, value)
 
     def _sync_tpdos(self) -> list[tuple[int, bytes]]:
         """The TPDOs due at this SYNC: types 1-240 every n-th SYNC, 0 and 254/255 if their data changed."""
@@ -555,12 +590,12 @@ class SimDrive:
         return frames
 
     def _tpdo_frame(self, number: int, channel: PdoChannel) -> tuple[int, bytes]:
-        data = channel.pack(self._pdo_read)
+        data = self._tpdo_data(channel)
         self._tpdo_last[number] = data
         return channel.cob_id, data
 
     def _changed_tpdo(self, number: int, channel: PdoChannel) -> list[tuple[int, bytes]]:
-        data = channel.pack(self._pdo_read)
+        data = self._tpdo_data(channel)
         if self._tpdo_last.get(number) == data:
             return []
         self._tpdo_last[number] = data
@@ -765,6 +800,11 @@ class SimDrive:
         return max(1, counts) / self._counts_per_rad  # a zero ramp would never end
 
     def _limits(self) -> DemandLimits:
+        if self._demand_limits is None:
+            self._demand_limits = self._read_limits()
+        return self._demand_limits
+
+    def _read_limits(self) -> DemandLimits:
         low = self._value(obj.SOFTWARE_POSITION_LIMIT, 1)
         high = self._value(obj.SOFTWARE_POSITION_LIMIT, 2)
         scale = self._counts_per_rad

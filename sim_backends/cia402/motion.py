@@ -94,10 +94,15 @@ class DemandGenerator:
         self.position_rad, self.velocity_rad_s = segment.at(t)
 
 
-@kernel(types.UniTuple(types.float64, 2)(*[types.float64] * 5))
-def segment_at(start_rad, velocity_rad_s, acceleration_rad_s2, stop_s, t):
-    """``Segment.at`` on the segment's fields: compiled, so the drive's servo loop
-    (``physics.servo_period``) samples the demand with the same code."""
+def segment_at(
+    start_rad: float, velocity_rad_s: float, acceleration_rad_s2: float, stop_s: float, t: float
+) -> tuple[float, float]:
+    """``Segment.at`` on the segment's fields.
+
+    Plain Python for ``Segment.at`` (once a SYNC: a compiled call from Python costs more than
+    this does), and compiled as ``compiled_segment_at`` for the drive's servo loop
+    (``physics.servo_period``), so both sample the demand with the same code.
+    """
     if t >= stop_s:
         t = stop_s
         end_velocity = 0.0
@@ -106,6 +111,4 @@ def segment_at(start_rad, velocity_rad_s, acceleration_rad_s2, stop_s, t):
     return start_rad + velocity_rad_s * t + 0.5 * acceleration_rad_s2 * t * t, end_velocity
 
 
-# A dispatcher's first call fills its type caches (~0.3 ms, ``drivers.kernels``): here, at import,
-# not in a drive's first SYNC.
-segment_at(0.0, 1.0, 0.0, math.inf, 0.5)
+compiled_segment_at = kernel(types.UniTuple(types.float64, 2)(*[types.float64] * 5))(segment_at)

@@ -12,8 +12,8 @@ entries, set the count, enable the COB-ID):
 * mapping entries may only change while the count (sub 0) is 0, and the count only while the PDO
   is disabled (COB-ID bit 31 set): abort 0x06010000;
 * a mapped object must exist (0x06020000), be PDO-mappable in that direction (RPDO: writable,
-  TPDO: readable) and be mapped whole, in bytes (0x06040041); the mapped total is at most 64 bits
-  (0x06040042), the classic CAN frame;
+  TPDO: readable), a number, and be mapped whole, in bytes (0x06040041); the mapped total is at
+  most 64 bits (0x06040042), the classic CAN frame;
 * COB-IDs are 11-bit (bit 29 set: 0x06090030), not a restricted CAN-ID of CiA 301, and may not be
   changed while the PDO is valid (0x06090030; disable it first);
 * transmission types: RPDO 0-240 (synchronous: acted on at the next SYNC) and 254/255 (at once);
@@ -24,9 +24,11 @@ entries, set the count, enable the COB-ID):
 
 from __future__ import annotations
 
+import itertools
 import struct
-from collections.abc import Callable
+from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 
 from canopen import LocalNode
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
@@ -72,6 +74,21 @@ class MappedObject:
         """Bytes in the frame."""
         return len(self.od) // 8
 
+    @property
+    def code(self) -> str:
+        """The ``struct`` code of its value (``_mapped_variable`` maps no object without one)."""
+        code = _struct_code(self.od)
+        assert code is not None
+        return code
+
+
+def _struct_code(od: ODVariable) -> str | None:
+    """The ``struct`` code of ``od``'s value, if it has one of exactly its size (mappable types do)."""
+    layout = ODVariable.STRUCT_TYPES.get(od.data_type)
+    if layout is None or layout.size * 8 != len(od) or struct.calcsize(layout.format) != layout.size:
+        return None  # strings; canopen's 24-, 40-, 48- and 56-bit types (struct has no such codes)
+    return layout.format.lstrip("<")
+
 
 @dataclass(frozen=True)
 class PdoChannel:
@@ -84,7 +101,7 @@ class PdoChannel:
     transmission_type: int
     objects: tuple[MappedObject, ...]
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Bytes of the mapped data."""
         return sum(o.size for o in self.objects)
@@ -94,18 +111,24 @@ class PdoChannel:
         """Whether the PDO is tied to SYNC (types 0-240)."""
         return self.transmission_type <= 240
 
-    def pack(self, read: Callable[[int, int], bytes]) -> bytes:
-        """The frame's data, each object read with ``read(index, subindex)``."""
-        return b"".join(read(o.index, o.subindex) for o in self.objects)
+    @cached_property
+    def _layout(self) -> struct.Struct:
+        return struct.Struct("<" + "".join(o.code for o in self.objects))
 
-    def unpack(self, data: bytes) -> list[tuple[int, int, bytes]]:
-        """``(index, subindex, bytes)`` per mapped object from ``data`` (at least ``size`` long)."""
-        values = []
-        offset = 0
-        for o in self.objects:
-            values.append((o.index, o.subindex, bytes(data[offset : offset + o.size])))
-            offset += o.size
-        return values
+    @cached_property
+    def _offsets(self) -> tuple[int, ...]:
+        return tuple(itertools.accumulate((o.size for o in self.objects), initial=0))
+
+    def pack(self, values: Iterable[int]) -> bytes:
+        """The frame's data: ``values``, one per mapped object in mapping order, encoded as the
+        dictionary does (little-endian, the object's size).  Raises ``struct.error`` for a value
+        out of its object's range."""
+        return self._layout.pack(*values)
+
+    def unpack(self, data: bytes) -> list[tuple[MappedObject, bytes]]:
+        """``(object, its bytes)`` per mapped object from ``data`` (at least ``size`` long)."""
+        offsets = self._offsets
+        return [(o, bytes(data[offsets[i] : offsets[i + 1]])) for i, o in enumerate(self.objects)]
 
 
 def _stored_u32(node: LocalNode, index: int, subindex: int) -> int:
@@ -130,7 +153,7 @@ def _mapped_variable(node: LocalNode, entry: int, receive: bool) -> ODVariable:
     elif subindex != 0:
         raise SdoAbortedError(_ABORT_NOT_IN_OD)
     accessible = obj.writable if receive else obj.readable
-    if not (obj.pdo_mappable and accessible and bits == len(obj) and bits % 8 == 0):
+    if not (obj.pdo_mappable and accessible and bits == len(obj) and _struct_code(obj) is not None):
         raise SdoAbortedError(ABORT_NOT_MAPPABLE)
     return obj
 
@@ -156,27 +179,28 @@ def _check_cob_id(node: LocalNode, comm_index: int, value: int) -> None:
         raise SdoAbortedError(ABORT_INVALID_VALUE)
 
 
-def _channel_of(index: int) -> tuple[bool, bool, int] | None:
-    """``(receive, mapping, channel 0-3)`` of a PDO object index, None for other objects."""
+# ``(receive, mapping, channel 0-3)`` of each PDO object index: looked up on every object write,
+# which an RPDO does twice a SYNC.
+_PDO_OBJECTS = {
+    base + channel: (receive, mapping, channel)
     for base, receive, mapping in (
         (RPDO_COMMUNICATION, True, False),
         (RPDO_MAPPING, True, True),
         (TPDO_COMMUNICATION, False, False),
         (TPDO_MAPPING, False, True),
-    ):
-        if base <= index < base + PDO_CHANNELS:
-            return receive, mapping, index - base
-    return None
+    )
+    for channel in range(PDO_CHANNELS)
+}
 
 
 def is_pdo_object(index: int) -> bool:
     """Whether ``index`` is one of the PDO communication or mapping objects."""
-    return _channel_of(index) is not None
+    return index in _PDO_OBJECTS
 
 
 def check_write(node: LocalNode, index: int, subindex: int, data: bytes) -> None:
     """Refuse, with ``SdoAbortedError``, a write to a PDO object that CiA 301 does not allow now."""
-    where = _channel_of(index)
+    where = _PDO_OBJECTS.get(index)
     if where is None:
         return
     receive, mapping, channel = where

@@ -37,7 +37,7 @@ import numpy as np
 from numba import types
 
 from drivers.kernels import kernel
-from sim_backends.cia402.motion import Segment, segment_at
+from sim_backends.cia402.motion import Segment, compiled_segment_at
 from sim_backends.settings import AxisPhysics
 
 NEGATIVE_LIMIT_BIT = 1 << 0  # 0x60FD bit 0
@@ -116,7 +116,8 @@ class Axis:
     @property
     def limit_switches(self) -> int:
         """0x60FD bits: bit 0 at or beyond the negative switch, bit 1 at or beyond the positive one."""
-        return _limit_bits(self.state, self.parameters)
+        p = self.physics
+        return switch_bits(float(self.state[_POSITION]), p.negative_limit_rad, p.positive_limit_rad)
 
     def at_standstill(self) -> bool:
         """Whether the axis is (practically) at rest."""
@@ -202,19 +203,30 @@ def servo_period(
     return step, event, bool(limited)
 
 
+def switch_bits(position_rad: float, negative_limit_rad: float, positive_limit_rad: float) -> int:
+    """The 0x60FD limit switch bits of an axis at ``position_rad``.
+
+    Plain Python for the drive's status reads (a compiled call from Python costs more than this
+    does), and compiled for the servo loop as ``_switch_bits``: one rule, one source.
+    """
+    bits = 0
+    if position_rad <= negative_limit_rad:
+        bits |= NEGATIVE_LIMIT_BIT
+    if position_rad >= positive_limit_rad:
+        bits |= POSITIVE_LIMIT_BIT
+    return bits
+
+
 # ------------------------------------------------------------------------------------ the kernels
 # See drivers.kernels.  The arithmetic is the Python's it replaced, in the same order
 # (bit-identical states).
 
+_switch_bits = kernel(types.int64(types.float64, types.float64, types.float64))(switch_bits)
+
 
 @kernel(types.int64(types.float64[::1], types.float64[::1]))
 def _limit_bits(state, parameters):
-    bits = 0
-    if state[_POSITION] <= parameters[10]:
-        bits |= NEGATIVE_LIMIT_BIT
-    if state[_POSITION] >= parameters[11]:
-        bits |= POSITIVE_LIMIT_BIT
-    return bits
+    return _switch_bits(state[_POSITION], parameters[10], parameters[11])
 
 
 @kernel(types.boolean(types.float64[::1], types.float64, types.float64, types.int64, types.float64))
@@ -295,7 +307,7 @@ def _servo_period(
             _step(s, p, 0.0, 0.0, dt, False)
             inputs[0] = _limit_bits(s, p)
             continue
-        position, velocity = segment_at(x0, v0, a0, stop, i * dt - start_s)
+        position, velocity = compiled_segment_at(x0, v0, a0, stop, i * dt - start_s)
         # the monitors, at the step's start
         switches = _limit_bits(s, p)
         rising = switches & ~inputs[0]
@@ -323,7 +335,6 @@ def _warm_up() -> None:
         servo_period(axis, monitor, inputs, segment, 0.0, 0, 2, 1e-4, 10, 0.01, True)
     axis.step(0.0, 0.0, 1e-4, powered=True)
     monitor.update(1.0, 1e-4, 10, 0.01)
-    _ = axis.limit_switches
 
 
 _warm_up()
