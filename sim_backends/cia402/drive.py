@@ -107,9 +107,26 @@ _NMT_RESET_NODE = 0x81
 _NMT_RESET_COMMUNICATION = 0x82
 _EMCY_NMT_STATES = ("PRE-OPERATIONAL", "OPERATIONAL")
 _PERIOD_RANGE_S = (1e-4, 1.0)  # interpolation periods the drive accepts
-_LIMIT_OBJECTS = frozenset(
-    (obj.SOFTWARE_POSITION_LIMIT, obj.MAX_PROFILE_VELOCITY, obj.MAX_ACCELERATION, obj.MAX_DECELERATION)
-)  # what the demand's limits are made of (SimDrive._limits)
+_SETTING_OBJECTS = frozenset(
+    (
+        obj.INTERPOLATION_TIME_PERIOD,
+        obj.FOLLOWING_ERROR_WINDOW,
+        obj.FOLLOWING_ERROR_TIMEOUT,
+        obj.SOFTWARE_POSITION_LIMIT,
+        obj.MAX_PROFILE_VELOCITY,
+        obj.MAX_ACCELERATION,
+        obj.MAX_DECELERATION,
+    )
+)  # what SyncSettings is made of
+
+
+class SyncSettings(NamedTuple):
+    """What every SYNC's motion reads from the drive's objects, in its own units."""
+
+    period_s: float  # 0x60C2
+    following_error_window: int  # 0x6065, counts
+    following_error_timeout_s: float  # 0x6066
+    limits: DemandLimits  # 0x607D, 0x607F, 0x60C5, 0x60C6
 
 
 class SyncSample(NamedTuple):
@@ -206,11 +223,12 @@ class SimDrive:
         self._rpdos: dict[int, PdoChannel] = {}  # by number, valid ones only
         self._rpdo_cob_ids: set[int] = set()  # COB-IDs subscribed for them
         self._tpdos: dict[int, PdoChannel] = {}
+        self._event_tpdo_numbers: list[int] = []  # of _tpdos, the event-driven ones (254/255)
         self._pending_rpdos: dict[int, bytes] = {}  # synchronous RPDO data waiting for SYNC
         self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
         self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
         self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
-        self._demand_limits: DemandLimits | None = None  # from _LIMIT_OBJECTS, read once (_limits)
+        self._sync_settings: SyncSettings | None = None  # read once, again after a store (_settings)
         self._variables: dict[tuple[int, int], ODVariable] = {}  # see _variable
         self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
         self.node.add_read_callback(self._on_read)
@@ -398,7 +416,7 @@ class SimDrive:
         """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
         self.node.nmt.stop_heartbeat()
         self._stored_values.clear()
-        self._demand_limits = None
+        self._sync_settings = None
         if reset == _NMT_RESET_NODE:
             self.node.data_store.clear()
             self._errors = ErrorLog()
@@ -509,8 +527,8 @@ class SimDrive:
             # in the same SYNC (computed objects are never cached)
             if index not in self._readers:
                 self._stored_values[index, subindex] = self._variable(index, subindex).decode_raw(data)
-            if index in _LIMIT_OBJECTS:
-                self._demand_limits = None
+            if index in _SETTING_OBJECTS:
+                self._sync_settings = None
             if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
                 self._apply_communication()
             if index == obj.CONTROLWORD:
@@ -548,6 +566,7 @@ class SimDrive:
                 self._tpdo_counts.pop(number, None)
                 self._tpdo_last.pop(number, None)
         self._tpdos = new_tpdos
+        self._event_tpdo_numbers = [n for n, ch in new_tpdos.items() if ch.transmission_type >= 254]
 
     # ------------------------------------------------------------------ PDOs
 
@@ -603,12 +622,11 @@ class SimDrive:
 
     def _event_tpdos(self) -> None:
         """Send the event-driven TPDOs (254/255) whose data changed."""
-        if self.nmt_state != "OPERATIONAL" or self._port is None:
+        if not self._event_tpdo_numbers or self.nmt_state != "OPERATIONAL" or self._port is None:
             return
         frames = []
-        for number, channel in self._tpdos.items():
-            if channel.transmission_type >= 254:
-                frames.extend(self._changed_tpdo(number, channel))
+        for number in self._event_tpdo_numbers:
+            frames.extend(self._changed_tpdo(number, self._tpdos[number]))
         self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
 
     def _send_tpdos(self, frames: list[tuple[int, bytes]]) -> None:
@@ -714,33 +732,31 @@ class SimDrive:
             for number in sorted(self._pending_rpdos):
                 self._write_rpdo(self._rpdos[number], self._pending_rpdos[number])
             self._pending_rpdos.clear()
-            period = self._value(obj.INTERPOLATION_TIME_PERIOD, 1) * 10.0 ** self._value(
-                obj.INTERPOLATION_TIME_PERIOD, 2
-            )
+            settings = self._settings()
             if self.nmt_state == "OPERATIONAL":
                 # The actual values as sampled at the SYNC, before this period's motion: a target
                 # received now shows in the TPDO of the next SYNC, as on a real drive.
                 frames = self._sync_tpdos()
                 self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
-            self._advance(period)
-            self._time_s += period
+            self._advance(settings)
+            self._time_s += settings.period_s
             sample = SyncSample(self._time_s, self._axis.position_rad, self._axis.velocity_rad_s)
             self._history.append(sample)
             callback = self.on_sync
         if callback is not None:
             callback(sample.drive_time_s, sample.position_rad)
 
-    def _advance(self, period: float) -> None:
+    def _advance(self, settings: SyncSettings) -> None:
         """One interpolation period of servo steps.
 
         Each servo step samples the encoder and the demand at its start, checks the monitors there,
         then applies the loops' torque over the step (the drive's one-sample control delay).
         """
+        period = settings.period_s
         steps = max(1, math.ceil(period * self.physics.control_rate_hz - 1e-9))
         dt = period / steps
-        window = self._value(obj.FOLLOWING_ERROR_WINDOW)
-        timeout_s = self._value(obj.FOLLOWING_ERROR_TIMEOUT) / 1000.0
-        segment, limited = self._segment(period)
+        window, timeout_s = settings.following_error_window, settings.following_error_timeout_s
+        segment, limited = self._segment(period, settings.limits)
         supervise = self._machine.state is not PowerState.FAULT_REACTION_ACTIVE
         run = (self._axis, self._monitor, self._inputs)
         first, event, saturated = servo_period(*run, segment, 0.0, 0, steps, dt, window, timeout_s, supervise)
@@ -764,7 +780,7 @@ class SimDrive:
         self._internal_limit = limited
         self._finish_stop()
 
-    def _segment(self, period: float) -> tuple[Segment | None, bool]:
+    def _segment(self, period: float, limits: DemandLimits) -> tuple[Segment | None, bool]:
         """This period's demand (None: power stage off) and whether a limit acted on it."""
         state = self._machine.state
         if not state.torque_on:
@@ -773,7 +789,7 @@ class SimDrive:
             if self._follows_command():
                 self._stopping = False
                 target_rad = self._value(obj.TARGET_POSITION) / self._counts_per_rad
-                return self._demand.follow(target_rad, period, self._limits())
+                return self._demand.follow(target_rad, period, limits)
             option = self._value(obj.HALT_OPTION) if self._halted else 1
             return self._stop(self._stop_deceleration(option), period), False
         if state is PowerState.QUICK_STOP_ACTIVE:
@@ -799,22 +815,30 @@ class SimDrive:
         counts = min(self._value(index), self._value(obj.MAX_DECELERATION))
         return max(1, counts) / self._counts_per_rad  # a zero ramp would never end
 
-    def _limits(self) -> DemandLimits:
-        if self._demand_limits is None:
-            self._demand_limits = self._read_limits()
-        return self._demand_limits
-
-    def _read_limits(self) -> DemandLimits:
-        low = self._value(obj.SOFTWARE_POSITION_LIMIT, 1)
-        high = self._value(obj.SOFTWARE_POSITION_LIMIT, 2)
-        scale = self._counts_per_rad
-        return DemandLimits(
-            min_position_rad=low / scale if low <= high else -math.inf,
-            max_position_rad=high / scale if low <= high else math.inf,
-            max_velocity_rad_s=self._value(obj.MAX_PROFILE_VELOCITY) / scale,
-            max_acceleration_rad_s2=self._value(obj.MAX_ACCELERATION) / scale,
-            max_deceleration_rad_s2=self._value(obj.MAX_DECELERATION) / scale,
-        )
+    def _settings(self) -> SyncSettings:
+        """The SYNC settings: read from the objects on the first SYNC after one of them changed."""
+        if self._sync_settings is None:
+            low = self._value(obj.SOFTWARE_POSITION_LIMIT, 1)
+            high = self._value(obj.SOFTWARE_POSITION_LIMIT, 2)
+            scale = self._counts_per_rad
+            limits = DemandLimits(
+                min_position_rad=low / scale if low <= high else -math.inf,
+                max_position_rad=high / scale if low <= high else math.inf,
+                max_velocity_rad_s=self._value(obj.MAX_PROFILE_VELOCITY) / scale,
+                max_acceleration_rad_s2=self._value(obj.MAX_ACCELERATION) / scale,
+                max_deceleration_rad_s2=self._value(obj.MAX_DECELERATION) / scale,
+            )
+            base, exponent = (
+                self._value(obj.INTERPOLATION_TIME_PERIOD, 1),
+                self._value(obj.INTERPOLATION_TIME_PERIOD, 2),
+            )
+            self._sync_settings = SyncSettings(
+                period_s=base * 10.0**exponent,
+                following_error_window=self._value(obj.FOLLOWING_ERROR_WINDOW),
+                following_error_timeout_s=self._value(obj.FOLLOWING_ERROR_TIMEOUT) / 1000.0,
+                limits=limits,
+            )
+        return self._sync_settings
 
     def _velocity_counts(self) -> int:
         return max(-(1 << 31), min((1 << 31) - 1, round(self._axis.velocity_counts_s)))
