@@ -492,6 +492,22 @@ def test_rpdo_acts_on_the_next_sync_with_its_latest_value(bench: Bench) -> None:
     assert bench.node.sdo[0x6062].raw == 25
 
 
+def test_settings_written_between_syncs_act_from_the_next_sync(bench: Bench) -> None:
+    # the drive reads its period and limits once and keeps them: a write must still act at once
+    sdo = bench.node.sdo
+    bench.operational_csp()
+    start = sdo[0x6064].raw
+    bench.sync(3, target=start)
+    assert bench.drive.drive_time_s == pytest.approx(0.003)
+    sdo[0x60C2][1].raw = 2  # 2 ms interpolation period
+    bench.sync(target=start)
+    assert bench.drive.drive_time_s == pytest.approx(0.005)
+    sdo[0x607D][2].raw = start + 4  # software limit just past where the axis is
+    bench.sync(target=start + 20)
+    assert sdo[0x6062].raw == start + 4  # the demand stopped at the new limit
+    assert bench.statusword() & 0x0800  # internal limit active
+
+
 def test_rpdo_of_the_wrong_length_sends_emcy(bench: Bench) -> None:
     bench.node.nmt.state = "OPERATIONAL"
     wait_until(lambda: bench.drive.nmt_state == "OPERATIONAL", "operational")
