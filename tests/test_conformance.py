@@ -2,8 +2,11 @@
 
 The simulated firmware (``sim_backends.cpv_firmware``) must pass every host-testable clause over
 a pty served from a child process, over TCP (``serial://socket://``) and over the in-process
-simulated USB device.  Runs are short (``duration_s`` 0.6 s at 250 Hz: about 2.5 s each) and the
-rate is below the sim's default so a busy CI machine does not make the simulator drop frames.
+simulated USB device.  Runs are short (``duration_s`` 1 s at 250 Hz: about 3 s each) and the
+rate is below the sim's default so a busy CI machine does not make the simulator drop frames.  A
+stall of the simulator's process still makes it drop the frames it could not send in time (C7.9,
+as a board does), and C7.4 fails past 10 % of the run: 1 s rides out a 0.1 s stall (a CI run
+failed at 0.4 s on 11 frames dropped, a 44 ms stall).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from sim_backends.links.pty_server import spawn_pty_device
 REPO = Path(__file__).resolve().parents[1]
 SIM = "sim_backends.cpv_firmware:make_device"
 SIM_ARGS = ("frame_rate=250", "seed=3")
-DURATION = 0.6
+DURATION = 1.0
 
 
 def _assert_all_pass(report: ConformanceReport) -> None:
@@ -137,7 +140,7 @@ def test_cli_against_sim_prints_table_and_writes_junit(
 ) -> None:
     junit = tmp_path / "out.xml"
     with spawn_pty_device(SIM, *SIM_ARGS, cwd=REPO) as dev:
-        code = main([f"serial://{dev.path}", "--junit", str(junit), "--duration", "0.4"])
+        code = main([f"serial://{dev.path}", "--junit", str(junit), "--duration", str(DURATION)])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "C7.4" in out and "PASS" in out and "not testable from host" in out.lower()
@@ -152,7 +155,7 @@ def test_pytest_plugin_one_test_per_clause(tmp_path: Path) -> None:
         proc = subprocess.run(
             [
                 sys.executable, "-m", "pytest", "-q",
-                "--cpv-device", f"serial://{dev.path}", "--cpv-duration", "0.4", "-rs",
+                "--cpv-device", f"serial://{dev.path}", "--cpv-duration", str(DURATION), "-rs",
                 "-o", "addopts=", "-p", "no:cacheprovider",
             ],
             cwd=REPO, capture_output=True, text=True, timeout=120,
