@@ -22,8 +22,6 @@ import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
 
-import can
-
 from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings
 from sim_backends.cia402.direct_link import DirectLink
 from sim_backends.links.slcan_pty import serve_slcan_pty
@@ -94,14 +92,15 @@ def fault_settings(ns: argparse.Namespace) -> dict[int, FaultSettings]:
 
 
 @contextlib.contextmanager
-def _drives_on_a_direct_link(nodes: Sequence[int], faults: dict[int, FaultSettings]) -> Iterator[can.BusABC]:
+def _drives_on_a_direct_link(nodes: Sequence[int], faults: dict[int, FaultSettings]) -> Iterator[DirectLink]:
     """The adapter's internal bus: a ``DirectLink`` whose drives handle each frame in the adapter's
-    own thread (a virtual bus would add a thread hop per frame: a SYNC's TPDOs missed their cycle)."""
+    own thread and push their answers to it (``push_to``).  A virtual bus would add a thread hop
+    each way, a reader of the link's queue one back: a SYNC's TPDOs missed their cycle."""
     link = DirectLink()
     try:
         with DriveRack({n: AxisPhysics() for n in nodes}, bus=link.drives, faults=faults) as rack:
             link.attach(rack.network)
-            yield link.host
+            yield link
     finally:
         link.close()
 
@@ -118,6 +117,8 @@ def serve(argv: Sequence[str]) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
 
-    with _drives_on_a_direct_link(ns.nodes, faults) as bus:
-        serve_slcan_pty(bus=bus, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops)
+    with _drives_on_a_direct_link(ns.nodes, faults) as link:
+        serve_slcan_pty(
+            bus=link.host, bus_pushes=link.push_to, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops
+        )
     return 0

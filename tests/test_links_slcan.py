@@ -193,6 +193,37 @@ def test_frames_while_closed_or_unsupported_are_not_forwarded() -> None:
     assert a.device.counters.not_forwarded == 3
 
 
+def test_a_node_answering_inside_send_is_answered_after_the_ack() -> None:
+    # A DirectLink's drives answer a SYNC inside the adapter's send: that must neither deadlock
+    # on the adapter's lock nor put the answer before the ack of the frame that caused it.
+    answers: list[SlcanAdapter] = []
+
+    def answering_bus(msg: can.Message) -> None:
+        answers[0].deliver(frame(0x181, b"\x37"), 0.0)
+
+    adapter = SlcanAdapter(answering_bus)
+    answers.append(adapter)
+    receiving = threading.Thread(target=adapter.receive, args=(b"S8\rO\rt0800\r", 0.0), daemon=True)
+    receiving.start()
+    receiving.join(5.0)
+    assert not receiving.is_alive(), "receive deadlocked: the answer came in under the adapter's lock"
+    assert adapter.transmit(0.0, 1000) == b"\r\rz\rt181137\r"
+    assert adapter.counters.frames_from_host == 1
+
+
+def test_a_frame_the_bus_refuses_after_its_ack_flags_a_bus_error() -> None:
+    def refusing_bus(msg: can.Message) -> None:
+        raise can.CanOperationError("bus off")
+
+    adapter = SlcanAdapter(refusing_bus)
+    adapter.receive(b"S8\rO\rt1230\rF\r", 0.0)
+    # the F in the same write was answered before the frame went out; the next F sees the error
+    assert adapter.transmit(0.0, 1000) == b"\r\rz\rF00\r"
+    adapter.receive(b"F\r", 0.0)
+    assert adapter.transmit(0.0, 1000) == b"F80\r"
+    assert (adapter.counters.not_sent, adapter.counters.frames_from_host) == (1, 0)
+
+
 def test_timestamps_follow_the_data_in_milliseconds_modulo_60000() -> None:
     a = Adapter()
     assert a.ask(b"Z1\r") == b"\r"

@@ -20,6 +20,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -58,7 +59,7 @@ class _DrivesEnd(can.BusABC):
         # reuses its RPDO and SYNC messages).
         msg.timestamp = time.time()
         msg.is_rx = True
-        self._link.from_drives.put(msg)
+        self._link.to_host(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if timeout:
@@ -84,6 +85,7 @@ class DirectLink:
 
     def __init__(self) -> None:
         self.from_drives: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self.to_host: Callable[[can.Message], None] = self.from_drives.put  # see push_to
         self.host: can.BusABC = _HostEnd(self)
         self.drives: can.BusABC = _DrivesEnd(self)
         self._listeners: list[Any] = []
@@ -92,6 +94,12 @@ class DirectLink:
     def attach(self, network: canopen.Network) -> None:
         """Route every frame the host sends to ``network``'s listeners (the drives' side)."""
         self._listeners = list(network.listeners)
+
+    def push_to(self, receiver: Callable[[can.Message], None] | None) -> None:
+        """Hand every frame the drives send to ``receiver``, in the sending thread, instead of
+        queueing it for ``host.recv`` (None: queue again).  For a host that takes frames pushed
+        to it: a thread reading ``host`` would be one more thread hop per frame."""
+        self.to_host = receiver or self.from_drives.put
 
     def close(self) -> None:
         """Shut both ends down (the host's SharedBus may have done its end already)."""

@@ -35,6 +35,9 @@ Anything else (an unknown or unsupported command: acceptance filters
 ``M``/``m``, polling ``P``/``A``/``X``, CAN FD ``d``/``D``/``b``/``B``/``Y``,
 a bad hex digit, a wrong data length, an id out of range, non-ASCII bytes,
 a line longer than any valid command) is answered BEL and changes nothing.
+A frame command is answered (``z``/``Z``, transmit request taken) before the
+frame goes onto the bus, as on an adapter; a send the bus then refuses sets
+the bus error flag (bit 7) and counts in ``SlcanCounters.not_sent``.
 Frames received from the bus while the channel is open are sent to the host
 as ``t``/``T``/``r``/``R`` lines in bus order, with a 4-hex-digit millisecond
 timestamp (0..59999, wrapping) after the data when ``Z1`` is on.
@@ -135,6 +138,8 @@ class SlcanCounters:
     """Commands answered with BEL."""
     not_forwarded: int = 0
     """Bus frames the host did not get: channel closed, or slcan cannot carry them (CAN FD, error frames)."""
+    not_sent: int = 0
+    """Frames the host sent (and had answered) that the bus refused."""
 
 
 class SlcanAdapter:
@@ -188,16 +193,30 @@ class SlcanAdapter:
     # -- ByteDevice -------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> None:
-        """Take host bytes; every CR-terminated command is executed and answered at once."""
+        """Take host bytes; every CR-terminated command is executed and answered at once.
+
+        The frames among them go onto the bus after that, in order and outside the lock: a node
+        may answer inside ``send`` (a ``DirectLink``'s drives), through ``deliver``."""
         *lines, rest = data.split(b"\r")
+        frames: list[can.Message] = []
         with self._lock:
             for part in lines:
                 self._append(part)
                 line, overlong = bytes(self._line), self._overlong
                 self._line.clear()
                 self._overlong = False
-                self._reply(_BEL if overlong else self._execute(line))
+                self._reply(_BEL if overlong else self._execute(line, frames))
             self._append(rest)
+        for msg in frames:
+            try:
+                self._send(msg)
+            except can.CanError:
+                with self._lock:
+                    self._flags |= FLAG_BUS_ERROR
+                    self.counters.not_sent += 1
+            else:
+                with self._lock:
+                    self.counters.frames_from_host += 1
 
     def transmit(self, now: float, budget: int) -> bytes:
         """Up to ``budget`` bytes of queued answers and frames, in the order they were queued."""
@@ -273,8 +292,9 @@ class SlcanAdapter:
             line += f"{int(now * 1000) % 60000:04X}"
         return line.encode("ascii") + _OK
 
-    def _execute(self, line: bytes) -> bytes:
-        """Run one command (without its CR); the answer (``_BEL`` for any error)."""
+    def _execute(self, line: bytes, frames: list[can.Message]) -> bytes:
+        """Run one command (without its CR); the answer (``_BEL`` for any error).  A frame to send
+        is appended to ``frames``."""
         try:
             text = line.decode("ascii")
         except UnicodeDecodeError:
@@ -283,7 +303,7 @@ class SlcanAdapter:
             return _OK
         command, arg = text[0], text[1:]
         if command in _FRAME_COMMANDS:
-            return self._frame(command, arg)
+            return self._frame(command, arg, frames)
         if command == "V" and not arg:
             return f"V{self._version}\r".encode()
         if command == "N" and not arg:
@@ -314,7 +334,7 @@ class SlcanAdapter:
             return _OK
         return _BEL
 
-    def _frame(self, command: str, arg: str) -> bytes:
+    def _frame(self, command: str, arg: str, frames: list[can.Message]) -> bytes:
         pattern, extended, remote = _FRAME_COMMANDS[command]
         match = pattern.fullmatch(arg)
         if match is None or not self.is_open or self.listen_only:
@@ -323,14 +343,11 @@ class SlcanAdapter:
         max_id = _EXTENDED_MAX_ID if extended else _STANDARD_MAX_ID
         if ident > max_id or len(data) != (0 if remote else dlc):
             return _BEL
-        msg = can.Message(
-            arbitration_id=ident, is_extended_id=extended, is_remote_frame=remote, dlc=dlc, data=data
+        frames.append(
+            can.Message(
+                arbitration_id=ident, is_extended_id=extended, is_remote_frame=remote, dlc=dlc, data=data
+            )
         )
-        try:
-            self._send(msg)
-        except can.CanError:
-            return _BEL
-        self.counters.frames_from_host += 1
         return b"Z\r" if extended else b"z\r"
 
 
@@ -344,6 +361,8 @@ class SlcanPtyServer(PtyServer):
     ``bus`` is read by a ``can.Notifier`` thread from construction until
     ``close`` (so always close the server; it does not shut ``bus`` down).
     Nothing else may read ``bus``; send on it from other bus instances.
+    With ``pushed``, nothing reads ``bus``: its owner hands each frame on it
+    to ``from_bus`` (from any thread), e.g. a ``DirectLink``'s ``push_to``.
     """
 
     def __init__(
@@ -356,6 +375,7 @@ class SlcanPtyServer(PtyServer):
         link: LinkSchedule | None = None,
         symlink: str | os.PathLike[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        pushed: bool = False,
     ) -> None:
         self.counters = SlcanCounters()
         """Totals over all sessions."""
@@ -371,11 +391,13 @@ class SlcanPtyServer(PtyServer):
 
         new_adapter()  # check the settings now, not at the first host open
         super().__init__(new_adapter, link=link, symlink=symlink, clock=clock)
-        try:
-            self._notifier = can.Notifier(bus, [self._from_bus], timeout=_BUS_POLL_S)
-        except BaseException:
-            super().close()  # the wake pipe (ValueError: another notifier already reads ``bus``)
-            raise
+        self._notifier: can.Notifier | None = None
+        if not pushed:
+            try:
+                self._notifier = can.Notifier(bus, [self.from_bus], timeout=_BUS_POLL_S)
+            except BaseException:
+                super().close()  # the wake pipe (ValueError: another notifier already reads ``bus``)
+                raise
 
     @property
     def adapter(self) -> SlcanAdapter | None:
@@ -383,8 +405,9 @@ class SlcanPtyServer(PtyServer):
         device = self.device
         return device if isinstance(device, SlcanAdapter) else None
 
-    def _from_bus(self, msg: can.Message) -> None:
-        # The notifier's thread; the serving thread sleeps in select until woken.
+    def from_bus(self, msg: can.Message) -> None:
+        """A frame on the bus, for the host: the reader thread's callback, or the bus owner's
+        (``pushed``).  Any thread; the serving thread sleeps in select until woken."""
         adapter = self.adapter
         if adapter is not None and adapter.deliver(msg, self._clock()):
             self._waker.wake()
@@ -393,7 +416,8 @@ class SlcanPtyServer(PtyServer):
         """Stop the bus reader, then stop serving and release the pty (idempotent)."""
         # The reader first: it wakes the serving thread through a pipe that
         # LinkServer.close closes.
-        self._notifier.stop()
+        if self._notifier is not None:
+            self._notifier.stop()
         super().close()
 
 

@@ -49,6 +49,7 @@ def serve_slcan_pty(
     stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
     stdin_eof_stops: bool = False,
     bus: can.BusABC | None = None,
+    bus_pushes: Callable[[Callable[[can.Message], None] | None], None] | None = None,
 ) -> None:
     """Serve an slcan adapter on a new pty, ``on_bus``'s nodes on its internal bus, until stopped.
 
@@ -60,14 +61,29 @@ def serve_slcan_pty(
     unless ``stop_signals`` is empty.  ``channel``: see ``virtual_can``;
     ``link`` (an unplug schedule) and ``symlink``: see ``PtyServer``.  ``bus``: the
     internal bus, already with its nodes, instead of a ``virtual_can`` with ``on_bus``'s.
+    ``bus_pushes(receiver)``: ``bus`` hands its frames to ``receiver`` itself (``DirectLink.push_to``)
+    instead of being read by a thread of the server's (called with None once the server is gone).
     Returns normally after a stop; errors of the server or the nodes propagate.
     """
     internal = contextlib.nullcontext(bus) if bus is not None else virtual_can(on_bus, channel=channel)
+    pushed = bus_pushes is not None
     with internal as port:
-        server = SlcanPtyServer(port, tx_queue_frames=tx_queue_frames, link=link, symlink=symlink)
-        serve_until_stopped(
-            server, server.open, on_ready=on_ready, stop_signals=stop_signals, stdin_eof_stops=stdin_eof_stops
+        server = SlcanPtyServer(
+            port, tx_queue_frames=tx_queue_frames, link=link, symlink=symlink, pushed=pushed
         )
+        if bus_pushes is not None:
+            bus_pushes(server.from_bus)
+        try:
+            serve_until_stopped(
+                server,
+                server.open,
+                on_ready=on_ready,
+                stop_signals=stop_signals,
+                stdin_eof_stops=stdin_eof_stops,
+            )
+        finally:
+            if bus_pushes is not None:
+                bus_pushes(None)
 
 
 def spawn_slcan_pty(
