@@ -42,6 +42,7 @@ from runtime.conformance.cia402 import (
 from runtime.conformance.cia402_clauses import CLAUSES, SECTIONS, clause, section_clauses
 from runtime.conformance.report import ConformanceReport, Status, format_table
 from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings, PowerState
+from sim_backends.links.pty_server import spawn_device_process
 
 REPO = Path(__file__).resolve().parents[1]
 IDS = [c.id for c in CLAUSES]
@@ -302,6 +303,19 @@ def test_drive_that_does_not_fault_makes_the_fault_clauses_not_testable() -> Non
     _assert_left_safe(run)
 
 
+def test_the_pantilt_simulator_behind_its_slcan_pty_passes_every_clause() -> None:
+    # What a new user does: `gazeloop sim pantilt --slcan-pty` in one terminal, the suite in
+    # another, through python-can's slcan driver and a real pty.  At the suite's fast options
+    # (5 ms cycle); at 1 kHz D7.2 depends on this VM's scheduling (docs/benchmarks.md).
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", "1"]
+    with spawn_device_process([*argv, "--stdin-eof-stops"], cwd=REPO) as sim:
+        (report,) = run_cia402_conformance(
+            f"can://slcan/{sim.path}?sleep_after_open=0&node=1", options=OPTIONS
+        )
+    assert report.passed, format_table(report)
+    assert [v.status for v in report.verdicts()] == [Status.PASS] * len(IDS)
+
+
 def test_drive_that_goes_silent_mid_run_gives_a_report_and_is_left_alone() -> None:
     channel = _channel()
     with DriveRack([1], interface="virtual", channel=channel) as rack:
@@ -330,23 +344,25 @@ def test_cli_tests_every_node_and_writes_one_junit_suite_per_node(
     out = capsys.readouterr().out
     assert status == 1, out  # node 2 fails
     assert "cia402-conformance.node1 against" in out and "cia402-conformance.node2 against" in out
-    assert out.count("D1.2    PASS") == 1 and out.count("D1.2    FAIL") == 1
     root = ET.parse(junit).getroot()
     assert root.tag == "testsuites"
     suites = root.findall("testsuite")
     assert [s.get("name") for s in suites] == ["cia402-conformance.node1", "cia402-conformance.node2"]
     assert all(len(s.findall("testcase")) == len(IDS) for s in suites)
-    failing = [
-        [c.get("name") for c in s.findall("testcase") if c.find("failure") is not None] for s in suites
-    ]
     failed = [
-        c.get("name", "").split()[0] for c in suites[1].findall("testcase") if c.find("failure") is not None
+        {c.get("name", "").split()[0] for c in s.findall("testcase") if c.find("failure") is not None}
+        for s in suites
     ]
-    # Node 2 fails its heartbeat clauses.  In two CI runs a stall of the machine during its run also
-    # made a few TPDOs late (D7.2, a timing clause): allowed here, where the subject is the CLI and
-    # its JUnit file (whose failure counts must match its failed cases), not the drive's timing.
-    assert {"D1.2", "D1.3"} <= set(failed) <= {"D1.2", "D1.3", "D7.2"}, (failing, out)
-    assert suites[0].get("failures") == "0" and suites[1].get("failures") == str(len(failed)), (failing, out)
+    # Node 2 fails its heartbeat clauses.  A stall of the machine can also fail a timing clause of
+    # either node: late TPDOs (D7.2, two CI runs) or, once on a busy machine, a heartbeat of the
+    # healthy node 1 late (D1.2 PASS counted 0).  Allowed here, where the subject is the CLI and its JUnit
+    # file (whose failure counts must match its failed cases), not the drives' timing.
+    timing = {"D1.2", "D7.2"}
+    assert failed[0] <= timing, (failed, out)
+    assert {"D1.2", "D1.3"} <= failed[1] <= {"D1.3"} | timing, (failed, out)
+    assert [s.get("failures") for s in suites] == [str(len(f)) for f in failed], (failed, out)
+    assert out.count("D1.2    FAIL") == 1 + ("D1.2" in failed[0]), out  # the table says what JUnit says
+    assert out.count("D1.2    PASS") == ("D1.2" not in failed[0]), out
 
 
 def test_nothing_at_the_address_is_exit_2_and_one_line_even_with_logging_on() -> None:
