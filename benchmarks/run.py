@@ -2,7 +2,7 @@
 
     python benchmarks/run.py [--seconds S] [--out FILE]
 
-Three comparisons, each measured side by side in the same run because this
+Comparisons, each measured side by side in the same run because this
 machine is shared and noisy (compare the ratios, not the absolute numbers):
 
 1. loop lateness at 1 kHz: gazeloop's scheduler on its real-time clock
@@ -16,7 +16,9 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
 5. a feature frame's latency from the simulated board's send to the driver's
    ``read()`` over a real pty;
 6. a CAN head's host cost per cycle and its setpoint -> TPDO round trip, on
-   the virtual bus and over the slcan pty.
+   the direct link, the virtual bus and over the slcan pty;
+7. what one SYNC costs the simulated drives by themselves (with a digest of
+   what they sent, to compare two builds' behaviour too).
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -34,7 +36,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import can_cycle, loop_lateness, protocol_codec, pty_latency, stages, virtual_speed
+from benchmarks import (
+    can_cycle,
+    drive_sync,
+    loop_lateness,
+    protocol_codec,
+    pty_latency,
+    stages,
+    virtual_speed,
+)
 
 
 def main() -> int:
@@ -52,6 +62,7 @@ def main() -> int:
         "protocol": protocol_codec.run(),
         "pty_latency": pty_latency.run(args.seconds),
         "can_cycle": can_cycle.run(),
+        "drive_sync": drive_sync.run(),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
@@ -65,6 +76,7 @@ def main() -> int:
     print(pty_latency.table(results["pty_latency"]))
     print()
     print(can_cycle.table(results["can_cycle"]))
+    print(drive_sync.table(results["drive_sync"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks import can_cycle, loop_lateness, pty_latency, stages, virtual_speed
+from benchmarks import can_cycle, drive_sync, loop_lateness, pty_latency, stages, virtual_speed
 
 
 def test_benchmarks_produce_their_tables() -> None:
@@ -32,3 +32,10 @@ def test_can_cycle_benchmark_drives_a_head_over_every_transport() -> None:
         "slcan pty, drives in a child",
     }
     assert "round trip" in can_cycle.table(result)  # the figures themselves are not asserted
+
+
+def test_drive_sync_benchmark_reports_a_cost_and_a_digest_that_repeats() -> None:
+    first, second = drive_sync.run(syncs=200), drive_sync.run(syncs=200)
+    assert first["syncs"] == 200 and len(str(first["digest"])) == 16
+    assert first["digest"] == second["digest"]  # the drives' frames are a function of what they got
+    assert "per SYNC" in drive_sync.table(first)  # the times themselves are not asserted
