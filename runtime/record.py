@@ -154,6 +154,15 @@ class TruthMetrics:
             self.gaze_sq += du * du + dv * dv
             self.gaze_samples += 1
 
+    ERRORS = (
+        "position_rms_error_m",
+        "position_rms_error_pct",
+        "position_max_error_m",
+        "position_max_error_at_s",
+        "gaze_rms_error_px",
+    )
+    """The error figures of ``summary``: a run without ground truth reports each as None."""
+
     def summary(self) -> dict[str, float | int | None]:
         n = self.compared
         return {

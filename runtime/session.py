@@ -245,17 +245,7 @@ def _summary(
     assert timings is not None
     tracking = loop.tracking
     simulated_s = (timings.cycles + timings.skipped_cycles) / rig.loop.rate_hz
-    truth = (
-        loop.metrics.summary()
-        if loop.metrics
-        else {
-            "position_rms_error_m": None,
-            "position_rms_error_pct": None,
-            "position_max_error_m": None,
-            "position_max_error_at_s": None,
-            "gaze_rms_error_px": None,
-        }
-    )
+    truth: dict[str, Any] = loop.metrics.summary() if loop.metrics else dict.fromkeys(TruthMetrics.ERRORS)
     if loop.uncertainty is not None:
         truth.update(loop.uncertainty.summary())
     ok = tracking.estimates >= MIN_ESTIMATE_SHARE * timings.cycles

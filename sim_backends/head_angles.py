@@ -35,9 +35,9 @@ from typing import NamedTuple
 
 from drivers.run_time import RunTimeAxis
 
-_RECORD = struct.Struct("<Q6d")  # sequence, loop time s, pan, tilt rad, their rates rad/s, written s
-_SEQ = struct.Struct("<Q")
-_FIELDS = struct.Struct("<6d")
+_SEQ = struct.Struct("<Q")  # the sequence lock's counter
+_FIELDS = struct.Struct("<6d")  # loop time s, pan, tilt rad, their rates rad/s, written s
+_RECORD = struct.Struct(_SEQ.format + _FIELDS.format.lstrip("<"))
 
 MAX_EXTRAPOLATION_S = 0.005
 """The head is extrapolated at most this far from its last record (a longer stall holds it there)."""

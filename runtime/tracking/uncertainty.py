@@ -621,12 +621,14 @@ def error_ellipsoid(cov: Matrix, sigma: float = 3.0) -> tuple[Matrix, Matrix]:
     that is not symmetric positive semi-definite (to rounding).
     """
     cov = np.asarray(cov, dtype=float)
-    if cov.ndim != 2 or cov.shape[0] != cov.shape[1]:
-        raise ValueError("a covariance must be a symmetric square matrix")
     # Symmetric to rounding of the matrix's own scale: R P R^T is not bit-symmetric, and an entry
     # that nearly cancels (2.5e-12 beside 4.7e-6) differs from its mirror by more than 1e-9 of
     # itself (a pty-rig run's summary once failed on exactly that).
-    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * float(np.abs(cov).max(initial=0.0))):
+    if (
+        cov.ndim != 2
+        or cov.shape[0] != cov.shape[1]
+        or not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * float(np.abs(cov).max(initial=0.0)))
+    ):
         raise ValueError("a covariance must be a symmetric square matrix")
     values, vectors = np.linalg.eigh(cov)
     if values[0] < -1e-9 * max(values[-1], 0.0):

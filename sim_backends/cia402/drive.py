@@ -148,19 +148,16 @@ class _DriveNode(LocalNode):
     """A ``LocalNode`` that also reports each value after storing it.
 
     ``LocalNode.set_data`` runs its write callbacks before it stores the value; the drive needs to
-    act on the stored state too (rebuild its PDOs from the mapping just written), and is told
-    ``on_stored(index, subindex, data)``.
+    act on the stored state too (rebuild its PDOs from the mapping just written).
     """
 
-    def __init__(
-        self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int, bytes], None]
-    ) -> None:
+    def __init__(self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int], None]) -> None:
         super().__init__(node_id, od)
         self._on_stored = on_stored
 
     def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
         super().set_data(index, subindex, data, check_writable)
-        self._on_stored(index, subindex, bytes(data))
+        self._on_stored(index, subindex)
 
     def store_mapped(self, mapped: MappedObject, data: bytes) -> None:
         """``set_data`` of an RPDO's mapped object: the write callbacks, the store, the report.
@@ -172,7 +169,7 @@ class _DriveNode(LocalNode):
         for callback in self._write_callbacks:
             callback(index=index, subindex=subindex, od=mapped.od, data=data)
         self.data_store.setdefault(index, {})[subindex] = data
-        self._on_stored(index, subindex, data)
+        self._on_stored(index, subindex)
 
 
 class SimDrive:
@@ -443,8 +440,8 @@ class SimDrive:
     # ------------------------------------------------------------------ object dictionary
 
     def _value(self, index: int, subindex: int = 0) -> Any:
-        # A stored value is decoded once and kept until the next reset (a store replaces it,
-        # _on_stored): every SYNC reads a dozen objects, and canopen's get_data + decode cost ~4 us
+        # A stored value is decoded once and kept until the next reset (a write replaces it,
+        # _on_write): every SYNC reads a dozen objects, and canopen's get_data + decode cost ~4 us
         # each, most of a SYNC's time.
         key = (index, subindex)
         value = self._stored_values.get(key, _UNCACHED)
@@ -520,13 +517,14 @@ class SimDrive:
                     raise SdoAbortedError(obj.ABORT_INVALID_VALUE)
             elif index == obj.CONTROLWORD:
                 self._controlword(value)
-
-    def _on_stored(self, index: int, subindex: int, data: bytes) -> None:
-        with self._lock:
-            # _value's cache, decoded now: the controlword and target, stored every SYNC, are read
-            # in the same SYNC (computed objects are never cached)
+            # Accepted: the node stores it right after its write callbacks (this is the only one).
+            # _value's cache takes the value decoded here: the controlword and target, written
+            # every SYNC, are read in the same SYNC (computed objects are never cached).
             if index not in self._readers:
-                self._stored_values[index, subindex] = self._variable(index, subindex).decode_raw(data)
+                self._stored_values[index, subindex] = value
+
+    def _on_stored(self, index: int, subindex: int) -> None:
+        with self._lock:
             if index in _SETTING_OBJECTS:
                 self._sync_settings = None
             if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
