@@ -68,7 +68,9 @@ def test_the_tracker_uses_the_calibrated_geometry_and_the_devices_keep_the_numbe
     true_rel = relative_pose(*(camera_pose(v.mount.mount(), 0.0, 0.0) for v in nominal.view))
     cal_rel = relative_pose(*(camera_pose(g.mount, 0.0, 0.0) for g in calibrated))
     turn = cal_rel.rotation @ true_rel.rotation.T
-    assert math.degrees(math.acos(min(1.0, (np.trace(turn) - 1.0) / 2.0))) < 0.2
+    # the rotation angle as atan2(sin, cos): acos of the trace loses precision near zero
+    sine = 0.5 * np.linalg.norm(turn - turn.T) / math.sqrt(2.0)
+    assert math.degrees(math.atan2(sine, 0.5 * (np.trace(turn) - 1.0))) < 0.2
     assert np.linalg.norm(cal_rel.translation - true_rel.translation) < 2e-3
 
 

@@ -78,11 +78,18 @@ def test_spec_prints_the_same_reference_routines_as_the_header() -> None:
 def test_the_package_is_self_contained_and_vendorable(tmp_path: Path) -> None:
     """Copied alone into an empty directory it imports and works, with the standard library only."""
     shutil.copytree(Path(fp.__file__).parent, tmp_path / "firmware_protocol")
+    # -I -S: no site-packages, so no editable install's import hook can hand back the
+    # repository's copy; the copy's folder is the only place to import it from.
     code = (
-        "import sys, firmware_protocol as fp; "
+        f"import sys; sys.path.insert(0, {str(tmp_path)!r}); "
+        "import firmware_protocol as fp; "
+        f"assert fp.__file__.startswith({str(tmp_path)!r}), fp.__file__; "
         "assert fp.decode_frame(fp.encode(fp.message('START'))[:-1]).name == 'START'; "
+        "from firmware_protocol import spec, vectors; "
+        "assert vectors.VECTORS_PATH.read_text(encoding='utf-8') == vectors.dumps(); "
+        "assert spec.stale_regions(spec.SPEC_PATH.read_text(encoding='utf-8')) == []; "
         "others = ('drivers', 'runtime', 'sim_backends', 'benchmarks', 'numpy'); "
         "bad = [m for m in sys.modules if m.split('.')[0] in others]; "
         "assert not bad, bad"
     )
-    subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, check=True, capture_output=True)
+    subprocess.run([sys.executable, "-I", "-S", "-c", code], cwd=tmp_path, check=True, capture_output=True)

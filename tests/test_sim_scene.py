@@ -88,7 +88,8 @@ def test_axis_rotates_slowly_when_asked():
     # rotation about y keeps the y component and turns the xz part by 10 degrees
     assert a1[1] == pytest.approx(a0[1])
     xz0, xz1 = a0[[0, 2]], a1[[0, 2]]
-    angle = math.degrees(math.acos(float(xz0 @ xz1) / (np.linalg.norm(xz0) * np.linalg.norm(xz1))))
+    cross = xz0[0] * xz1[1] - xz0[1] * xz1[0]
+    angle = math.degrees(math.atan2(abs(float(cross)), float(xz0 @ xz1)))
     assert angle == pytest.approx(10.0, abs=1e-6)
 
 

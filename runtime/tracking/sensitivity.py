@@ -141,13 +141,16 @@ def _line_diff_deg(a: float, b: float) -> float:
 
 
 def _errors(est: SpheroidEstimate, ref: SpheroidEstimate, pose1: Pose) -> ParameterErrors:
-    cosine = min(1.0, abs(float(est.axis_cam1 @ ref.axis_cam1)))
+    # The angle between two lines: atan2(|a x b|, |a . b|) keeps its precision near 0, where
+    # acos of a cosine that rounds to 1 - 1e-16 is off by ~1e-8 rad.
+    a, b = est.axis_cam1, ref.axis_cam1
+    axis_angle = math.atan2(float(np.linalg.norm(np.cross(a, b))), abs(float(a @ b)))
     dp = pose1.rotation @ (est.position_cam1 - ref.position_cam1) * 1e3
     return ParameterErrors(
         tuple(100.0 * (float(e) / float(r) - 1.0) for e, r in zip(est.depths, ref.depths, strict=True)),
         tuple(_line_diff_deg(e, r) for e, r in zip(est.theta_z, ref.theta_z, strict=True)),
         tuple(_line_diff_deg(e, r) for e, r in zip(est.theta_y, ref.theta_y, strict=True)),
-        math.degrees(math.acos(cosine)),
+        math.degrees(axis_angle),
         tuple(100.0 * (float(e) / float(r) - 1.0) for e, r in zip(est.semi_axes, ref.semi_axes, strict=True)),
         (float(dp[0]), float(dp[1]), float(dp[2])),
         float(np.linalg.norm(dp)),
