@@ -35,11 +35,29 @@ def _work(frame: np.ndarray) -> int:
     return int((frame > 128).sum())
 
 
+class _WakeLog(RealTimeClock):
+    """The real-time clock, noting each cycle's lateness: the run's own timings are histograms,
+    and the period error needs consecutive wake-ups."""
+
+    def __init__(self, spin_ns: int, cycles: int) -> None:
+        super().__init__(spin_ns=spin_ns)
+        self.late = np.zeros(cycles, dtype=np.int64)
+        self.n = 0
+
+    def wait_until(self, deadline_ns: int) -> int:
+        woke = super().wait_until(deadline_ns)
+        if self.n < len(self.late):
+            self.late[self.n] = woke - deadline_ns
+            self.n += 1
+        return woke
+
+
 def _clock_block(cycles: int, frame: np.ndarray, spin_ns: int) -> np.ndarray:
     """gazeloop's own loop: the Scheduler on a RealTimeClock, the work as its one task."""
     work = Task("work", lambda cycle: _work(frame))
-    scheduler = Scheduler(RealTimeClock(spin_ns=spin_ns), PERIOD_NS, {}, {}, [work])
-    return scheduler.run(cycles).lateness_ns
+    clock = _WakeLog(spin_ns, cycles)
+    Scheduler(clock, PERIOD_NS, {}, {}, [work]).run(cycles)
+    return clock.late[: clock.n]
 
 
 def _naive_block(cycles: int, frame: np.ndarray) -> np.ndarray:

@@ -35,11 +35,10 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
-import numpy as np
-
 from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.types import BoardRequest, FeatureFrame, HeadSetpoint, HeadState
 from runtime.clock import Clock
+from runtime.timing_stats import DurationHistogram
 
 
 class OverrunPolicy(StrEnum):
@@ -86,18 +85,19 @@ class Task:
 
 @dataclass
 class RunTimings:
-    """Per-cycle timing of a run, in nanoseconds, for the cycles that ran."""
+    """Per-cycle timing of a run, for the cycles that ran: histograms of nanoseconds
+    (``runtime.timing_stats``), so a run of any length keeps the same few kilobytes."""
 
-    lateness_ns: np.ndarray  # wake-up time minus nominal start
-    compute_ns: np.ndarray  # duration of the compute phase (the tasks)
-    cycle_ns: np.ndarray  # duration of the whole cycle's work, read to record
-    missed_deadlines: int
-    skipped_cycles: int
-    wall_s: float
+    lateness: DurationHistogram  # wake-up time minus nominal start
+    compute: DurationHistogram  # duration of the compute phase (the tasks)
+    cycle: DurationHistogram  # duration of the whole cycle's work, read to record
+    missed_deadlines: int = 0
+    skipped_cycles: int = 0
+    wall_s: float = 0.0
 
     @property
     def cycles(self) -> int:
-        return len(self.cycle_ns)
+        return self.cycle.count
 
 
 class Scheduler:
@@ -132,10 +132,10 @@ class Scheduler:
         Exceptions from devices or tasks propagate; the caller deactivates.
         Either way ``self.timings`` holds the timings of the cycles that ran.
         """
-        lateness = np.zeros(n_cycles, dtype=np.int64)
-        compute = np.zeros(n_cycles, dtype=np.int64)
-        work = np.zeros(n_cycles, dtype=np.int64)
-        missed = skipped = ran = 0
+        timings = RunTimings(DurationHistogram(), DurationHistogram(), DurationHistogram())
+        self.timings = timings
+        add_lateness, add_compute, add_cycle = timings.lateness.add, timings.compute.add, timings.cycle.add
+        missed = skipped = 0
         period_ns = self.period_ns
         period = self.cycle.period
         cycle = self.cycle
@@ -174,10 +174,9 @@ class Scheduler:
                 for recorder in recorders:
                     recorder.record(cycle)
                 w1 = perf()
-                lateness[ran] = woke - deadline
-                compute[ran] = c1 - c0
-                work[ran] = w1 - w0
-                ran += 1
+                add_lateness(woke - deadline)
+                add_compute(c1 - c0)
+                add_cycle(w1 - w0)
                 index += 1
                 end = clock.now_ns()
                 if end > deadline + period_ns:
@@ -190,6 +189,6 @@ class Scheduler:
                     break
         finally:
             # Kept even when a device or task raised: the caller still reports the cycles that ran.
-            wall = time.perf_counter() - wall0
-            self.timings = RunTimings(lateness[:ran], compute[:ran], work[:ran], missed, skipped, wall)
-        return self.timings
+            timings.missed_deadlines, timings.skipped_cycles = missed, skipped
+            timings.wall_s = time.perf_counter() - wall0
+        return timings

@@ -16,8 +16,6 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, TextIO
 
-import numpy as np
-
 from drivers.errors import ConfigurationError, GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
 from drivers.registry import DeviceContext, open_board, open_head
@@ -27,6 +25,7 @@ from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
 from runtime.scheduler import Cycle, OverrunPolicy, Recorder, Scheduler, Task
+from runtime.timing_stats import DurationHistogram
 from runtime.uncertainty_metrics import UncertaintyMetrics
 
 log = logging.getLogger("gazeloop.session")
@@ -222,14 +221,11 @@ class ProgressLine:
             self.stream.flush()
 
 
-def _percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
-    if len(values_ns) == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    p50, p99 = np.percentile(values_ns, [50, 99]).tolist()
+def _percentiles_us(durations: DurationHistogram) -> dict[str, float]:
     return {
-        "p50": round(p50 / 1e3, 2),
-        "p99": round(p99 / 1e3, 2),
-        "max": round(int(values_ns.max()) / 1e3, 2),
+        "p50": round(durations.percentile_ns(50) / 1e3, 2),
+        "p99": round(durations.percentile_ns(99) / 1e3, 2),
+        "max": round(durations.max_ns / 1e3, 2),
     }
 
 
@@ -265,9 +261,9 @@ def _summary(
         "cycles": timings.cycles,
         "missed_deadlines": timings.missed_deadlines,
         "skipped_cycles": timings.skipped_cycles,
-        "lateness_us": _percentiles_us(timings.lateness_ns),
-        "compute_us": _percentiles_us(timings.compute_ns),
-        "cycle_us": _percentiles_us(timings.cycle_ns),
+        "lateness_us": _percentiles_us(timings.lateness),
+        "compute_us": _percentiles_us(timings.compute),
+        "cycle_us": _percentiles_us(timings.cycle),
         "realtime_factor": round(simulated_s / timings.wall_s, 3) if timings.wall_s > 0 else math.inf,
         **truth,
         "digest": loop.digest.hexdigest(),

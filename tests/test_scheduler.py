@@ -71,7 +71,7 @@ def test_virtual_clock_times_are_exact_multiples_and_never_late() -> None:
     times = sorted({t for op, _, t in log if op == "compute"})
     assert times == [i * 1e-3 for i in range(1000)]
     assert timings.missed_deadlines == 0 and timings.skipped_cycles == 0
-    assert not timings.lateness_ns.any()
+    assert timings.lateness.count == 1000 and timings.lateness.max_ns == 0
 
 
 class SteppingClock(Clock):
@@ -82,6 +82,7 @@ class SteppingClock(Clock):
     def __init__(self, costs_ns: dict[int, int]) -> None:
         self.costs = costs_ns
         self.waits: list[int] = []
+        self.lateness: list[int] = []  # woke - deadline, per wait
         self._end = 0
 
     def start(self) -> None:
@@ -93,6 +94,7 @@ class SteppingClock(Clock):
     def wait_until(self, deadline_ns: int) -> int:
         self.waits.append(deadline_ns)
         woke = max(self._end, deadline_ns)
+        self.lateness.append(woke - deadline_ns)
         self._end = woke + self.costs.get(deadline_ns // PERIOD_NS, 0)
         return woke
 
@@ -111,9 +113,10 @@ def test_catch_up_policy_runs_every_cycle_late_then_recovers() -> None:
     timings = _rig([], clock, [], OverrunPolicy.CATCH_UP).run(10)
     assert clock.waits == [i * PERIOD_NS for i in range(10)]
     assert timings.cycles == 10 and timings.skipped_cycles == 0
-    late = list(timings.lateness_ns)
+    late = clock.lateness
     assert late[4] == int(1.5 * PERIOD_NS) and late[5] == int(0.5 * PERIOD_NS)
     assert late[6:] == [0, 0, 0, 0]
+    assert timings.lateness.max_ns == int(1.5 * PERIOD_NS)  # what the run reports
     # cycle 3 ends at 5.5 ms, after cycle 4's start; cycle 4 (run at 5.5 ms) ends after cycle 5's
     assert timings.missed_deadlines == 2
 
