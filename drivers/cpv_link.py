@@ -34,6 +34,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import stat
 import threading
 from typing import Any, Protocol, runtime_checkable
 from urllib.parse import parse_qsl, urlencode
@@ -186,6 +187,21 @@ def _ftdi_check(port: str) -> None:
         log.debug("FTDI check for %s skipped: %s", port, err)
 
 
+def _require_serial_device(name: str, path: str) -> None:
+    """``ConfigurationError`` when ``path`` exists and is no device at all (a regular file, a
+    directory).  A path that does not exist is left to the open: a board not plugged in yet is
+    not bad input.  (A character device that is not a terminal, ``/dev/null``, is refused by the
+    open: its ENOTTY, ``SerialLink._open_error``.)"""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if stat.S_ISCHR(mode):
+        return
+    kind = "a directory" if stat.S_ISDIR(mode) else "a regular file" if stat.S_ISREG(mode) else "no device"
+    raise ConfigurationError(f"{name}: {path} is {kind}, not a serial port")
+
+
 class SerialLink:
     """A ``ByteLink`` over a pyserial port (``serial_for_url``)."""
 
@@ -204,6 +220,7 @@ class SerialLink:
         except serial.SerialException as err:
             raise DeviceNotFoundError(f"{self.name}: {err}") from err
         if "://" not in url:
+            _require_serial_device(self.name, url)
             # A real device node: lock it so a second gazeloop (or a terminal
             # program holding flock) fails with "busy" instead of both reading
             # half the bytes.  URL handlers do not support the lock.
@@ -220,9 +237,12 @@ class SerialLink:
             self._low_latency()
             _ftdi_check(url)
 
-    def _open_error(self, err: BaseException) -> DeviceNotFoundError:
+    def _open_error(self, err: BaseException) -> DeviceNotFoundError | ConfigurationError:
         number = _os_errno(err)
         text = str(err).strip() or type(err).__name__
+        if number == errno.ENOTTY or "Inappropriate ioctl" in text:
+            # pyserial keeps only the text of the tcgetattr failure
+            return ConfigurationError(f"{self.name}: {self._url} is not a terminal device, not a serial port")
         if number in (errno.EACCES, errno.EPERM):
             return DeviceAccessError(
                 f"{self.name}: permission denied opening {self._url}; add your user to the group owning it"

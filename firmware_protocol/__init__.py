@@ -1,4 +1,4 @@
-"""The CPV wire protocol v1 (issue 3): one source of truth for host, simulator and firmware.
+"""The CPV wire protocol v1: one source of truth for host, simulator and firmware.
 
 Self-contained on purpose: it imports no other gazeloop package, so a
 firmware team can vendor this directory alone.  SPEC.md is the normative

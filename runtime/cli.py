@@ -12,10 +12,12 @@
     gazeloop calibrate intrinsics|stereo|hand-eye|pivot ... [-o FILE] | --mock
     gazeloop next-view --mock [--seed N] [--grid-deg STEP] [--span-deg SPAN] [--move both|each]
 
-Exit status: 0 success; 1 the run failed (a device missing or faulting, or
-no 3D estimate: the summary says why); 2 bad input (rig file, device
-address, arguments); 130 interrupted.  Errors are one line on
-stderr, never a traceback.
+Exit status (``runtime.exit_status``): 0 success; 1 a device failed or the
+result failed its checks (the summary says why); 2 the input can never work
+(rig file, device address, arguments); 128 + N stopped by signal N (130
+SIGINT, 143 SIGTERM, 129 SIGHUP: the devices are stopped and the summary
+printed first, ``runtime.stop``).  Errors are one line on stderr, never a
+traceback.
 """
 
 from __future__ import annotations
@@ -27,26 +29,35 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
+from drivers.errors import ConfigurationError, GazeloopError
 from drivers.types import SELF_WINDOW_MODES
+from runtime import stop
 from runtime.calibration.cli import add_calibrate_parser, run_calibrate
-from runtime.cli_types import positive_float, positive_int, seed
+from runtime.cli_types import (
+    OneLineParser,
+    duration_s,
+    integer_at_least,
+    output_file,
+    positive_float_at_most,
+    seed,
+)
 from runtime.config import RigConfig, address_scheme, dump_rig, load_rig, mock_rig, with_overrides
+from runtime.exit_status import EXIT_FAILED, EXIT_OK, one_line, report_errors
 from runtime.session import RunOptions, progress_stream, run_rig
 from runtime.tracking.next_view_cli import add_next_view_parser, run_next_view
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gazeloop", description=__doc__.split("\n\n")[0])
+    parser = OneLineParser(prog="gazeloop", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="run a rig (or the mock rig) and print a summary")
     source = run.add_mutually_exclusive_group(required=True)
     source.add_argument("rig", nargs="?", help="rig file (TOML)")
     source.add_argument("--mock", action="store_true", help="the embedded mock rig (simulated devices)")
-    run.add_argument("--duration", type=positive_float, default=10.0, metavar="S", help="seconds (10)")
+    run.add_argument(
+        "--duration", type=duration_s, default=10.0, metavar="S", help="seconds (10; at most 1e8)"
+    )
     run.add_argument("--clock", choices=("virtual", "realtime"), help="override the rig file's clock")
     run.add_argument("--seed", type=seed, default=0, help="seed of every simulated noise source (0)")
     run.add_argument("--scenario", help="simulated target motion (mock and sim:// devices)")
@@ -86,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     protocol = sub.add_parser("protocol", help="artefacts of the CPV wire protocol")
     artefact = protocol.add_subparsers(dest="artefact", required=True, metavar="ARTEFACT")
     header = artefact.add_parser("c-header", help="print the C header (message structs, CRC-32, COBS)")
-    header.add_argument("-o", "--output", help="write it to this file instead of stdout")
+    header.add_argument("-o", "--output", type=output_file, help="write it to this file instead of stdout")
 
     add_calibrate_parser(sub)
     add_next_view_parser(sub)
@@ -99,8 +110,15 @@ def _parser() -> argparse.ArgumentParser:
     accuracy.add_argument(
         "--rig", metavar="RIG.toml", help="a simulated rig file instead of the mock rig (e.g. calibrated)"
     )
-    accuracy.add_argument("--seeds", type=positive_int, help="seeded runs per scenario (3)")
-    accuracy.add_argument("--duration", type=positive_float, metavar="S", help="seconds per run (2)")
+    accuracy.add_argument(
+        "--seeds", type=integer_at_least(1, 1000), help="seeded runs per scenario (3; at most 1000)"
+    )
+    accuracy.add_argument(
+        "--duration",
+        type=positive_float_at_most(3600.0, " s"),
+        metavar="S",
+        help="seconds per run (2; at most 3600)",
+    )
     accuracy.add_argument("--json", action="store_true", help="print exactly one JSON object")
     return parser
 
@@ -110,20 +128,38 @@ def _load(args: argparse.Namespace) -> RigConfig:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    rig = with_overrides(_load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window)
-    options = RunOptions(args.duration, args.seed, progress_stream(not args.json))
-    result = run_rig(rig, options)
-    if args.json:
-        print(json.dumps(result.summary, sort_keys=False))
-    else:
-        _print_summary(result.summary)
+    try:
+        rig = with_overrides(
+            _load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window
+        )
+        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream()))
+    except (GazeloopError, stop.StopRequested) as err:
+        if args.json:  # still exactly one JSON object; main() prints the line and picks the status
+            interrupted = err.signal.name if isinstance(err, stop.StopRequested) else None
+            _emit(json.dumps({"ok": False, "error": one_line(str(err)), "interrupted": interrupted}))
+        raise
+    # Printed whole even if a stop signal arrives now: it is what the stop is for.
+    with stop.deferred():
+        _emit(json.dumps(result.summary) if args.json else _summary_text(result.summary))
+        interrupted = stop.requested()
+    if interrupted is not None:
+        stop.print_to_stderr(f"gazeloop: stopped by {interrupted.name}; devices stopped")
+        return stop.exit_status_of(interrupted)
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
-def _print_summary(s: dict[str, Any]) -> None:
-    if s.get("cycles") is None:
-        print(f"run failed: {s.get('error')}")
-        return
+def _emit(text: str) -> None:
+    """``text`` on stdout; nothing if stdout is gone (SIGHUP: the terminal closed)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        raise
+    except (OSError, ValueError):
+        pass
+
+
+def _summary_text(s: dict[str, Any]) -> str:
+    """The human form of a run's summary (``--json`` prints the dict itself)."""
 
     def fmt(value: Any, unit: str = "") -> str:
         return "n/a" if value is None else f"{value:.4g}{unit}"
@@ -148,7 +184,7 @@ def _print_summary(s: dict[str, Any]) -> None:
     lines.append(f"digest            {s['digest']}")
     if s.get("error"):
         lines.append(f"run failed: {s['error']}")
-    print("\n".join(lines))
+    return "\n".join(lines)
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
@@ -221,7 +257,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status (``runtime.exit_status``)."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
     parser = _parser()
     # `sim cpv` and `conformance` take their own options (their --help included), parsed by them.
@@ -229,31 +265,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra and not getattr(args, "takes_own_arguments", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.device_args = extra
-    try:
-        commands = {
-            "run": _cmd_run,
-            "config": _cmd_config,
-            "sim": _cmd_sim,
-            "conformance": _cmd_conformance,
-            "devices": _cmd_devices,
-            "protocol": _cmd_protocol,
-            "report": _cmd_report,
-            "calibrate": run_calibrate,
-            "next-view": run_next_view,
-        }
-        return commands[args.command](args)
-    except (ConfigurationError, BackendUnavailableError) as err:
-        print(f"gazeloop: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except GazeloopError as err:  # a device missing, timing out or faulting
-        print(f"gazeloop: error: {err}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print("gazeloop: interrupted; devices stopped", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except BrokenPipeError:  # the reader went away (`gazeloop ... | head`): nothing left to tell it
-        sys.stderr.close()
-        return EXIT_OK
+    commands = {
+        "run": _cmd_run,
+        "config": _cmd_config,
+        "sim": _cmd_sim,
+        "conformance": _cmd_conformance,
+        "devices": _cmd_devices,
+        "protocol": _cmd_protocol,
+        "report": _cmd_report,
+        "calibrate": run_calibrate,
+        "next-view": run_next_view,
+    }
+    with stop.handling_stop_signals():
+        try:
+            return report_errors("gazeloop", lambda: commands[args.command](args))
+        except BrokenPipeError:  # the reader went away (`gazeloop ... | head`): nothing left to tell it
+            sys.stderr.close()
+            return EXIT_OK
 
 
 if __name__ == "__main__":

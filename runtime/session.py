@@ -19,6 +19,7 @@ from typing import Any, TextIO
 from drivers.errors import ConfigurationError, GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
 from drivers.registry import DeviceContext, open_board, open_head
+from runtime import stop
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config import RigConfig, ViewSettings, address_scheme
 from runtime.pipeline import TrackingTask
@@ -115,19 +116,27 @@ def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] =
     progress = None
     if options.progress is not None:
         progress = ProgressLine(options.progress, rig.loop.rate_hz, n_cycles)
-    with active_devices(rig, options.seed) as (boards, heads):
-        loop = _build_loop(rig, clock, boards, heads, progress, recorders)
-        error = None
-        with _realtime_if(clock, rig) as applied:
-            try:
-                loop.scheduler.run(n_cycles)
-            except GazeloopError as err:
-                error = str(err)
-        if options.progress is not None:
-            options.progress.write("\n")
-    summary = _summary(rig, options, loop, boards, heads, applied)
+    # A stop signal (runtime.stop) cuts the start short, ends the loop after the cycle it
+    # arrives in, and never cuts the shutdown short; the summary says it was stopped.
+    with stop.deferred():
+        with active_devices(rig, options.seed) as (boards, heads):
+            loop = _build_loop(rig, clock, boards, heads, progress, recorders)
+            error = None
+            with _realtime_if(clock, rig) as applied:
+                try:
+                    loop.scheduler.run(n_cycles, should_stop=stop.is_requested)
+                except GazeloopError as err:
+                    error = str(err)
+            if options.progress is not None:
+                options.progress.write("\n")
+        summary = _summary(rig, options, loop, boards, heads, applied)
+        interrupted = stop.requested()
+    summary["interrupted"] = None if interrupted is None else interrupted.name
     if error is not None:
         summary["ok"], summary["error"] = False, error
+    elif interrupted is not None:
+        summary["ok"] = False
+        summary["error"] = f"stopped by {interrupted.name} after {summary['cycles']} cycles"
     return RunResult(bool(summary["ok"]), summary)
 
 
@@ -139,32 +148,37 @@ def active_devices(
 
     On leaving the block, however it is left, every device opened is
     deactivated and closed, in reverse order: a broken link on one device
-    does not keep the others active.
+    does not keep the others active, and a stop signal cuts short only the
+    start (``runtime.stop``).
     """
     shared: dict[str, Any] = {}
     boards: dict[str, VisionBoard] = {}
     heads: dict[str, PanTiltHead] = {}
     opened: list[Device] = []
-    try:
-        for view in rig.view:
-            context = device_context(rig, view, seed, shared)
-            boards[view.name] = open_board(view.board, context)
-            opened.append(boards[view.name])
-            heads[view.name] = open_head(view.head, head_context(rig, view, context))
-            opened.append(heads[view.name])
-        for device in opened:
-            device.configure()
-        for device in opened:
-            device.activate()
-        yield boards, heads
-    finally:
-        for device in reversed(opened):
-            try:
-                device.deactivate()
-            except Exception as err:  # a broken link must not keep the others active
-                log.warning("%s: deactivate failed: %s", device.name, err)
-        for device in reversed(opened):
-            device.close()
+    # The shutdown below runs whole, whatever signal arrives (runtime.stop); only the start is
+    # cut short by one.
+    with stop.deferred():
+        try:
+            with stop.interruptible():
+                for view in rig.view:
+                    context = device_context(rig, view, seed, shared)
+                    boards[view.name] = open_board(view.board, context)
+                    opened.append(boards[view.name])
+                    heads[view.name] = open_head(view.head, head_context(rig, view, context))
+                    opened.append(heads[view.name])
+                for device in opened:
+                    device.configure()
+                for device in opened:
+                    device.activate()
+            yield boards, heads
+        finally:
+            for device in reversed(opened):
+                try:
+                    device.deactivate()
+                except Exception as err:  # a broken link must not keep the others active
+                    log.warning("%s: deactivate failed: %s", device.name, err)
+            for device in reversed(opened):
+                device.close()
 
 
 def device_context(rig: RigConfig, view: ViewSettings, seed: int, shared: dict[str, Any]) -> DeviceContext:
@@ -276,6 +290,6 @@ def _summary(
     }
 
 
-def progress_stream(enabled: bool) -> TextIO | None:
-    """stderr when it is a terminal and progress is wanted, else None."""
-    return sys.stderr if enabled and sys.stderr.isatty() else None
+def progress_stream() -> TextIO | None:
+    """stderr when it is a terminal (the progress line is for a person watching), else None."""
+    return sys.stderr if sys.stderr.isatty() else None

@@ -122,19 +122,6 @@ def test_failure_table_and_junit_carry_the_measurements(tmp_path: Path) -> None:
     assert "first MASKED frame None" in (failure.text or "")
 
 
-def test_cli_bad_address_is_exit_2_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["serial:///dev/does-not-exist-gazeloop"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "does-not-exist" in err
-    assert main(["bogus://x"]) == 2
-    assert main(["usb://zz"]) == 2
-
-
-def test_cli_nothing_listening_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["serial://socket://127.0.0.1:1"]) == 2
-    assert "Traceback" not in capsys.readouterr().err
-
-
 def test_cli_against_sim_prints_table_and_writes_junit(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

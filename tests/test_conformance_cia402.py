@@ -365,7 +365,7 @@ def test_cli_tests_every_node_and_writes_one_junit_suite_per_node(
     assert out.count("D1.2    PASS") == ("D1.2" not in failed[0]), out
 
 
-def test_nothing_at_the_address_is_exit_2_and_one_line_even_with_logging_on() -> None:
+def test_a_silent_node_is_exit_1_and_one_line_even_with_logging_on() -> None:
     # as the gazeloop command runs it: logging configured, so a stray library log line would show
     code = (
         "import logging, sys\n"
@@ -376,23 +376,23 @@ def test_nothing_at_the_address_is_exit_2_and_one_line_even_with_logging_on() ->
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30, check=False
     )
-    assert done.returncode == 2
+    assert done.returncode == 1  # a well-formed address where nothing answers: runtime.exit_status
     assert done.stdout == ""
     assert done.stderr.count("\n") == 1, done.stderr
     assert done.stderr.startswith("gazeloop conformance: ") and "no CANopen node 5 answers" in done.stderr
 
 
 @pytest.mark.parametrize(
-    ("rack", "args", "message"),
+    ("rack", "args", "status", "message"),
     [
-        (True, ["can://virtual/{channel}?node=1"], "no CANopen node 1 answers"),
-        (False, ["can://virtual/{channel}"], "node=N"),
-        (False, ["can://virtual/{channel}?node=1", "--period", "0.0003333"], "0x60C2"),
+        (True, ["can://virtual/{channel}?node=1"], 1, "no CANopen node 1 answers"),
+        (False, ["can://virtual/{channel}"], 2, "node=N"),
+        (False, ["can://virtual/{channel}?node=1", "--period", "0.0003333"], 2, "0x60C2"),
     ],
     ids=["bus-off drive", "no node", "bad period"],
 )
-def test_cli_exit_status_2_with_one_line(
-    rack: bool, args: list[str], message: str, capsys: pytest.CaptureFixture[str]
+def test_cli_exit_status_with_one_line(
+    rack: bool, args: list[str], status: int, message: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     channel = _channel()
     argv = [a.format(channel=channel) for a in args]
@@ -402,9 +402,9 @@ def test_cli_exit_status_2_with_one_line(
         if rack
         else contextlib.nullcontext()
     ):
-        status = main(argv)
+        got = main(argv)
     captured = capsys.readouterr()
-    assert status == 2
+    assert got == status  # runtime.exit_status: 1 a device that does not answer, 2 bad input
     assert captured.out == ""
     lines = captured.err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("gazeloop conformance: ") and message in lines[0]

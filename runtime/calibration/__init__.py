@@ -1,4 +1,4 @@
-"""Rig calibration (issue 5): intrinsics, stereo, hand-eye and pivot, each to a versioned file.
+"""Rig calibration: intrinsics, stereo, hand-eye and pivot, each to a versioned file.
 
 One module, one job:
 

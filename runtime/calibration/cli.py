@@ -42,10 +42,11 @@ from runtime.calibration.pivot import calibrate_pivot
 from runtime.calibration.quality import MAX_PIVOT_RESIDUAL_M, MAX_RMS_PX, CalibrationRejected, QualityLimits
 from runtime.calibration.stereo import calibrate_stereo
 from runtime.calibration.targets import CharucoTarget, Checkerboard, Target, parse_size, require_oriented
-from runtime.cli_types import finite_float, positive_float, positive_int, seed
+from runtime.cli_types import finite_float, output_file, positive_float, positive_int, seed
 from runtime.config import mock_rig
+from runtime.exit_status import EXIT_BAD_INPUT, EXIT_OK
+from runtime.exit_status import EXIT_FAILED as EXIT_REFUSED
 
-EXIT_OK, EXIT_REFUSED, EXIT_BAD_INPUT = 0, 1, 2
 # Views the mock renders when --views is not given, per command.
 MOCK_VIEWS = {"intrinsics": 20, "stereo": 15, "hand-eye": 20, "pivot": 12}
 # Views of each camera's own intrinsics calibration when a mock stereo or hand-eye run has no file.
@@ -55,7 +56,9 @@ _CAMERA_KINDS = ("intrinsics", "hand-eye")
 
 def _common_options() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("-o", "--output", metavar="FILE", help="write the calibration file here")
+    common.add_argument(
+        "-o", "--output", metavar="FILE", type=output_file, help="write the calibration file here"
+    )
     common.add_argument("--mock", action="store_true", help="render the views through the mock rig's cameras")
     common.add_argument("--seed", type=seed, default=0, help="seed of the mock's poses and noise (0)")
     common.add_argument("--views", type=positive_int, metavar="N", help="views the mock renders")

@@ -23,6 +23,7 @@ import argparse
 import math
 from typing import Any, NamedTuple
 
+from drivers.errors import ConfigurationError
 from drivers.geometry import Pose, camera_pose, look_at_angles, relative_pose
 from runtime.cli_types import non_negative_float, positive_float, seed
 from runtime.config import RigConfig, mock_rig
@@ -38,6 +39,8 @@ from runtime.tracking.uncertainty import (
 __all__ = ["MockEstimate", "add_next_view_parser", "mock_estimate", "run_next_view"]
 
 EXIT_OK, EXIT_NO_CANDIDATE = 0, 1
+# Most candidate poses ranked: 10^6 take about a minute (~70 us each); the default grid is 14641.
+MAX_CANDIDATES = 1_000_000
 # Frames each chip runs before the one estimated from: the first is a full-frame acquisition,
 # whose stray flipped pixels leave the self-window within two or three frames.
 SETTLE_FRAMES = 5
@@ -134,9 +137,16 @@ def _angles(vp: Viewpoint) -> str:
 
 def run_next_view(args: argparse.Namespace) -> int:
     """Run ``gazeloop next-view`` with the parsed ``args``; print the ranking; return the exit status."""
+    step, span = math.radians(args.grid_deg), math.radians(args.span_deg)
+    per_head = (2 * math.floor(span / step + 1e-9) + 1) ** 2
+    count = per_head**2 if args.move == "both" else 2 * per_head
+    if count > MAX_CANDIDATES:
+        raise ConfigurationError(
+            f"--grid-deg {args.grid_deg:g} over --span-deg {args.span_deg:g} (--move {args.move}) gives"
+            f" {count:.3g} candidate poses, more than {MAX_CANDIDATES}: use a coarser grid or a smaller span"
+        )
     rig = mock_rig()
     now = mock_estimate(rig, args.seed, noise_free=args.noise_free)
-    step, span = math.radians(args.grid_deg), math.radians(args.span_deg)
     grids = []
     for index, view in enumerate(rig.view):
         vp = now.viewpoints[index]

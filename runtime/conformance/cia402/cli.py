@@ -4,66 +4,75 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from drivers.errors import GazeloopError
+from runtime.cli_types import OneLineParser, finite_float, integer_at_least, output_file
 from runtime.conformance.cia402.options import SuiteOptions
 from runtime.conformance.cia402.runner import run_cia402_conformance
 from runtime.conformance.report import format_table
+from runtime.exit_status import EXIT_FAILED, EXIT_OK, report_errors
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``gazeloop conformance can://INTERFACE/CHANNEL?node=N[&node=M...] [options]``.
 
-    Prints one table per node; exit status 0 when every clause of every node passes, 1 when any
-    fails, 2 for a bad address or option, a bus that cannot be opened or a silent node (one line
-    on stderr).
+    Prints one table per node; exit status (``runtime.exit_status``) 0 when every clause of every
+    node passes, 1 when any fails, a node is silent or the bus cannot be opened, 2 for a bad
+    address or option (one line on stderr).
     """
-    import argparse
-    import sys
-
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="gazeloop conformance",
         description="Test CiA 402 servo drives on a CAN bus, clause by clause"
         " (the catalogue: runtime/conformance/cia402_clauses.py).",
     )
     parser.add_argument("device", help="can://INTERFACE/CHANNEL?node=N[&node=M...][&bitrate=...]")
-    parser.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per clause)")
+    parser.add_argument(
+        "--junit", metavar="FILE", type=output_file, help="write JUnit XML (one testcase per clause)"
+    )
     d = SuiteOptions()
     parser.add_argument(
-        "--period", metavar="S", type=float, default=d.period_s, help=f"loop period, s ({d.period_s:g})"
+        "--period",
+        metavar="S",
+        type=finite_float,
+        default=d.period_s,
+        help=f"loop period, s ({d.period_s:g})",
     )
     parser.add_argument(
         "--duration",
         metavar="S",
-        type=float,
+        type=finite_float,
         default=d.duration_s,
         help=f"test trajectory, s ({d.duration_s:g})",
     )
     parser.add_argument(
         "--amplitude",
         metavar="COUNTS",
-        type=int,
+        type=integer_at_least(1),
         default=d.amplitude_counts,
         help=f"trajectory travel ({d.amplitude_counts})",
     )
     parser.add_argument(
-        "--heartbeat-ms", metavar="MS", type=int, default=d.heartbeat_ms, help=f"0x1017 ({d.heartbeat_ms})"
+        "--heartbeat-ms",
+        metavar="MS",
+        type=integer_at_least(1),
+        default=d.heartbeat_ms,
+        help=f"0x1017 ({d.heartbeat_ms})",
     )
     parser.add_argument(
         "--max-following-error",
         metavar="COUNTS",
-        type=int,
+        type=integer_at_least(0),
         default=d.max_following_error_counts,
         help=f"CSP following error limit ({d.max_following_error_counts})",
     )
     parser.add_argument(
         "--max-delay",
         metavar="CYCLES",
-        type=int,
+        type=integer_at_least(0),
         default=d.max_delay_cycles,
         help=f"setpoint delay limit ({d.max_delay_cycles})",
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
-    try:
+
+    def run() -> int:
         options = SuiteOptions(
             period_s=args.period,
             duration_s=args.duration,
@@ -73,8 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_delay_cycles=args.max_delay,
         )
         reports = run_cia402_conformance(args.device, options=options, junit=args.junit)
-    except (GazeloopError, OSError) as err:
-        print(f"gazeloop conformance: {' '.join(str(err).split())}", file=sys.stderr)
-        return 2
-    print("\n\n".join(format_table(r) for r in reports))
-    return 0 if all(r.passed for r in reports) else 1
+        print("\n\n".join(format_table(r) for r in reports))
+        return EXIT_OK if all(r.passed for r in reports) else EXIT_FAILED
+
+    return report_errors("gazeloop conformance", run)

@@ -1,0 +1,209 @@
+"""Stopping ``gazeloop run`` with SIGTERM, SIGHUP or SIGINT mid-run, end to end: real processes,
+real ptys, the real CAN driver over python-can's slcan interface against ``gazeloop sim pantilt``.
+
+After the stop the drives are read from a separate process over the same pty, with python-can and
+canopen: none may be left operation enabled or NMT operational.  A rig with ``sim+pty://`` boards
+must leave no firmware process and no shared-memory file behind."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from runtime.config import dump_rig, mock_rig, parse_rig
+from sim_backends.links.pty_server import DeviceProcess, spawn_device_process
+
+ROOT = Path(__file__).resolve().parents[1]
+RATE_HZ = 500.0  # as tests/test_can_unplug.py: the slcan pty chain is too slow for 1 kHz on this VM
+STARTUP_DEADLINE_S = 120.0  # configure + activate take ~0.2 s; a loaded machine may take far longer
+
+# A separate process reads each drive over the pty: statusword (0x6041) by SDO and the NMT state
+# its heartbeat reports, with python-can's own slcan interface and canopen.
+READ_DRIVES = """
+import json, sys, canopen
+path, nodes = sys.argv[1], [int(n) for n in sys.argv[2].split(",")]
+network = canopen.Network()
+network.connect(interface="slcan", channel=path, bitrate=1000000, sleep_after_open=0)
+try:
+    states = {}
+    for node_id in nodes:
+        node = network.add_node(node_id, canopen.ObjectDictionary())
+        node.sdo.RESPONSE_TIMEOUT = 1.0
+        statusword = int.from_bytes(node.sdo.upload(0x6041, 0), "little")
+        states[node_id] = {"statusword": statusword, "nmt": node.nmt.wait_for_heartbeat(timeout=5.0)}
+    print(json.dumps(states))
+finally:
+    network.disconnect()
+"""
+OPERATION_ENABLED_MASK, OPERATION_ENABLED = 0x006F, 0x0027  # CiA 402 statusword bits
+
+
+@contextlib.contextmanager
+def _drives(nodes: str) -> Iterator[DeviceProcess]:
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", nodes]
+    with spawn_device_process([*argv, "--stdin-eof-stops"], cwd=ROOT) as proc:
+        yield proc
+
+
+def _rig(tmp_path: Path, *, can_heads: tuple[str, ...] | None = None, boards: str = "sim") -> Path:
+    """The mock rig on the real-time clock, with these heads (``can://`` at 500 Hz) or boards."""
+    text = dump_rig(mock_rig()).replace('clock = "virtual"', 'clock = "realtime"')
+    text = text.replace("sim://board/", f"{boards}://board/")
+    if can_heads is not None:
+        for view, head in zip(("left", "right"), can_heads, strict=True):
+            text = text.replace(f'head = "sim://head/{view}"', f'head = "{head}"')
+        text = text.replace("rate_hz = 1000.0", f"rate_hz = {RATE_HZ}")
+        text = text.replace("tpdo_timeout_cycles = 5", "tpdo_timeout_cycles = 50")  # the VM's stalls
+    parse_rig(text)
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+class _Run:
+    """``gazeloop run`` in a child process, its stderr on a pty so that it draws its progress line."""
+
+    def __init__(self, rig: Path, *extra: str) -> None:
+        master, slave = pty.openpty()
+        self._master = master
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "runtime.cli", "run", str(rig), "--duration", "60", *extra],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=slave,
+            text=True,
+        )
+        os.close(slave)
+        self.err = b""
+
+    def wait_until_cycling(self) -> None:
+        """Return once the loop has drawn its progress line (it draws one at its first cycle)."""
+        deadline = time.monotonic() + STARTUP_DEADLINE_S
+        while b"[gazeloop]" not in self.err:
+            assert self.process.poll() is None, self.err.decode(errors="replace")
+            assert time.monotonic() < deadline, f"no progress line: {self.err!r}"
+            self._read(0.5)
+
+    def _read(self, timeout: float) -> bool:
+        ready, _, _ = select.select([self._master], [], [], timeout)
+        if not ready:
+            return True
+        try:
+            chunk = os.read(self._master, 4096)
+        except OSError:  # EIO: the child closed its end
+            return False
+        self.err += chunk
+        return bool(chunk)
+
+    def finish(self, timeout: float = 60.0) -> tuple[int, str, str]:
+        out, _ = self.process.communicate(timeout=timeout)
+        while self._read(0.1):
+            pass
+        os.close(self._master)
+        return self.process.returncode, out, self.err.decode(errors="replace")
+
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+
+def _read_drives(path: str, nodes: str) -> dict[str, dict]:
+    done = subprocess.run(
+        [sys.executable, "-c", READ_DRIVES, path, nodes],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def _assert_stopped(states: dict[str, dict]) -> None:
+    for node, state in states.items():
+        statusword = state["statusword"]
+        assert statusword & OPERATION_ENABLED_MASK != OPERATION_ENABLED, (node, hex(statusword))
+        assert state["nmt"] == "PRE-OPERATIONAL", (node, state)
+
+
+@pytest.mark.parametrize(
+    ("signals", "status"),
+    [
+        ((signal.SIGTERM,), 143),
+        ((signal.SIGHUP,), 129),
+        ((signal.SIGINT, signal.SIGINT), 130),  # a second Ctrl-C while stopping skips nothing
+    ],
+    ids=["SIGTERM", "SIGHUP", "SIGINT twice"],
+)
+def test_a_stop_signal_mid_run_leaves_the_can_drives_stopped(
+    tmp_path: Path, signals: tuple[signal.Signals, ...], status: int
+) -> None:
+    with _drives("1,2") as left, _drives("3,4") as right:
+        rig = _rig(
+            tmp_path, can_heads=tuple(f"can://slcan/{d.path}?sleep_after_open=0" for d in (left, right))
+        )
+        run = _Run(rig, "--json")
+        try:
+            run.wait_until_cycling()
+            for sig in signals:
+                run.process.send_signal(sig)
+            code, out, err = run.finish()
+        finally:
+            run.kill()
+        assert code == status, (out, err)
+        assert "Traceback" not in err, err
+        summary = json.loads(out)  # exactly one JSON object on stdout
+        assert summary["interrupted"] == signals[0].name and summary["ok"] is False
+        assert summary["cycles"] > 0, summary
+        assert f"stopped by {signals[0].name}; devices stopped" in err
+        _assert_stopped(_read_drives(left.path, "1,2"))
+        _assert_stopped(_read_drives(right.path, "3,4"))
+
+
+def _children(pid: int) -> set[int]:
+    children: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        children |= {int(c) for c in (task / "children").read_text().split()}
+    return children
+
+
+def _shared_memory_files(pid: int) -> set[str]:
+    names = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith("/dev/shm/"):
+                names.add(target)
+    return names
+
+
+def test_sigterm_mid_run_leaves_no_firmware_process_or_shared_memory_file(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, boards="sim+pty")
+    run = _Run(rig)
+    try:
+        run.wait_until_cycling()
+        firmware = _children(run.process.pid)
+        files = _shared_memory_files(run.process.pid)
+        run.process.send_signal(signal.SIGTERM)
+        code, out, err = run.finish()
+    finally:
+        run.kill()
+    assert code == 143, (out, err)
+    assert "Traceback" not in err, err
+    assert "run failed: stopped by SIGTERM" in out  # the summary, then why it ended
+    assert len(firmware) == 2 and len(files) == 2, (firmware, files)
+    assert not [p for p in firmware if Path(f"/proc/{p}").exists()], "a firmware process outlived the run"
+    assert not [f for f in files if Path(f).exists()], "a shared-memory file outlived the run"
