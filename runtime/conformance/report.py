@@ -7,9 +7,11 @@ Model.  A suite runs *checks*; each check names the clause id(s) it tests,
 passes or fails, and records what it measured (``"period 1000.3 us, jitter
 p99 41 us"``).  A clause's verdict is derived from every check that names
 it: FAIL if any failed, ERROR if any could not complete (the link broke,
-the device stopped answering), PASS if all passed, NOT_RUN if no check got
-to it (an earlier failure made it impossible) and NOT_TESTABLE if the suite
-declared it cannot be tested from the host, with the reason.  Every clause
+the device stopped answering), PASS if all that were judged passed, NOT_RUN
+if no check got to it (an earlier failure made it impossible) or none had
+the evidence to judge it, and NOT_TESTABLE if the suite declared it cannot
+be tested from the host, with the reason.  A check that could not be judged
+is NOT_RUN with the reason as its message and nothing as measured.  Every clause
 of the catalogue gets exactly one verdict: none is silently left out.
 """
 
@@ -149,8 +151,11 @@ class ConformanceReport:
     def passed(self) -> bool:
         """True when the run completed and no clause failed or errored.
 
-        NOT_RUN clauses only happen after a failure or a fatal error, so they
-        need no rule of their own; NOT_TESTABLE ones do not count.
+        A NOT_RUN clause is not a pass (no check had the evidence to judge
+        it: the table says what was missing), but by itself it does not fail
+        the run: it follows a failure or a fatal error, or evidence the run
+        could not gather (every answer needed a resend, say).  NOT_TESTABLE
+        ones do not count.
         """
         return not self.fatal and not self.failed_clauses()
 

@@ -11,6 +11,13 @@ How the run is organised, and why:
 * Everything the device sends is recorded with the host time it arrived,
   in stream order; most clauses are judged afterwards on that record, so a
   check never races the stream.
+* A clause passes only on evidence from the device.  The record holds only
+  messages of device-to-host types: a host-to-device type coming back (a
+  link that echoes the host's frames) is a C3.2 violation, reported and
+  kept out of every other judgement.  A check with too little evidence
+  (no frame, one frame where a step between two is judged, no CAPABILITIES
+  to take the version from) is NOT_RUN with the reason, never PASS, and
+  what a check reports as measured is only what it measured.
 * Link damage is judged once, by the link-integrity clauses (C1.1, C2.1,
   C2.2 for frames that did not decode, C3.3 for frames lost from the
   device's sequence numbers).  Every other clause is judged only on the

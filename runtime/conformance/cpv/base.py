@@ -70,14 +70,30 @@ class SuiteBase:
 
     # -- recording checks ---------------------------------------------------
 
-    def check(
-        self, name: str, clauses: Sequence[str], ok: bool | None, measured: str, problem: str = ""
-    ) -> Check:
-        """Record a check; ``ok`` None means it could not be judged (NOT_RUN with ``problem`` as reason)."""
-        status = Status.NOT_RUN if ok is None else (Status.PASS if ok else Status.FAIL)
+    def check(self, name: str, clauses: Sequence[str], ok: bool, measured: str, problem: str = "") -> Check:
+        """Record a judged check: PASS or FAIL, with what was measured and (failed) what was wrong.
+
+        Judge only on evidence from the device: when there is none, call ``not_run`` (or
+        ``enough``) instead, so an empty record never passes.
+        """
+        status = Status.PASS if ok else Status.FAIL
         return self.report.add(
             Check(name, tuple(clauses), status, measured, "" if ok else (problem or "failed"))
         )
+
+    def not_run(self, name: str, clauses: Sequence[str], reason: str) -> None:
+        """Record a check that could not be judged (NOT_RUN): ``reason`` says what evidence was missing.
+
+        Nothing is reported as measured: there was nothing to measure.
+        """
+        self.report.add(Check(name, tuple(clauses), Status.NOT_RUN, "", reason))
+
+    def enough(self, name: str, clauses: Sequence[str], have: int, need: int, what: str) -> bool:
+        """True when the device sent at least ``need`` of ``what`` (``have``); else NOT_RUN, saying so."""
+        if have >= need:
+            return True
+        self.not_run(name, clauses, f"{have} {what} received, {need} needed")
+        return False
 
     def not_testable(self, name: str, clauses: Sequence[str], reason: str) -> None:
         self.report.add(Check(name, tuple(clauses), Status.NOT_TESTABLE, reason, reason))

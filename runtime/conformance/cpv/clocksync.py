@@ -39,15 +39,18 @@ class ClockSyncChecks(SuiteBase):
         fit = self._clock_fit()
         pongs = s.of_type(MessageType.TIME_PONG)
         unknown = [r for r in pongs if r.msg["host_time_us"] not in s.pings]
-        self.check(
-            "TIME_PONG echoes host_time_us",
-            ("C6.9",),
-            bool(pongs) and not unknown,
-            f"{len(pongs)} pongs for {len(s.pings)} pings, {len(unknown)} with an unknown echo",
-            "no TIME_PONG" if not pongs else f"{len(unknown)} pongs echo no ping's host_time_us",
-        )
+        if not s.pings and not pongs:
+            self.not_run("TIME_PONG echoes host_time_us", ("C6.9",), "no TIME_PING was sent")
+        else:
+            self.check(
+                "TIME_PONG echoes host_time_us",
+                ("C6.9",),
+                bool(pongs) and not unknown,
+                f"{len(pongs)} pongs for {len(s.pings)} pings, {len(unknown)} with an unknown echo",
+                "no TIME_PONG" if not pongs else f"{len(unknown)} pongs echo no ping's host_time_us",
+            )
         reply = [r.msg.device_time_us - r.msg["device_rx_time_us"] for r in pongs]
-        if reply:
+        if self.enough("TIME_PONG reply time", ("C7.3",), len(reply), 1, "TIME_PONGs"):
             self.check(
                 "TIME_PONG reply time",
                 ("C7.3",),
@@ -57,7 +60,7 @@ class ClockSyncChecks(SuiteBase):
                 f"pong sent {max(reply)} us after the ping's reception (or before it: min {min(reply)} us)",
             )
         if fit is None:
-            self.check("time sync", ("C9.1", "C9.2"), None, "", "fewer than 2 ping/pong samples")
+            self.not_run("time sync", ("C9.1", "C9.2"), f"{len(ctx.samples)} ping/pong samples, 2 needed")
             return
         kept_rt = sorted(smp.round_trip_us for smp in ctx.samples)
         best = kept_rt[0]
@@ -82,20 +85,22 @@ class ClockSyncChecks(SuiteBase):
         # The clock rate (C7.8) from the better half of the samples by round trip: C9.2's "twice the
         # smallest" filter may keep a handful of samples close in time, whose slope means nothing.
         drift, sigma, n = _robust_drift(ctx.samples)
+        if n < 4:
+            self.not_run("clock rate", ("C7.8",), f"{n} usable time-sync samples, 4 needed")
+            return
         self.check(
             "clock rate",
             ("C7.8",),
-            None if n < 4 else abs(drift) <= CLOCK_TOLERANCE_PPM + 3 * sigma,
+            abs(drift) <= CLOCK_TOLERANCE_PPM + 3 * sigma,
             f"drift {drift:+.1f} ppm ± {sigma:.1f} from {n} samples (limit ±{CLOCK_TOLERANCE_PPM:g} ppm)",
-            f"clock drift {drift:+.1f} ppm ± {sigma:.1f} beyond ±{CLOCK_TOLERANCE_PPM:g} ppm"
-            if n >= 4
-            else "fewer than 4 time-sync samples",
+            f"clock drift {drift:+.1f} ppm ± {sigma:.1f} beyond ±{CLOCK_TOLERANCE_PPM:g} ppm",
         )
 
 
 def _robust_drift(samples: Sequence[SyncSample]) -> tuple[float, float, int]:
     """(drift ppm, its standard error ppm, samples used): least squares over the half with the shortest
-    round trips (the error of a sample's midpoint grows with its round trip)."""
+    round trips (the error of a sample's midpoint grows with its round trip).  Fewer than 4 usable
+    samples: NaNs and the number usable (0 when all are at one host time)."""
     if len(samples) < 4:
         return math.nan, math.nan, len(samples)
     cut = sorted(x.round_trip_us for x in samples)[len(samples) // 2]
@@ -104,8 +109,10 @@ def _robust_drift(samples: Sequence[SyncSample]) -> tuple[float, float, int]:
     hm = sum(x.host_mid_us for x in kept) / n
     dm = sum(x.device_mid_us for x in kept) / n
     sxx = sum((x.host_mid_us - hm) ** 2 for x in kept)
-    if n < 4 or sxx <= 0:
+    if n < 4:
         return math.nan, math.nan, n
+    if sxx <= 0:  # every kept sample at one host time: no slope to fit
+        return math.nan, math.nan, 0
     rate = sum((x.host_mid_us - hm) * (x.device_mid_us - dm) for x in kept) / sxx
     ss = sum((x.device_mid_us - dm - rate * (x.host_mid_us - hm)) ** 2 for x in kept)
     sigma = max(math.sqrt(ss / (n - 2)), 1.0) / math.sqrt(sxx)

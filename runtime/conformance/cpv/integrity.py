@@ -21,7 +21,7 @@ from firmware_protocol import cobs as _cobs
 from firmware_protocol.clauses import COMMAND_REPLY_S
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _seq_gap
-from runtime.conformance.cpv.session import _Exchange
+from runtime.conformance.cpv.session import _Exchange, is_device_message
 
 _HOST_COMMANDS = (MessageType.CONFIGURE, MessageType.START, MessageType.STOP)
 _DAMAGE_CODES = (NakCode.BAD_CRC, NakCode.OVERSIZED, NakCode.BAD_LENGTH)
@@ -48,17 +48,43 @@ class RecordChecks(SuiteBase):
         for e in errs:
             kinds[type(e).__name__] = kinds.get(type(e).__name__, 0) + 1
         n = len(s.rx)
+        link = ("C1.1", "C2.1", "C2.2")
+        if self.enough("device frames intact", link, n, 1, "device-to-host frames"):
+            self.check(
+                "device frames intact",
+                link,
+                not errs,
+                f"{n} device-to-host frames decoded, {len(errs)} damaged" + (f" ({kinds})" if kinds else ""),
+                f"{len(errs)} frames from the device failed to decode: {kinds}",
+            )
+        self._judge_layout()
+        self._judge_version()
+        self._judge_types()
+
+    def _judge_types(self) -> None:
+        """C3.2: the device sends device-to-host types only (a host type coming back fails it at once)."""
+        s = self.s
+        wrong = [r.msg.name for r in s.wrong_way]
+        unknown = s.decoder.counters["unknown_type"]
+        name = "device-to-host type ids"
+        if not (wrong or unknown) and not self.enough(name, ("C3.2",), len(s.rx), 1, "device-to-host frames"):
+            return
         self.check(
-            "device frames intact",
-            ("C1.1", "C2.1", "C2.2"),
-            not errs,
-            f"{n} frames decoded, {len(errs)} damaged" + (f" ({kinds})" if kinds else ""),
-            f"{len(errs)} frames from the device failed to decode: {kinds}",
+            name,
+            ("C3.2",),
+            not wrong and unknown == 0,
+            f"{len({r.msg.name for r in s.rx})} device-to-host types in {len(s.rx)} frames, "
+            f"{len(wrong)} frames of host-to-device types, {unknown} of unknown types",
+            f"host-to-device types from the device: {sorted(set(wrong))} ({len(wrong)} frames); "
+            f"{unknown} unknown",
         )
-        # C1.2 canonical COBS and C4.1/C2.4 exact layout: re-encoding reproduces every intact frame.
+
+    def _judge_layout(self) -> None:
+        """C1.2 canonical COBS and C4.1/C2.4 exact layout: re-encoding reproduces every device frame."""
+        s = self.s
         noncanon = relayout = intact = 0
         start = bytes(s.raw).find(b"\x00")  # the first chunk may be a frame cut by the session start
-        for chunk in bytes(s.raw[start + 1 :]).split(b"\x00"):
+        for chunk in bytes(s.raw[start + 1 :]).split(b"\x00") if start >= 0 else ():
             if not chunk:
                 continue
             try:
@@ -66,48 +92,54 @@ class RecordChecks(SuiteBase):
                 msg = parse_frame(frame)
             except ProtocolError:
                 continue
+            if not is_device_message(msg):
+                continue  # not the device's encoding to judge; C3.2 reports it
             intact += 1
             if _cobs.encode(frame) != chunk:
                 noncanon += 1
             if msg.version[1] == 0 and encode_frame(msg) != frame:
                 relayout += 1
-        self.check(
-            "canonical COBS",
-            ("C1.2",),
-            noncanon == 0 and intact > 0,
-            f"{intact} intact frames, {noncanon} not canonically encoded",
-            f"{noncanon} frames not in canonical COBS",
-        )
-        self.check(
-            "payload layout and encodings",
-            ("C4.1", "C2.4"),
-            relayout == 0 and intact > 0,
-            f"{intact} frames re-encode byte for byte, {relayout} differ",
-            f"{relayout} frames differ from their re-encoding (padding, text or layout)",
-        )
-        caps = self.ctx.caps
+        what = "intact device-to-host frames"
+        if self.enough("canonical COBS", ("C1.2",), intact, 1, what):
+            self.check(
+                "canonical COBS",
+                ("C1.2",),
+                noncanon == 0,
+                f"{intact} intact device-to-host frames, {noncanon} not canonically encoded",
+                f"{noncanon} frames not in canonical COBS",
+            )
+        if self.enough("payload layout and encodings", ("C4.1", "C2.4"), intact, 1, what):
+            self.check(
+                "payload layout and encodings",
+                ("C4.1", "C2.4"),
+                relayout == 0,
+                f"{intact} device-to-host frames re-encode byte for byte, {relayout} differ",
+                f"{relayout} frames differ from their re-encoding (padding, text or layout)",
+            )
+
+    def _judge_version(self) -> None:
+        """C3.1: every frame in the version CAPABILITIES declares (none received: not judged)."""
+        s, caps = self.s, self.ctx.caps
+        if caps is None:
+            self.not_run(
+                "version byte", ("C3.1",), "no CAPABILITIES received: the device's version is unknown"
+            )
+            return
         versions = {r.msg.version for r in s.rx}
-        want = (caps["protocol_major"], caps["protocol_minor"]) if caps else (1, 0)
+        want = (caps["protocol_major"], caps["protocol_minor"])
+        other_major = s.decoder.counters["bad_version"]
         self.check(
             "version byte",
             ("C3.1",),
-            versions == {want} and s.decoder.counters["bad_version"] == 0,
-            f"frame versions {sorted(versions)}, CAPABILITIES says {want[0]}.{want[1]}",
-            f"frame versions {sorted(versions)} (CAPABILITIES {want}), "
-            f"{s.decoder.counters['bad_version']} of another major",
-        )
-        wrong = [r.msg.name for r in s.rx if not 0x40 <= int(r.msg.type) <= 0x7F]
-        unknown = s.decoder.counters["unknown_type"]
-        self.check(
-            "device-to-host type ids",
-            ("C3.2",),
-            not wrong and unknown == 0,
-            f"{len({r.msg.name for r in s.rx})} types seen, {len(wrong)} host-to-device, {unknown} unknown",
-            f"host-to-device types from the device: {sorted(set(wrong))}; {unknown} unknown",
+            versions == {want} and other_major == 0,
+            f"frame versions {sorted(versions)} in {len(s.rx)} frames, CAPABILITIES says {want[0]}.{want[1]}",
+            f"frame versions {sorted(versions)} (CAPABILITIES {want}), {other_major} of another major",
         )
 
     def _judge_sequence(self) -> None:
         s = self.s
+        if not self.enough("sequence continuity", ("C3.3",), len(s.rx), 2, "device-to-host frames"):
+            return
         gaps = [_seq_gap(a.msg, b.msg) for a, b in zip(s.rx, s.rx[1:], strict=False)]
         bad = [g for g in gaps if g]
         self.check(
@@ -120,31 +152,31 @@ class RecordChecks(SuiteBase):
 
     def _judge_time(self) -> None:
         s = self.s
-        back = [
-            (a.msg.device_time_us, b.msg.device_time_us)
-            for a, b in zip(s.rx, s.rx[1:], strict=False)
-            if b.msg.device_time_us < a.msg.device_time_us
-        ]
-        span = (s.rx[-1].msg.device_time_us - s.rx[0].msg.device_time_us) / 1e6
-        self.check(
-            "header time non-decreasing",
-            ("C3.4", "C7.8"),
-            not back,
-            f"{len(s.rx)} frames over {span:.2f} s of device clock, {len(back)} steps back",
-            f"{len(back)} steps back, e.g. {back[:2]}",
-        )
-        late = [
-            r.msg
-            for r in s.rx
-            if r.msg.type is MessageType.FEATURE_FRAME and r.msg["exposure_time_us"] > r.msg.device_time_us
-        ]
-        self.check(
-            "exposure time at most the header time",
-            ("C7.8",),
-            not late,
-            f"{len(late)} frames with exposure_time_us after their header time",
-            f"{len(late)} frames, e.g. frame {late[0]['frame_id'] if late else ''}",
-        )
+        if self.enough("header time non-decreasing", ("C3.4", "C7.8"), len(s.rx), 2, "device-to-host frames"):
+            back = [
+                (a.msg.device_time_us, b.msg.device_time_us)
+                for a, b in zip(s.rx, s.rx[1:], strict=False)
+                if b.msg.device_time_us < a.msg.device_time_us
+            ]
+            span = (s.rx[-1].msg.device_time_us - s.rx[0].msg.device_time_us) / 1e6
+            self.check(
+                "header time non-decreasing",
+                ("C3.4", "C7.8"),
+                not back,
+                f"{len(s.rx)} frames over {span:.2f} s of device clock, {len(back)} steps back",
+                f"{len(back)} steps back, e.g. {back[:2]}",
+            )
+        frames = s.of_type(MessageType.FEATURE_FRAME)
+        name = "exposure time at most the header time"
+        if self.enough(name, ("C7.8",), len(frames), 1, "FEATURE_FRAMEs"):
+            late = [r.msg for r in frames if r.msg["exposure_time_us"] > r.msg.device_time_us]
+            self.check(
+                name,
+                ("C7.8",),
+                not late,
+                f"{len(late)} of {len(frames)} frames with exposure_time_us after their header time",
+                f"{len(late)} frames, e.g. frame {late[0]['frame_id'] if late else ''}",
+            )
 
     def _judge_answers(self) -> None:
         s = self.s
@@ -155,6 +187,21 @@ class RecordChecks(SuiteBase):
                 per_seq.setdefault(m["acked_seq"], []).append(m)
             elif m.type is MessageType.NAK:
                 per_seq.setdefault(m["offending_seq"], []).append(m)
+        if self.enough("one answer per frame, naming it", ("C6.10",), len(per_seq), 1, "ACK/NAK"):
+            self._judge_one_answer(per_seq)
+        cmds = [
+            e for e in s.exchanges if e.sent.type_id in [int(t) for t in _HOST_COMMANDS] or not e.sent.intact
+        ]
+        cmds = [
+            e
+            for e in cmds
+            if e.answer is not None and e.answer.msg.type in (MessageType.ACK, MessageType.NAK)
+        ]
+        self._latency_check_device("command answer time", ("C7.2",), cmds, COMMAND_REPLY_S)
+
+    def _judge_one_answer(self, per_seq: dict[int, list[Message]]) -> None:
+        """C6.10 on the ACK/NAKs received, by the seq they name."""
+        s = self.s
         problems = []
         for seq, answers in per_seq.items():
             sent = s.sent.get(seq)
@@ -187,15 +234,6 @@ class RecordChecks(SuiteBase):
             f"{len(problems)} problems",
             "; ".join(problems[:4]),
         )
-        cmds = [
-            e for e in s.exchanges if e.sent.type_id in [int(t) for t in _HOST_COMMANDS] or not e.sent.intact
-        ]
-        cmds = [
-            e
-            for e in cmds
-            if e.answer is not None and e.answer.msg.type in (MessageType.ACK, MessageType.NAK)
-        ]
-        self._latency_check_device("command answer time", ("C7.2",), cmds, COMMAND_REPLY_S)
 
     def _latency_check_device(
         self, name: str, clauses: Sequence[str], exchanges: Sequence[_Exchange], limit_s: float
@@ -211,7 +249,7 @@ class RecordChecks(SuiteBase):
             if fit is not None:
                 dev.append(e.answer.msg.device_time_us - fit.to_device(e.sent.host_us))
         if not host:
-            self.check(name, clauses, None, "", "no answers to time")
+            self.not_run(name, clauses, "no first-attempt ACK/NAK to time")
             return
         limit = limit_s * 1e6
         over = [i for i, h in enumerate(host) if h > limit and (not dev or dev[i] > limit)]
@@ -230,6 +268,10 @@ class RecordChecks(SuiteBase):
     def _judge_features(self) -> None:
         s, ctx = self.s, self.ctx
         frames = [r.msg for r in s.rx if r.msg.type is MessageType.FEATURE_FRAME]
+        if not self.enough(
+            "feature frame contents", ("C4.4", "C4.5", "C2.4"), len(frames), 1, "FEATURE_FRAMEs"
+        ):
+            return
         w = ctx.window
         problems: list[str] = []
         flags_bad: list[str] = []

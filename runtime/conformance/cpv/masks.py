@@ -185,11 +185,9 @@ class MaskChecks(SuiteBase):
         seen = {r.msg["frame_id"] for r in ids}
         if hit is None and not set(range(first_after, deadline + 1)) <= seen:
             # REACQUIRING marks one frame; the device dropped frames there (C7.9), so it may be unseen.
-            self.check(
+            self.not_run(
                 "REACQUIRE applied",
                 clauses,
-                None,
-                "",
                 f"frames {first_after}..{deadline} not all received (dropped by the device): not judged",
             )
             return

@@ -66,9 +66,7 @@ class CpvConformance(
     # -- judged on the whole record -------------------------------------------
 
     def _judge_record(self) -> None:
-        s = self.s
-        if not s.rx:
-            return
+        """Every check judged on the record; each one with too little evidence is NOT_RUN, saying why."""
         self._judge_integrity()
         self._judge_sequence()
         self._judge_time()

@@ -4,6 +4,12 @@
 checks judge: what the device sent (``_Rx``, in stream order), what the host sent (``_Sent``), and
 each command or probe with the answer it drew (``_Exchange``, resent as C8.2 says).  ``SuiteAbort``
 ends a run that cannot go on.
+
+Only device-to-host messages are evidence of how the device behaves (SPEC.md C3.2 gives each type
+id one direction).  A message of a host-to-device type that comes back over the link is not the
+device speaking: it is a C3.2 violation, most often a link that echoes the host's own frames.  It
+is kept apart (``wrong_way``) for C3.2 to report and never enters ``rx``, so no other clause can
+be judged, let alone passed, on the host's own frames.
 """
 
 from __future__ import annotations
@@ -14,7 +20,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from firmware_protocol import Message, MessageType, ProtocolError, Sender, StreamDecoder, encode
+from firmware_protocol import (
+    Direction,
+    Message,
+    MessageType,
+    ProtocolError,
+    Sender,
+    StreamDecoder,
+    encode,
+    spec_for,
+)
 from firmware_protocol.clauses import HOST_RETRIES, HOST_RETRY_S
 
 # ---------------------------------------------------------------- recording
@@ -26,6 +41,11 @@ class _Rx:
 
     host_us: int
     msg: Message
+
+
+def is_device_message(msg: Message) -> bool:
+    """True for a message of a device-to-host type: the only kind a device may send (C3.2)."""
+    return spec_for(msg.type).direction is Direction.DEVICE_TO_HOST
 
 
 @dataclass
@@ -70,14 +90,18 @@ class _Session:
         self.link = link
         # A random first seq, so answers from a previous session cannot be mistaken for ours.
         self.sender = Sender(self.host_us, first_seq=random.randrange(0x10000))
-        self.decoder = StreamDecoder()
-        self.rx: list[_Rx] = []
-        self.raw = bytearray()  # every byte received after the session start (C1.2)
-        self.errors: list[tuple[int, ProtocolError]] = []  # decode failures after the first good frame
         self.sent: dict[int, _Sent] = {}
         self.exchanges: list[_Exchange] = []
         self.pings: dict[int, int] = {}  # host_time_us in the ping -> host send time
-        self.status_marks: list[int] = []
+        self.clear_record()
+
+    def clear_record(self) -> None:
+        """Forget everything received and decode afresh (what came before belongs to another session)."""
+        self.decoder = StreamDecoder()
+        self.rx: list[_Rx] = []  # device-to-host messages only: the device's evidence
+        self.wrong_way: list[_Rx] = []  # messages of host-to-device types that came back (C3.2)
+        self.raw = bytearray()  # every byte received after the session start (C1.2)
+        self.errors: list[tuple[int, ProtocolError]] = []  # decode failures after the first good frame
 
     @staticmethod
     def host_us() -> int:
@@ -86,7 +110,7 @@ class _Session:
     # -- io ---------------------------------------------------------------
 
     def pump(self, timeout: float) -> int:
-        """Read what the link delivers within ``timeout`` s and record it; the number of new messages."""
+        """Read what the link delivers within ``timeout`` s and record it; how many device messages came."""
         data = self.link.read(4096, max(timeout, 0.0))
         if not data:
             return 0
@@ -95,7 +119,9 @@ class _Session:
             self.raw += data
         n = 0
         for event in self.decoder.feed_events(data):
-            if isinstance(event, Message):
+            if isinstance(event, Message) and not is_device_message(event):
+                self.wrong_way.append(_Rx(now, event))
+            elif isinstance(event, Message):
                 self.rx.append(_Rx(now, event))
                 n += 1
             elif self.rx:  # a partial frame before the first good one is the session boundary

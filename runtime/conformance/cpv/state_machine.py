@@ -15,12 +15,20 @@ from firmware_protocol import (
     MessageType,
     NakCode,
     SelfWindowMode,
-    StreamDecoder,
 )
 from firmware_protocol.clauses import HELLO_REPLY_S, STATUS_PERIOD_IDLE_S
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _payload, raw_frame
 from runtime.conformance.cpv.session import SuiteAbort, _Exchange, _Rx, _Sent
+
+
+def _echo_note(wrong_way: Sequence[_Rx]) -> str:
+    """What the host-to-device frames that came back suggest, for the HELLO failure."""
+    names = sorted({r.msg.name for r in wrong_way})
+    return (
+        f"{len(wrong_way)} frames of host-to-device types came back ({', '.join(names)}): "
+        "the link seems to echo what the host sends"
+    )
 
 
 class StateMachineChecks(SuiteBase):
@@ -34,14 +42,13 @@ class StateMachineChecks(SuiteBase):
         # the device was sending before our HELLO belongs to an earlier session.
         s.write(b"\x00")
         s.drain(0.03)
-        s.rx.clear()
-        s.errors.clear()
-        s.raw.clear()
-        s.decoder = StreamDecoder()
+        s.clear_record()
         ex = s.command(MessageType.HELLO, protocol_major=1, protocol_minor=0, host_time_us=s.host_us())
         caps = ex.answer.msg if ex.answer is not None else None
         if caps is None or caps.type is not MessageType.CAPABILITIES:
             got = "no answer" if caps is None else f"{caps.name} {dict(caps.fields)}"
+            if s.wrong_way:
+                got += f"; {_echo_note(s.wrong_way)}"
             self.check("HELLO answered by CAPABILITIES", ("C6.2", "C7.1"), False, got, f"HELLO drew {got}")
             raise SuiteAbort(f"the device does not answer HELLO with CAPABILITIES ({got})")
         self.ctx.caps = caps
@@ -93,7 +100,7 @@ class StateMachineChecks(SuiteBase):
     ) -> None:
         lats = [e.latency_us for e in exchanges if e.latency_us is not None and e.attempts == 1]
         if not lats:
-            self.check(name, clauses, None, "", "no first-attempt answer to time")
+            self.not_run(name, clauses, "no first-attempt answer to time")
             return
         worst = max(lats)
         ok = worst <= limit_s * 1e6

@@ -28,8 +28,7 @@ MIN_DELIVERED_FRACTION = 0.90
 
 
 def _pct(values: Sequence[float], q: float) -> float:
-    if not values:
-        return math.nan
+    """The ``q`` quantile of ``values`` (not empty), nearest rank."""
     s = sorted(values)
     k = min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))
     return s[k]
@@ -88,14 +87,18 @@ class StreamingChecks(SuiteBase):
             raise SuiteAbort("the device does not stream after START")
         first = frames[0]
         assert ex.answer is not None
-        dt = first.msg.device_time_us - ex.answer.msg.device_time_us
-        self.check(
-            name,
-            ("C7.5",),
-            None if ex.attempts > 1 else dt <= limit_s * 1e6,
-            f"{dt / 1e3:.2f} ms after the ACK (device clock; limit {limit_s * 1e3:.3g} ms)",
-            f"first frame {dt / 1e3:.2f} ms after START's ACK",
-        )
+        if ex.attempts > 1:
+            # The ACK received answers a resend: the first attempt's ACK, the one to time from, was lost.
+            self.not_run(name, ("C7.5",), f"START was sent {ex.attempts} times: its first ACK was lost")
+        else:
+            dt = first.msg.device_time_us - ex.answer.msg.device_time_us
+            self.check(
+                name,
+                ("C7.5",),
+                dt <= limit_s * 1e6,
+                f"{dt / 1e3:.2f} ms after the ACK (device clock; limit {limit_s * 1e3:.3g} ms)",
+                f"first frame {dt / 1e3:.2f} ms after START's ACK",
+            )
         fid = first.msg["frame_id"]
         # Frame 0 may have been lost on the link (a seq gap before the first frame received): then
         # the first frame id received must account for exactly the frames lost.
@@ -161,25 +164,31 @@ class StreamingChecks(SuiteBase):
         lateness = [r.msg.device_time_us - r.msg["exposure_time_us"] for r in frames]
         captured = span_fid + 1
         sent_frac = 1 - dropped / captured
-        ok_mean = (
-            abs(mean - nominal) <= FRAME_RATE_TOLERANCE * nominal
-            and abs(worst_block - nominal) <= FRAME_RATE_TOLERANCE * nominal
+        ok_mean = abs(mean - nominal) <= FRAME_RATE_TOLERANCE * nominal and (
+            worst_block is None or abs(worst_block - nominal) <= FRAME_RATE_TOLERANCE * nominal
         )
         ok_ids = fid_back == 0 and exp_back == 0
         ok_late = max(lateness) <= nominal + 1
         ok_sent = sent_frac >= MIN_DELIVERED_FRACTION
+        worst_text = (
+            "no 1-s mean (under 0.5 s of frames)"
+            if worst_block is None
+            else f"worst 1-s mean {worst_block:.1f}"
+        )
+        jitter_text = (
+            f"jitter p99 {_pct(dev, 0.99):.1f} us max {max(dev):.1f} us"
+            if dev
+            else "jitter not measured (no two consecutive frame ids)"
+        )
         measured = (
-            f"{ctx.rate_hz} Hz: period mean {mean:.1f} us "
-            f"(nominal {nominal:.1f}, worst 1-s mean {worst_block:.1f}), "
-            f"jitter p99 {_pct(dev, 0.99):.1f} us max {max(dev, default=0):.1f} us, "
-            f"send lag max {max(lateness)} us, {len(frames)} frames received of {captured} captured "
+            f"{ctx.rate_hz} Hz: period mean {mean:.1f} us (nominal {nominal:.1f}, {worst_text}), "
+            f"{jitter_text}, send lag max {max(lateness)} us, "
+            f"{len(frames)} frames received of {captured} captured "
             f"({dropped} dropped by the device, {linklost} lost on the link)"
         )
         problems = []
         if not ok_mean:
-            problems.append(
-                f"mean period {mean:.1f} us / worst second {worst_block:.1f} us, nominal {nominal:.1f} ±1%"
-            )
+            problems.append(f"mean period {mean:.1f} us, {worst_text}, nominal {nominal:.1f} ±1%")
         if not ok_ids:
             problems.append(f"{fid_back} frame_id steps back, {exp_back} exposure times not increasing")
         if not ok_late:
@@ -214,7 +223,7 @@ class StreamingChecks(SuiteBase):
                 f"{seen} frame ids skipped by the device but frames_dropped grew by {counted}",
             )
         else:
-            self.check("dropped frames counted", ("C7.9",), None, "", "fewer than 2 STATUS while streaming")
+            self.not_run("dropped frames counted", ("C7.9",), f"{len(sts)} STATUS while streaming, 2 needed")
 
     def _between_has_no_gap(self, a: _Rx, b: _Rx) -> bool:
         """True when no device frame was lost (seq gap) between the recorded messages ``a`` and ``b``."""
@@ -250,8 +259,11 @@ class StreamingChecks(SuiteBase):
         return n
 
     @staticmethod
-    def _worst_second(frames: list[_Rx], nominal: float) -> float:
-        """The mean period over each 1-s block of exposure time; the one farthest from nominal."""
+    def _worst_second(frames: list[_Rx], nominal: float) -> float | None:
+        """The mean period over each 1-s block of exposure time; the one farthest from nominal.
+
+        A block counts only when it spans at least 0.5 s; None when there is no such block.
+        """
         worst = None
         i = 0
         n = len(frames)
@@ -266,7 +278,7 @@ class StreamingChecks(SuiteBase):
                 if worst is None or abs(m - nominal) > abs(worst - nominal):
                     worst = m
             i = j + 1
-        return worst if worst is not None else nominal
+        return worst
 
     def _judge_heartbeat(self) -> None:
         s, ctx = self.s, self.ctx
@@ -288,14 +300,18 @@ class StreamingChecks(SuiteBase):
                     idle_gaps.append((b.msg.device_time_us - a.msg.device_time_us) / 1e3)
         limit_s, limit_i = STATUS_PERIOD_STREAMING_S * 1e3, STATUS_PERIOD_IDLE_S * 1e3
         ok = bool(gaps_stream) and max(gaps_stream) <= limit_s and all(g <= limit_i for g in idle_gaps)
+        measured = f"streaming: {_intervals(gaps_stream, limit_s)}; idle: {_intervals(idle_gaps, limit_i)}"
         self.check(
             "STATUS heartbeat",
             ("C7.6",),
             ok,
-            f"streaming: {len(gaps_stream)} intervals, max {max(gaps_stream, default=math.nan):.1f} ms "
-            f"(limit {limit_s:g}); idle: max {max(idle_gaps, default=math.nan):.1f} ms (limit {limit_i:g})",
-            "no STATUS interval measured while streaming"
-            if not gaps_stream
-            else f"longest STATUS interval {max(gaps_stream):.1f} ms streaming, "
-            f"{max(idle_gaps, default=0):.1f} ms idle",
+            measured,
+            "no STATUS interval measured while streaming" if not gaps_stream else measured,
         )
+
+
+def _intervals(gaps_ms: Sequence[float], limit_ms: float) -> str:
+    """How many intervals and the longest, against the limit (or that none was measured)."""
+    if not gaps_ms:
+        return f"no interval measured (limit {limit_ms:g} ms)"
+    return f"{len(gaps_ms)} intervals, max {max(gaps_ms):.1f} ms (limit {limit_ms:g} ms)"
