@@ -115,12 +115,16 @@ def _suite_with(*msgs: Any) -> CpvConformance:
     """A suite whose record holds ``msgs`` (and their bytes), received 1 ms apart."""
     suite = CpvConformance(_NoLink())
     suite.s.rx = [_Rx(1000 * i, m) for i, m in enumerate(msgs)]
-    suite.s.raw = bytearray(b"\x00" + b"".join(encode(m) for m in msgs))
+    suite.s.raw = bytearray(b"".join(encode(m) for m in msgs))
     return suite
 
 
+def _caps(seq: int) -> Any:
+    return message(MessageType.CAPABILITIES, seq=seq, device_time_us=5 + seq, **CAPS)
+
+
 def test_one_frame_is_no_sequence_and_no_time_order() -> None:
-    caps = message(MessageType.CAPABILITIES, seq=7, device_time_us=5, **CAPS)
+    caps = _caps(7)
     suite = _suite_with(caps)
     suite.ctx.caps = caps
     suite._judge_record()
@@ -133,6 +137,16 @@ def test_one_frame_is_no_sequence_and_no_time_order() -> None:
     for cid in ("C3.3", "C3.4"):
         verdict = report.verdict(cid)
         assert verdict.status is Status.NOT_RUN and "2 needed" in verdict.reason, (cid, table)
+
+
+def test_a_frame_cut_by_the_session_start_is_not_judged_the_next_is() -> None:
+    cut, whole = _caps(1), _caps(2)
+    suite = _suite_with(whole)
+    suite.s.raw[:0] = encode(cut)[9:]  # the tail of a frame the device was sending when the record began
+    suite.s.raw += encode(cut)[:20]  # and a frame still arriving when it ended
+    suite._judge_layout()
+    verdict = suite.report.verdict("C1.2")
+    assert verdict.status is Status.PASS and verdict.measured.startswith("1 intact"), verdict
 
 
 def test_frame_rate_reports_only_what_it_measured() -> None:

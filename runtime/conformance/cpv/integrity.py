@@ -83,8 +83,9 @@ class RecordChecks(SuiteBase):
         """C1.2 canonical COBS and C4.1/C2.4 exact layout: re-encoding reproduces every device frame."""
         s = self.s
         noncanon = relayout = intact = 0
-        start = bytes(s.raw).find(b"\x00")  # the first chunk may be a frame cut by the session start
-        for chunk in bytes(s.raw[start + 1 :]).split(b"\x00") if start >= 0 else ():
+        # Every delimited chunk (the bytes after the last 0x00 are a frame still arriving); the first
+        # may be a frame cut by the session start, which fails to decode and so is not judged.
+        for chunk in bytes(s.raw).split(b"\x00")[:-1]:
             if not chunk:
                 continue
             try:
