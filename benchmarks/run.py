@@ -1,6 +1,6 @@
 """gazeloop benchmarks: prints a table and writes JSON (benchmarks/results/latest.json).
 
-    python benchmarks/run.py [--seconds S] [--out FILE]
+    python benchmarks/run.py [--seconds S] [--out FILE] [--fuzz]
 
 Comparisons, each measured side by side in the same run because this
 machine is shared and noisy (compare the ratios, not the absolute numbers):
@@ -18,7 +18,10 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
 6. a CAN head's host cost per cycle and its setpoint -> TPDO round trip, on
    the direct link, the virtual bus and over the slcan pty;
 7. what one SYNC costs the simulated drives by themselves (with a digest of
-   what they sent, to compare two builds' behaviour too).
+   what they sent, to compare two builds' behaviour too);
+8. with ``--fuzz``, the fuzz campaign at its default length (minutes; its
+   reproducers in benchmarks/results/fuzz; ``python -m benchmarks.fuzz``
+   runs it alone, with its options).
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -39,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import (
     can_cycle,
     drive_sync,
+    fuzz,
     loop_lateness,
     protocol_codec,
     pty_latency,
@@ -51,6 +55,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="length of each lateness block pair (3)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "latest.json"))
+    parser.add_argument("--fuzz", action="store_true", help="also run the fuzz campaign (minutes)")
     args = parser.parse_args()
     results = {
         "machine": {"python": platform.python_version(), "cpus": _cpus(), "platform": platform.platform()},
@@ -77,6 +82,10 @@ def main() -> int:
     print()
     print(can_cycle.table(results["can_cycle"]))
     print(drive_sync.table(results["drive_sync"]))
+    if args.fuzz:
+        results["fuzz"] = fuzz.run_campaign(fuzz.default_counts(), fuzz.DEFAULT_SEED, fuzz.DEFAULT_OUT)
+        print()
+        print(fuzz.table(results["fuzz"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))
