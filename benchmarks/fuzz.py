@@ -3,6 +3,7 @@
     python -m benchmarks.fuzz [--frames N] [--slcan-lines N] [--rig-files N]
                               [--calibration-files N] [--cia402-frames N] [--seed S]
                               [--targets wire,slcan,rig,calibration,cia402] [--out DIR]
+                              [--atheris-runs N]
     python -m benchmarks.fuzz --replay DIR/TARGET/escape-N.EXT
 
 Targets (each module's docstring says what it feeds and the contract it checks):
@@ -18,6 +19,10 @@ Targets (each module's docstring says what it feeds and the contract it checks):
   ``load_calibration``;
 * ``cia402`` (``benchmarks/fuzz_cia402.py``): EMCY payloads, every error code and statusword.
 
+``--atheris-runs N`` then runs the coverage-guided mode (``benchmarks/fuzz_atheris.py``, the
+optional ``fuzz`` extra: ``pip install -e '.[fuzz]'``) for N inputs on each of the first four
+targets, one child process each; without atheris installed it is skipped, and says so.
+
 An *escape* is an exception the target's contract does not allow, or a broken contract
 (``ContractViolation``); a *hang*, an input past its time bound (10 s, where inputs take
 milliseconds).  Every input is generated from (seed, target, index) alone, so a run is
@@ -31,6 +36,7 @@ table per target on stdout and ``OUT/fuzz.json``.  Exit status: 0 without escape
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import platform
 import subprocess
@@ -69,16 +75,22 @@ _REPLAYERS = {
     "rig": fuzz_rig.replay,
     "calibration": fuzz_calibration.replay,
     "cia402": fuzz_cia402.replay,
-}
+}  # by the target a reproducer names (the coverage-guided mode's name the seeded mode's)
 
 
 def run_campaign(
-    counts: dict[str, int], seed: int, out: Path | None, progress: Callable[[str], None] | None = None
+    counts: dict[str, int],
+    seed: int,
+    out: Path | None,
+    progress: Callable[[str], None] | None = None,
+    atheris_runs: int = 0,
 ) -> dict[str, Any]:
     """Run each target of ``counts`` (target -> inputs) in order; the JSON report.
 
     ``out`` receives the reproducers (None: nothing is written).  Per-target results are under
-    ``results``, the slcan target's two modes as ``slcan (pty)`` and ``slcan (direct)``.
+    ``results``, the slcan target's two modes as ``slcan (pty)`` and ``slcan (direct)``.  With
+    ``atheris_runs`` (and ``out``), the targets the coverage-guided mode has then run that many
+    inputs each, as ``TARGET (atheris)``.
     """
     results: dict[str, Any] = {}
     deadline = Deadline()
@@ -93,9 +105,20 @@ def run_campaign(
                 results |= {f"slcan ({mode})": r for mode, r in result.items()}
             else:
                 results[target] = result
+    skipped = None
+    if atheris_runs and out is not None:
+        if importlib.util.find_spec("atheris") is None:
+            skipped = "atheris is not installed (pip install -e '.[fuzz]')"
+        else:
+            for target in (t for t in ATHERIS_TARGETS if t in counts):
+                if progress:
+                    progress(f"fuzzing {target} with atheris: {atheris_runs} inputs...")
+                results[f"{target} (atheris)"] = run_atheris(target, atheris_runs, seed, out)
     return {
         "seed": seed,
         "counts": counts,
+        "atheris_runs": atheris_runs,
+        "atheris_skipped": skipped,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "commit": _commit(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
@@ -103,6 +126,23 @@ def run_campaign(
         "escapes": sum(r["escapes"] for r in results.values()),
         "hangs": sum(r["hangs"] for r in results.values()),
     }
+
+
+ATHERIS_TARGETS = ("wire", "slcan", "rig", "calibration")
+
+
+def run_atheris(target: str, runs: int, seed: int, out: Path) -> dict[str, Any]:
+    """``python -m benchmarks.fuzz_atheris TARGET`` in a child (libFuzzer's loop ends its process)."""
+    out.mkdir(parents=True, exist_ok=True)
+    report = out / f"{target}-atheris.json"
+    report.unlink(missing_ok=True)
+    argv = [sys.executable, "-m", "benchmarks.fuzz_atheris", target]
+    argv += ["--runs", str(runs), "--seed", str(seed), "--out", str(out)]
+    with (out / f"{target}-atheris.log").open("w") as log:
+        done = subprocess.run(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=False)
+    if not report.exists():
+        raise RuntimeError(f"{' '.join(argv)} exited {done.returncode} without a report: see {log.name}")
+    return json.loads(report.read_text())
 
 
 def _commit() -> str | None:
@@ -136,6 +176,8 @@ def table(report: dict[str, Any]) -> str:
             )
         )
     lines = [f"Fuzzing, seed {report['seed']}, commit {report['commit']}", *_columns(rows)]
+    if report.get("atheris_skipped"):
+        lines.append(f"coverage-guided mode skipped: {report['atheris_skipped']}")
     kinds = [
         (
             name,
@@ -215,6 +257,13 @@ def _parser() -> argparse.ArgumentParser:
         default=DEFAULT_OUT,
         help=f"reproducers and fuzz.json ({DEFAULT_OUT.relative_to(ROOT)})",
     )
+    parser.add_argument(
+        "--atheris-runs",
+        type=int,
+        default=0,
+        metavar="N",
+        help="then N coverage-guided inputs per target with atheris (0: off; needs the 'fuzz' extra)",
+    )
     parser.add_argument("--replay", type=Path, metavar="FILE", help="run one saved reproducer again")
     return parser
 
@@ -238,7 +287,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replay:
         return replay(args.replay)
     report = run_campaign(
-        counts_from(args), args.seed, args.out, progress=lambda s: print(s, file=sys.stderr)
+        counts_from(args),
+        args.seed,
+        args.out,
+        progress=lambda s: print(s, file=sys.stderr),
+        atheris_runs=args.atheris_runs,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "fuzz.json").write_text(json.dumps(report, indent=2) + "\n")

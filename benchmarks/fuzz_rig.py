@@ -144,7 +144,7 @@ def _view_block(lines: list[str]) -> tuple[int, int]:
 
 def mutate(rng: random.Random, text: str) -> str:
     """One text mutation of a rig file (see the module docstring for the kinds)."""
-    lines = text.splitlines()
+    lines = text.splitlines() or [""]
     keys = _key_lines(lines) or [0]
     at = rng.choice(keys)
     op = rng.randrange(15)
@@ -181,7 +181,7 @@ def mutate(rng: random.Random, text: str) -> str:
         else:
             del lines[start:end]
     elif op == 11:  # a table header misspelt
-        headers = [i for i, line in enumerate(lines) if _HEADER.match(line)]
+        headers = [i for i, line in enumerate(lines) if _HEADER.match(line)] or [at]
         h = rng.choice(headers)
         lines[h] = (
             lines[h].replace("view", rng.choice(("veiw", "View", "view.view", ""))).replace("loop", "lop")
@@ -198,7 +198,7 @@ def mutate(rng: random.Random, text: str) -> str:
             + text[p:]
         )
     else:  # a calibration path
-        names = [i for i in keys if _KEY.match(lines[i]).group(2).endswith("calibration")]  # type: ignore[union-attr]
+        names = [i for i in _key_lines(lines) if _KEY.match(lines[i])[2].endswith("calibration")]  # type: ignore[index]
         if names:
             _replace_value(lines, rng.choice(names), '"' + rng.choice(_PATHS + _PATHS_KINDS) + '"')
     return "\n".join(lines) + "\n"
@@ -292,6 +292,9 @@ def replay(data: bytes, meta: dict[str, Any]) -> str:
         write_calibration_pool(folder)
         path = folder / "rig.toml"
         path.write_bytes(data)
-        accepted = check_text(data.decode("utf-8", "surrogatepass"), folder)
+        # the seeded mode wrote its text with surrogatepass; libFuzzer's bytes are read as the mode read them
+        accepted = check_text(
+            data.decode("utf-8", "replace" if meta.get("atheris") else "surrogatepass"), folder
+        )
         check_file(path)
     return "no escape; " + ("accepted" if accepted else "refused with a one-line error")

@@ -17,6 +17,9 @@ Two modes, the same lines (``--slcan-lines`` each):
 * ``direct``: the same class reading a port in memory (``MemoryPort``), one line at a time, with
   ``recv(0)`` drained after each (as ``Cia402Bus.poll`` does), so an escape is pinned on one line.
 
+The direct mode is exactly reproducible from the seed; the pty mode's bytes are too, but how
+many lines a wedged bus had read before it was replaced depends on timing.
+
 The contract checked: ``recv`` never raises on what the adapter sends (a malformed line is
 dropped), and every marker arrives.  An exception is an escape; when the same one repeats on
 every later ``recv`` the bus is *wedged* (a line it can neither parse nor drop): that is counted
@@ -212,9 +215,9 @@ class _Receiver:
                     self.replace_bus()
                     return None, True
 
-    def judge(self, msg: can.Message, expected: tuple[int, bool, bytes]) -> bool:
-        """Whether ``msg`` is the marker awaited; anything else is junk accepted as a frame."""
-        if _frame_key(msg) == expected:
+    def judge(self, msg: can.Message, expected: tuple[int, bool, bytes] | None) -> bool:
+        """Whether ``msg`` is the marker awaited (None: none is); anything else is junk taken as a frame."""
+        if expected is not None and _frame_key(msg) == expected:
             self.stats.recovered += 1
             return True
         self.stats.junk += 1
@@ -312,7 +315,7 @@ def _run_direct(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> Non
 
     def opener() -> can.BusABC:
         bus, port = memory_bus()
-        ports.append(port)
+        ports[:] = [port]  # the current bus's port: a replaced bus and its port are dropped
         return bus
 
     recv = _Receiver(stats, opener, can.BusABC.shutdown)
@@ -324,7 +327,7 @@ def _run_direct(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> Non
             line_bytes, expected = marker(index)
             for n, line in enumerate([*group, line_bytes]):
                 meta = {"mode": "direct", "seed": seed, "group": index, "line": n}
-                judged = expected if n == len(group) else (-1, False, b"")
+                judged = expected if n == len(group) else None
                 try:
                     with deadline.bound():
                         ports[-1].feed(line)
@@ -339,7 +342,9 @@ def _run_direct(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> Non
         recv.close()
 
 
-def _drain(recv: _Receiver, line: bytes, judged: tuple[int, bool, bytes], meta: dict[str, Any]) -> None:
+def _drain(
+    recv: _Receiver, line: bytes, judged: tuple[int, bool, bytes] | None, meta: dict[str, Any]
+) -> None:
     """``recv(0)`` until nothing is left (or the bus wedged and was replaced), as ``Cia402Bus.poll``."""
     while True:
         msg, wedged = recv.receive(0.0, line, meta)

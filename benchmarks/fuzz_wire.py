@@ -296,7 +296,9 @@ def check_stream(
         raise ContractViolation("decoder counters bytes/frames disagree with what it was fed and returned")
     if sum(c[name] for name in _ERROR_COUNTERS) != len(events) - messages:
         raise ContractViolation("decoder error counters disagree with the errors it returned")
-    frames = sum(1 for piece in stream.split(b"\x00") if piece)
+    *complete, tail = stream.split(b"\x00")
+    # one event per non-empty delimited frame, and one for an unfinished frame already too long
+    frames = sum(1 for piece in complete if piece) + (len(tail) > fp.MAX_ENCODED_BYTES)
     if len(events) != frames:
         raise ContractViolation("decoder returned other than one event per delimited frame")
     recovered = sum(
@@ -363,12 +365,12 @@ def run(frames: int, seed: int, out: Path | None, deadline: Deadline) -> dict[st
 
 
 def replay(data: bytes, meta: dict[str, Any]) -> str:
-    """Run a saved segment again; what happened, one line."""
-    pool = Pool(meta["seed"])
-    rng = input_rng(meta["seed"], TARGET, meta["segment"])
-    seg = build_segment(rng, pool, meta["frames"])
-    intact = seg.intact if seg.stream == data else {}
+    """Run a saved stream again with its reads; its intact frames are checked when the seed made it."""
+    intact: dict[int, fp.Message] = {}
+    if "segment" in meta:
+        seg = build_segment(
+            input_rng(meta["seed"], TARGET, meta["segment"]), Pool(meta["seed"]), meta["frames"]
+        )
+        intact = seg.intact if seg.stream == data else {}
     recovered, _ = check_stream(data, meta["cuts"], intact)
-    return f"no escape; intact frames recovered {recovered}/{len(intact)}" + (
-        "" if intact else " (stream differs from the seed's: intact frames not checked)"
-    )
+    return f"no escape; intact frames recovered {recovered}/{len(intact)}"

@@ -109,3 +109,9 @@ def test_the_same_seed_gives_the_same_campaign() -> None:
         first, second = (fuzz_wire.run(300, 11, None, deadline) for _ in range(2))
     keys = ("recrc_frames", "damaged_frames", "garbage_items", "intact_sent", "decoder_counters")
     assert {k: first[k] for k in keys} == {k: second[k] for k in keys}
+
+
+def test_the_coverage_guided_mode_runs_where_atheris_is_installed(tmp_path: Path) -> None:
+    pytest.importorskip("atheris")  # the optional 'fuzz' extra
+    result = fuzz.run_atheris("wire", 300, 7, tmp_path)
+    assert result["inputs"] == 300 and result["escapes"] == 0 and result["hangs"] == 0
