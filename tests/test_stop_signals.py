@@ -10,23 +10,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import pty
-import select
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from runtime.config import dump_rig, mock_rig, parse_rig
-from sim_backends.links.pty_server import DeviceProcess, spawn_device_process
-
-ROOT = Path(__file__).resolve().parents[1]
-RATE_HZ = 500.0  # as tests/test_can_unplug.py: the slcan pty chain is too slow for 1 kHz on this VM
-STARTUP_DEADLINE_S = 120.0  # configure + activate take ~0.2 s; a loaded machine may take far longer
+from tests.rig_processes import ROOT, RunProcess, drives, realtime_rig
 
 # A separate process reads each drive over the pty: statusword (0x6041) by SDO and the NMT state
 # its heartbeat reports, with python-can's own slcan interface and canopen.
@@ -49,77 +40,7 @@ finally:
 OPERATION_ENABLED_MASK, OPERATION_ENABLED = 0x006F, 0x0027  # CiA 402 statusword bits
 
 
-@contextlib.contextmanager
-def _drives(nodes: str) -> Iterator[DeviceProcess]:
-    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", nodes]
-    with spawn_device_process([*argv, "--stdin-eof-stops"], cwd=ROOT) as proc:
-        yield proc
-
-
-def _rig(tmp_path: Path, *, can_heads: tuple[str, ...] | None = None, boards: str = "sim") -> Path:
-    """The mock rig on the real-time clock, with these heads (``can://`` at 500 Hz) or boards."""
-    text = dump_rig(mock_rig()).replace('clock = "virtual"', 'clock = "realtime"')
-    text = text.replace("sim://board/", f"{boards}://board/")
-    if can_heads is not None:
-        for view, head in zip(("left", "right"), can_heads, strict=True):
-            text = text.replace(f'head = "sim://head/{view}"', f'head = "{head}"')
-        text = text.replace("rate_hz = 1000.0", f"rate_hz = {RATE_HZ}")
-        text = text.replace("tpdo_timeout_cycles = 5", "tpdo_timeout_cycles = 50")  # the VM's stalls
-    parse_rig(text)
-    path = tmp_path / "rig.toml"
-    path.write_text(text)
-    return path
-
-
-class _Run:
-    """``gazeloop run`` in a child process, its stderr on a pty so that it draws its progress line."""
-
-    def __init__(self, rig: Path, *extra: str) -> None:
-        master, slave = pty.openpty()
-        self._master = master
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "runtime.cli", "run", str(rig), "--duration", "60", *extra],
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=slave,
-            text=True,
-        )
-        os.close(slave)
-        self.err = b""
-
-    def wait_until_cycling(self) -> None:
-        """Return once the loop has drawn its progress line (it draws one at its first cycle)."""
-        deadline = time.monotonic() + STARTUP_DEADLINE_S
-        while b"[gazeloop]" not in self.err:
-            assert self.process.poll() is None, self.err.decode(errors="replace")
-            assert time.monotonic() < deadline, f"no progress line: {self.err!r}"
-            self._read(0.5)
-
-    def _read(self, timeout: float) -> bool:
-        ready, _, _ = select.select([self._master], [], [], timeout)
-        if not ready:
-            return True
-        try:
-            chunk = os.read(self._master, 4096)
-        except OSError:  # EIO: the child closed its end
-            return False
-        self.err += chunk
-        return bool(chunk)
-
-    def finish(self, timeout: float = 60.0) -> tuple[int, str, str]:
-        out, _ = self.process.communicate(timeout=timeout)
-        while self._read(0.1):
-            pass
-        os.close(self._master)
-        return self.process.returncode, out, self.err.decode(errors="replace")
-
-    def kill(self) -> None:
-        if self.process.poll() is None:
-            self.process.kill()
-            self.process.wait()
-
-
-def _read_drives(path: str, nodes: str) -> dict[str, dict]:
+def _readdrives(path: str, nodes: str) -> dict[str, dict]:
     done = subprocess.run(
         [sys.executable, "-c", READ_DRIVES, path, nodes],
         cwd=ROOT,
@@ -151,11 +72,9 @@ def _assert_stopped(states: dict[str, dict]) -> None:
 def test_a_stop_signal_mid_run_leaves_the_can_drives_stopped(
     tmp_path: Path, signals: tuple[signal.Signals, ...], status: int
 ) -> None:
-    with _drives("1,2") as left, _drives("3,4") as right:
-        rig = _rig(
-            tmp_path, can_heads=tuple(f"can://slcan/{d.path}?sleep_after_open=0" for d in (left, right))
-        )
-        run = _Run(rig, "--json")
+    with drives("1,2") as left, drives("3,4") as right:
+        rig = realtime_rig(tmp_path, slcan_heads=(left.path, right.path))
+        run = RunProcess(rig, "--json")
         try:
             run.wait_until_cycling()
             for sig in signals:
@@ -169,8 +88,8 @@ def test_a_stop_signal_mid_run_leaves_the_can_drives_stopped(
         assert summary["interrupted"] == signals[0].name and summary["ok"] is False
         assert summary["cycles"] > 0, summary
         assert f"stopped by {signals[0].name}; devices stopped" in err
-        _assert_stopped(_read_drives(left.path, "1,2"))
-        _assert_stopped(_read_drives(right.path, "3,4"))
+        _assert_stopped(_readdrives(left.path, "1,2"))
+        _assert_stopped(_readdrives(right.path, "3,4"))
 
 
 def _children(pid: int) -> set[int]:
@@ -191,8 +110,8 @@ def _shared_memory_files(pid: int) -> set[str]:
 
 
 def test_sigterm_mid_run_leaves_no_firmware_process_or_shared_memory_file(tmp_path: Path) -> None:
-    rig = _rig(tmp_path, boards="sim+pty")
-    run = _Run(rig)
+    rig = realtime_rig(tmp_path, boards="sim+pty")
+    run = RunProcess(rig)
     try:
         run.wait_until_cycling()
         firmware = _children(run.process.pid)
