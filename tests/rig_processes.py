@@ -31,10 +31,17 @@ def realtime_rig(tmp_path: Path, *, slcan_heads: tuple[str, str] | None = None, 
             head = f"can://slcan/{pty_path}?sleep_after_open=0"
             text = text.replace(f'head = "sim://head/{view}"', f'head = "{head}"')
         text = text.replace("rate_hz = 1000.0", f"rate_hz = {CAN_RATE_HZ}")
-        # 5 cycles (10 ms at 500 Hz) is what a lab sets; a stall of this VM once outlasted it a
-        # quarter second into a CI run.  These tests are about stops and unplugs: 50 cycles (0.1 s).
-        text = text.replace("tpdo_timeout_cycles = 5", "tpdo_timeout_cycles = 50")
-        assert "tpdo_timeout_cycles = 50" in text
+        # A lab sets tight watchdogs (5 cycles, 10 ms at 500 Hz; SDO answers in 0.3 s); beside busy
+        # processes this VM's stalls outlast them.  These tests are about stops and unplugs, not
+        # the drives' timing: generous bounds.
+        for key, lab, generous in (
+            ("tpdo_timeout_cycles", "5", "50"),
+            ("heartbeat_timeout_s", "0.35", "2.0"),
+            ("sdo_timeout_s", "0.3", "2.0"),
+            ("state_timeout_s", "1.0", "5.0"),
+        ):
+            assert f"{key} = {lab}\n" in text, key
+            text = text.replace(f"{key} = {lab}\n", f"{key} = {generous}\n")
     parse_rig(text)  # the edits made a valid rig
     path = tmp_path / "rig.toml"
     path.write_text(text)
