@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -221,12 +222,27 @@ def test_limits_can_be_lowered(capsys) -> None:
             "text.png: not a calibration file (invalid JSON",
         ),
         (["hand-eye", "--mock", "--cal", "{tmp}/missing.json"], "missing.json: no such calibration file"),
-        (["pivot", "--poses", "{tmp}/text.png", "-o", "{tmp}/p.json"], "text.png: invalid JSON at line 1"),
+        (
+            ["pivot", "--poses", "{tmp}/text.png", "-o", "{tmp}/p.json"],
+            "text.png: not a poses file (invalid JSON at line 1",
+        ),
+        (
+            ["pivot", "--poses", "{tmp}/deep.json", "-o", "{tmp}/p.json"],
+            "deep.json: not a poses file (JSON nested deeper than 32 levels)",
+        ),
+        (["pivot", "--poses", "{tmp}/fifo", "-o", "{tmp}/p.json"], "fifo: a FIFO, not a poses file"),
+        (["pivot", "--poses", "/dev/zero", "-o", "{tmp}/p.json"], "/dev/zero: a character device"),
+        (
+            ["hand-eye", "--mock", "--cal", "{tmp}/deep.json"],
+            "deep.json: not a calibration file (JSON nested deeper than 32 levels)",
+        ),
         (["intrinsics", "--mock", "--charuco", "5x4"], "--charuco needs --square-m and --marker-m"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(capsys, tmp_path: Path, args: list[str], message: str) -> None:
     (tmp_path / "text.png").write_text("not an image")
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    os.mkfifo(tmp_path / "fifo")
     status, _, err = _calibrate(capsys, *(a.format(tmp=tmp_path) for a in args))
     assert status == 2
     assert err.startswith("gazeloop: error: ") and message in err and err.count("\n") == 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -191,6 +192,46 @@ def test_unreadable_files_fail_with_one_line(tmp_path: Path) -> None:
     (tmp_path / "nan.json").write_text(json.dumps(_good_table()).replace("0.071", "NaN"))
     with pytest.raises(ConfigurationError, match="rms_reprojection_px: nan is not a finite number"):
         load_calibration(tmp_path / "nan.json")
+
+
+def _fifo(path: Path) -> Path:
+    os.mkfifo(path)
+    return path
+
+
+def _sparse(path: Path) -> Path:
+    with path.open("wb") as f:
+        f.truncate(8 << 20)
+    return path
+
+
+def _deep(path: Path) -> Path:
+    path.write_text('{"format": "gazeloop-calibration", "distortion": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    return path
+
+
+def _deep_below_jsons_limit(path: Path) -> Path:
+    table = json.dumps(_good_table()).replace('"distortion": [', '"distortion": [' + "[" * 900, 1)
+    path.write_text(table.replace("]", "]" + "]" * 900, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (_fifo, r"a FIFO, not a calibration file"),
+        (_sparse, r"larger than 1 MiB, too large for a calibration file"),
+        (_deep, r"not a calibration file \(JSON nested deeper than 32 levels\)"),
+        (_deep_below_jsons_limit, r"not a calibration file \(JSON nested deeper than 32 levels\)"),
+        (lambda path: Path("/dev/zero"), r"a character device, not a calibration file"),
+    ],
+)
+def test_hostile_files_fail_with_one_line(tmp_path: Path, make, message: str) -> None:
+    path = make(tmp_path / "cal.json")
+    with pytest.raises(ConfigurationError, match=message) as err:
+        load_calibration(path)
+    text = str(err.value)
+    assert text.startswith(f"{path}: ") and "\n" not in text
 
 
 def test_a_failed_write_leaves_nothing_behind(tmp_path: Path) -> None:

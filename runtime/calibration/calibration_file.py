@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, Pose
-from runtime.text_file import read_text_file
+from runtime.text_file import read_json_file
 
 Matrix = NDArray[np.float64]
 
@@ -371,13 +371,7 @@ def load_calibration(path: str | Path, kinds: Iterable[str] | None = None) -> Ca
     ``ConfigurationError`` that starts with the path.
     """
     path = Path(path)
-    text = read_text_file(path, "calibration")
-    try:
-        table = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ConfigurationError(
-            f"{path}: not a calibration file (invalid JSON at line {err.lineno} column {err.colno})"
-        ) from None
+    table = read_json_file(path, "calibration")
     try:
         cal = calibration_from_json(table)
     except ConfigurationError as err:

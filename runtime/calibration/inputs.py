@@ -14,7 +14,6 @@ Every problem is a one-line ``ConfigurationError`` naming the file (and line).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,7 +25,7 @@ from numpy.typing import NDArray
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import Pose
-from runtime.text_file import read_text_file
+from runtime.text_file import read_json_file, read_text_file
 
 POSE_ROTATION_TOLERANCE = 1e-3
 
@@ -87,10 +86,7 @@ def _matrix(value: Any, shape: tuple[int, ...], where: str) -> NDArray[np.float6
 
 def read_poses(path: str | Path) -> list[Pose]:
     """The tool poses of a pivot-poses JSON file."""
-    try:
-        table = json.loads(read_text_file(path, "poses"))
-    except json.JSONDecodeError as err:
-        raise ConfigurationError(f"{path}: invalid JSON at line {err.lineno} column {err.colno}") from None
+    table = read_json_file(path, "poses")
     if not isinstance(table, list) or not table:
         raise ConfigurationError(f'{path}: expected a non-empty list of {{"R": 3x3, "t": [x, y, z]}}')
     poses: list[Pose] = []
