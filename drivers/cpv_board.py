@@ -56,7 +56,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.cpv_link import ByteLink, open_link
+from drivers.cpv_link import BOARD_OPTIONS, ByteLink, open_link, parse_usb_target, split_serial_address
 from drivers.errors import ConfigurationError, DeviceTimeoutError, GazeloopError, LinkBrokenError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
@@ -125,7 +125,9 @@ class BoardOptions:
     (``none``, ``2d``, ``3d``; default the rig's ``tracking.self_window`` when that is none or 3d,
     else 2d if the board has it, else none; with a 3d rig only 3d is accepted),
     ``windows`` (``x0,y0,x1,y1;...``; default the whole sensor), ``reply_timeout``
-    (s per HELLO/command attempt, default 0.1 per C8.2).
+    (s per HELLO/command attempt, default 0.1 per C8.2).  A ``serial://`` address also
+    takes ``baud`` (``drivers.cpv_link``) and, when its target is a pyserial URL
+    (``serial://socket://...``), that URL's own options; any other option is refused.
     """
 
     frame_rate_hz: int | None = None
@@ -139,6 +141,7 @@ class BoardOptions:
     def from_address(cls, address: DeviceAddress, context: DeviceContext | None = None) -> BoardOptions:
         """Parse the options; ``ConfigurationError`` naming the address if one is malformed."""
         opts = address.options
+        _check_option_names(address)
         board_settings = getattr(getattr(context, "settings", None), "board", None)
         threshold = int(getattr(board_settings, "threshold", 128))
         dilation = int(getattr(board_settings, "dilation_px", 2))
@@ -181,6 +184,28 @@ class BoardOptions:
             windows=windows,  # type: ignore[arg-type]
             answer_timeout_s=timeout,
         )
+
+
+def _check_option_names(address: DeviceAddress) -> None:
+    """Refuse an option that neither the driver, the link nor a pyserial URL handler takes."""
+    if address.scheme == "serial" and "://" in address.target:
+        return  # a pyserial URL: its handler parses the options the link does not take
+    known = BOARD_OPTIONS if address.scheme == "serial" else BOARD_OPTIONS - {"baud"}
+    unknown = sorted(set(address.options) - known)
+    if unknown:
+        raise ConfigurationError(
+            f"{address.text!r}: unknown option {', '.join(unknown)} (known: {', '.join(sorted(known))})"
+        )
+
+
+def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``serial://`` and ``usb://`` boards: the link's part of the address
+    and the driver's options, opening nothing."""
+    if address.scheme == "usb":
+        parse_usb_target(address)
+    else:
+        split_serial_address(address)
+    BoardOptions.from_address(address, context)
 
 
 def _offset_only(samples: list[SyncSample]) -> ClockFit:

@@ -192,6 +192,12 @@ def parse_source(address: DeviceAddress) -> tuple[int | str, bool]:
     return os.path.expanduser(target), False
 
 
+def check_opencv_board(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``opencv://`` addresses: the source and the options, opening nothing."""
+    _, camera = parse_source(address)
+    OpenCvOptions.from_address(address, camera=camera)
+
+
 @contextlib.contextmanager
 def _quiet_opencv() -> Iterator[None]:
     """Hide OpenCV's own warnings while opening: the failure is reported as one error line instead."""

@@ -16,6 +16,15 @@ The registry maps a scheme to ``("module", "factory")`` strings and imports
 the module only when an address with that scheme is opened (as python-can
 does for its interfaces), so a missing optional library fails only for the
 user who asked for that backend, with one ``BackendUnavailableError``.
+
+Checks.  What can be known of a device before opening it is checked when the
+rig is loaded (``runtime.config``), through ``check_board``/``check_head``: the
+scheme must be known and its backend importable, and the scheme's check in
+``BOARD_CHECKS``/``HEAD_CHECKS`` parses the address with the backend's own
+parsers (its target and ``?options``, against the settings where they
+interact), opening and starting nothing.  The declared facts about backends
+the rig needs are here too: which cannot run on the virtual clock
+(``REALTIME_SCHEMES``) and which heads take a ``CanHeadConfig`` (``CAN_HEAD_SCHEMES``).
 """
 
 from __future__ import annotations
@@ -49,6 +58,35 @@ HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     # the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the real driver
     "sim+can": ("sim_backends.can_heads", "open_sim_can_head"),
 }
+
+
+# scheme -> (module, check).  A check takes (DeviceAddress, DeviceContext), raises
+# ConfigurationError for what opening the address would refuse, and opens nothing.
+BOARD_CHECKS: dict[str, tuple[str, str]] = {
+    "sim": ("sim_backends.devices", "check_sim_board"),
+    "serial": ("drivers.cpv_board", "check_cpv_board"),
+    "usb": ("drivers.cpv_board", "check_cpv_board"),
+    "sim+pty": ("sim_backends.transported", "check_transported_board"),
+    "opencv": ("drivers.opencv_board", "check_opencv_board"),
+}
+HEAD_CHECKS: dict[str, tuple[str, str]] = {
+    "sim": ("sim_backends.devices", "check_sim_head"),
+    "can": ("drivers.cia402.address", "check_can_head"),
+    "sim+can": ("sim_backends.can_heads", "check_sim_can_head"),
+}
+
+REALTIME_SCHEMES: dict[str, str] = {
+    "serial": "a CPV board streams its frames in real time",
+    "usb": "a CPV board streams its frames in real time",
+    "sim+pty": "the simulated firmware streams its frames in real time",
+    "opencv": "a camera or video delivers its frames in real time",
+    "can": "CAN drives keep their heartbeats and watchdogs in real time",
+    "sim+can": "simulated CAN drives send their heartbeats in real time",
+}
+"""Schemes whose devices keep time of their own, which a virtual clock would outrun: why, per scheme."""
+
+CAN_HEAD_SCHEMES = ("can", "sim+can")
+"""Head schemes whose backends take a ``CanHeadConfig`` (``drivers.cia402.settings``) as settings."""
 
 
 class DeviceAddress(NamedTuple):
@@ -143,6 +181,30 @@ def _load(table: Mapping[str, tuple[str, str]], kind: str, address: DeviceAddres
             " which is not installed"
         ) from None
     return getattr(module, factory_name)
+
+
+def _check(
+    backends: Mapping[str, tuple[str, str]],
+    checks: Mapping[str, tuple[str, str]],
+    kind: str,
+    address: str | DeviceAddress,
+    context: DeviceContext,
+) -> DeviceAddress:
+    parsed = parse_address(address) if isinstance(address, str) else address
+    _load(backends, kind, parsed)  # an unknown scheme or a missing library, as opening would find
+    if parsed.scheme in checks:
+        _load(checks, kind, parsed)(parsed, context)
+    return parsed
+
+
+def check_board(address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
+    """The parsed ``address`` of a vision board, checked as ``open_board`` would, opening nothing."""
+    return _check(BOARD_BACKENDS, BOARD_CHECKS, "vision board", address, context)
+
+
+def check_head(address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
+    """The parsed ``address`` of a pan-tilt head, checked as ``open_head`` would, opening nothing."""
+    return _check(HEAD_BACKENDS, HEAD_CHECKS, "pan-tilt head", address, context)
 
 
 def open_board(address: str | DeviceAddress, context: DeviceContext) -> VisionBoard:

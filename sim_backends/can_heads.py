@@ -186,11 +186,18 @@ def _on_sync(track: AxisTrack, sync_times: SyncTimes, axis: Cia402AxisSettings, 
     return record
 
 
-def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanHead:
-    """The registry factory for ``sim+can://head/<view>``."""
+def check_sim_can_head(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``sim+can://head/<view>`` (the view's own head, no options; the
+    drives' settings are the rig's), starting nothing."""
     what, _, view_name = address.target.partition("/")
     if what != "head" or view_name != context.name or address.options:
         raise ConfigurationError(f"{address.text!r}: expected sim+can://head/{context.name} (no options)")
+    context.settings_as(CanHeadConfig, "sim+can")
+
+
+def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanHead:
+    """The registry factory for ``sim+can://head/<view>``."""
+    check_sim_can_head(address, context)
     config = context.settings_as(CanHeadConfig, "sim+can")
     sim = context.shared.get("sim.settings")
     sim = sim if isinstance(sim, SimSettings) else SimSettings()

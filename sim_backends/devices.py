@@ -400,9 +400,21 @@ def _view_name(address: DeviceAddress, kind: str, context: DeviceContext) -> str
         raise ConfigurationError(f"{address.text!r}: sim:// addresses take no options")
     if view != context.name:
         raise ConfigurationError(
-            f"{address.text!r} names view {view!r} but is configured for {context.name!r}"
+            f"{address.text!r}: names view {view!r} but is configured for {context.name!r}"
         )
     return view
+
+
+def check_sim_board(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``sim://board/<view>``: the address and its settings, building nothing."""
+    _view_name(address, "board", context)
+    context.settings_as(SimSettings, "sim")
+
+
+def check_sim_head(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``sim://head/<view>``: the address and its settings, building nothing."""
+    _view_name(address, "head", context)
+    context.settings_as(SimSettings, "sim")
 
 
 def open_sim_board(address: DeviceAddress, context: DeviceContext) -> SimBoard:

@@ -41,6 +41,7 @@ from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, settings_fro
 from sim_backends.devices import SimWorld, _view_name, _world_of
 from sim_backends.head_angles import AnglePublisher
 from sim_backends.links.pty_server import spawn_device_process
+from sim_backends.settings import SimSettings
 
 # Only the pty so far: through pyserial's socket:// the driver received its frames in
 # bursts in this set-up (most cycles without a pair), which is not yet understood.
@@ -111,9 +112,9 @@ class TransportedBoard(VisionBoard):
         return self.world.scene.target_truth(time)
 
 
-def _firmware_options(world: SimWorld, context: DeviceContext) -> list[str]:
-    """The firmware's command-line options for this world; refuse what it cannot reproduce."""
-    s = world.settings
+def _firmware_options(s: SimSettings, context: DeviceContext) -> list[str]:
+    """The firmware's command-line options for the ``[sim]`` settings ``s``; refuse what it cannot
+    reproduce (other settings, another rig's cameras or mounts)."""
     options = [
         f"seed={context.seed}",
         f"view={context.name}",
@@ -141,16 +142,31 @@ def _firmware_options(world: SimWorld, context: DeviceContext) -> list[str]:
     return options
 
 
-def open_transported_board(address: DeviceAddress, context: DeviceContext) -> TransportedBoard:
-    """The registry factory for ``sim+pty://board/<view>``."""
+def _transport(address: DeviceAddress) -> str:
+    """The transport named by the address's scheme (``pty`` of ``sim+pty``)."""
     transport = address.scheme.partition("+")[2]
     if transport not in TRANSPORTS:
         raise ConfigurationError(f"{address.text!r}: the transport must be one of {', '.join(TRANSPORTS)}")
+    return transport
+
+
+def check_transported_board(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``sim+pty://board/<view>``: the address, the driver's options and
+    the ``[sim]`` settings the firmware must reproduce, starting nothing."""
+    _transport(address)
+    _view_name(address, "board", context)
+    BoardOptions.from_address(address, context)
+    _firmware_options(context.settings_as(SimSettings, "sim+pty"), context)
+
+
+def open_transported_board(address: DeviceAddress, context: DeviceContext) -> TransportedBoard:
+    """The registry factory for ``sim+pty://board/<view>``."""
+    transport = _transport(address)
     _view_name(address, "board", context)
     world = _world_of(context)
     world.view(context)  # created now, so the head opened next shares it
     argv = [sys.executable, "-m", "sim_backends.cpv_firmware", TRANSPORTS[transport]]
-    argv += _firmware_options(world, context)
+    argv += _firmware_options(world.settings, context)
     options = BoardOptions.from_address(address, context)
     return TransportedBoard(
         f"{address.scheme} board {context.name}", world, context.name, argv, context.period, options

@@ -8,9 +8,9 @@ import sys
 import pytest
 
 from drivers import registry
-from drivers.errors import BackendUnavailableError, ConfigurationError
+from drivers.errors import BackendUnavailableError, ConfigurationError, GazeloopError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
-from drivers.registry import DeviceContext, open_board, parse_address
+from drivers.registry import DeviceContext, check_board, check_head, open_board, parse_address
 from drivers.types import AxisLimits
 
 LIMITS = AxisLimits(-1.0, 1.0, 1.0, 1.0)
@@ -58,3 +58,48 @@ def test_backend_modules_are_imported_only_when_asked() -> None:
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_every_backend_has_a_check_and_every_check_a_backend() -> None:
+    assert registry.BOARD_CHECKS.keys() == registry.BOARD_BACKENDS.keys()
+    assert registry.HEAD_CHECKS.keys() == registry.HEAD_BACKENDS.keys()
+    schemes = registry.BOARD_BACKENDS.keys() | registry.HEAD_BACKENDS.keys()
+    assert registry.REALTIME_SCHEMES.keys() <= schemes
+    assert set(registry.CAN_HEAD_SCHEMES) <= registry.HEAD_BACKENDS.keys()
+
+
+@pytest.mark.parametrize(
+    ("check", "address", "match"),
+    [
+        (check_board, "tcp://localhost:1", "unknown scheme 'tcp'"),
+        (check_board, "sim://board/right", "names view 'right'"),
+        (check_board, "serial:///dev/ttyACM0?baud=fast", "baud must be an integer"),
+        (check_board, "serial:///dev/ttyACM0?bogus=1", "unknown option bogus"),
+        (check_board, "usb://12:zz", "expected usb://VID:PID"),
+        (check_board, "opencv:///v.avi?fps=0", "fps must be a rate"),
+        (check_head, "sim://head/left?x=1", "take no options"),
+        (check_head, "can://virtual/x?bitrate=1M", "bitrate must be an integer"),
+        (check_head, "sim+can://head/right", "expected sim\\+can://head/left"),
+    ],
+)
+def test_checks_refuse_what_opening_would(check, address: str, match: str) -> None:
+    with pytest.raises(GazeloopError, match=match):
+        check(address, _context())
+
+
+def test_checks_open_nothing() -> None:
+    """A check of a port that is not there passes: only opening it would find it missing."""
+    assert check_board("serial:///dev/gazeloop-no-such-port?baud=115200", _context()).scheme == "serial"
+    assert (
+        check_board("serial://socket://localhost:1?logging=debug", _context()).target
+        == "socket://localhost:1"
+    )
+    assert check_board("opencv:///no/such/video.mp4?loop=1", _context()).scheme == "opencv"
+    assert check_head("can://slcan//dev/gazeloop-no-such-tty?tty_baudrate=115200", _context()).scheme == "can"
+
+
+def test_a_missing_backend_library_fails_the_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(registry.BOARD_BACKENDS, "fancy", ("gazeloop_no_such_module", "open"))
+    with pytest.raises(BackendUnavailableError, match="needs 'gazeloop_no_such_module'"):
+        check_board("fancy://x", _context())
+

@@ -44,7 +44,7 @@ from drivers.errors import (
     DeviceBusyError,
     DeviceNotFoundError,
 )
-from drivers.registry import DeviceAddress
+from drivers.registry import DeviceAddress, DeviceContext
 
 DEFAULT_BITRATE = 1_000_000
 """bit/s when the address gives none: CiA 402 servo heads at 1 kHz need a 1 Mbit/s bus."""
@@ -105,6 +105,12 @@ def parse_can_address(address: DeviceAddress) -> CanAddress:
             )
         converted[key] = _convert(address.text, key, text, accepted[key])
     return CanAddress(interface, channel, bitrate, converted, address.text)
+
+
+def check_can_head(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``can://`` heads: ``parse_can_address``, which opens nothing (the
+    drives' settings are checked by their dataclasses and the rig)."""
+    parse_can_address(address)
 
 
 def _interface_parameters(interface: str) -> dict[str, type]:
