@@ -3,30 +3,53 @@
 ``load_rig(path)`` reads a rig file; ``mock_rig()`` is the embedded mock rig
 (every device ``sim://``), which ``gazeloop config --mock`` prints as a
 commented rig file to start a real rig from.  Each field's ``doc`` is the
-comment that file carries.  Angles in the file are radians, lengths metres.
+comment that file carries, with the range of every number.  Angles in the file
+are radians, lengths metres.
+
+One validation path.  Every settings object checks itself when constructed
+(``drivers.fields``), and a ``RigConfig`` checks the rig as a whole: each device
+address with its backend's own parser (``drivers.registry.check_board`` /
+``check_head``: scheme, target, options), the devices that cannot run on the
+virtual clock, and the CAN buses of the heads (node ids, options, drive limits,
+the loop period, the bus load).  So a rig that loads (``gazeloop config``) is one
+``gazeloop run`` can start, as far as the file can tell: whether the devices are
+there is left to the run.  A rig built in code or by ``dataclasses.replace``
+(``with_overrides``: the command line's ``--clock``, ``--scenario``,
+``--self-window``) is checked the same way, and its errors name the rig file's
+line too (``RigConfig.source``).
 """
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettings
-from drivers.errors import ConfigurationError
+from drivers.errors import BackendUnavailableError, ConfigurationError
+from drivers.fields import FieldError, Settings, doc
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
+from drivers.registry import (
+    CAN_HEAD_SCHEMES,
+    REALTIME_SCHEMES,
+    DeviceContext,
+    check_board,
+    check_head,
+    parse_address,
+)
 from drivers.types import SELF_WINDOW_MODES, AxisLimits
 from runtime.calibration.rig_geometry import resolve_path, tracking_geometry
-from runtime.config_schema import doc, dump, load
-from runtime.text_file import read_text_file
+from runtime.config_schema import Source, dump, load
+from runtime.text_file import parse_toml, read_text_file
 from sim_backends.settings import SimSettings
+
+_S = TypeVar("_S")
 
 
 @dataclass(frozen=True)
-class LoopSettings:
+class LoopSettings(Settings):
     rate_hz: float = field(
-        default=1000.0, metadata=doc("base rate of the cycle, Hz (1000 = the seed's 1 ms)")
+        default=1000.0, metadata=doc("base rate of the cycle, Hz (1000 = the seed's 1 ms)", 1.0, 20_000.0)
     )
     overrun: Literal["skip", "catch_up"] = field(
         default="skip", metadata=doc("late cycles: 'skip' missed slots, or 'catch_up' running them late")
@@ -35,17 +58,13 @@ class LoopSettings:
         default="realtime", metadata=doc("'realtime' for hardware; 'virtual' runs as fast as it can")
     )
 
-    def __post_init__(self) -> None:
-        if not 1.0 <= self.rate_hz <= 20_000.0:
-            raise ConfigurationError(f"loop.rate_hz = {self.rate_hz}: must lie in 1 .. 20000")
-
     @property
     def period_ns(self) -> int:
         return round(1e9 / self.rate_hz)
 
 
 @dataclass(frozen=True)
-class RealtimeSettings:
+class RealtimeSettings(Settings):
     """How a real-time run asks the OS for timeliness (see docs/realtime.md for the measurements).
 
     The defaults suit a shared machine or a VM: normal scheduling and a
@@ -57,54 +76,54 @@ class RealtimeSettings:
     every second: gazeloop warns when it would.
     """
 
-    priority: int = field(default=0, metadata=doc("SCHED_FIFO priority 1..99 for realtime runs; 0 = off"))
-    cpu: int = field(default=-1, metadata=doc("pin the loop to this CPU; -1 = leave affinity alone"))
+    priority: int = field(
+        default=0, metadata=doc("SCHED_FIFO priority for realtime runs, 0..99 (0 = off)", 0, 99)
+    )
+    cpu: int = field(
+        default=-1, metadata=doc("pin the loop to this CPU; -1 = leave affinity alone", -1, 4095)
+    )
     lock_memory: bool = field(default=True, metadata=doc("mlockall, so no page faults in the loop"))
     disable_gc: bool = field(default=True, metadata=doc("no garbage-collector pauses during the run"))
     spin_us: float = field(
         default=1000.0,
-        metadata=doc("busy-wait this long before each deadline, us (>= the period: never sleep)"),
+        metadata=doc("busy-wait this long before each deadline, us (>= the period: never sleep)", 0.0, 1e6),
     )
     gil_switch_us: float = field(
         default=100.0,
-        metadata=doc("a driver's I/O thread gets the GIL from the busy-waiting loop within this, us"),
+        metadata=doc(
+            "a driver's I/O thread gets the GIL from the busy-waiting loop within this, us", 1.0, 1e5
+        ),
     )
     cpu_dma_latency_us: int = field(
         default=-1,
         metadata=doc(
             "hold /dev/cpu_dma_latency at this, us, for the run: idle CPUs poll instead of"
-            " sleeping (0 helps rigs with child processes and threads); -1 = leave it"
+            " sleeping (0 helps rigs with child processes and threads); -1 = leave it",
+            -1,
+            100_000,
         ),
     )
 
-    def __post_init__(self) -> None:
-        if not 0 <= self.priority <= 99:
-            raise ConfigurationError(f"realtime.priority = {self.priority}: must lie in 0 .. 99")
-        if self.spin_us < 0:
-            raise ConfigurationError(f"realtime.spin_us = {self.spin_us}: must be >= 0")
-        if not self.gil_switch_us > 0:
-            raise ConfigurationError(f"realtime.gil_switch_us = {self.gil_switch_us}: must be > 0")
-        if self.cpu_dma_latency_us < -1:
-            raise ConfigurationError(
-                f"realtime.cpu_dma_latency_us = {self.cpu_dma_latency_us}: must be >= 0, or -1 (leave it)"
-            )
-
 
 @dataclass(frozen=True)
-class TrackingSettings:
+class TrackingSettings(Settings):
     reacquire_after_frames: int = field(
-        default=5, metadata=doc("frames without the target before the board searches the full frame")
+        default=5,
+        metadata=doc("frames without the target before the board searches the full frame", 1, 10_000),
     )
     max_ray_gap_m: float = field(
-        default=0.01, metadata=doc("reject a 3D estimate whose two centroid rays miss by more, m")
+        default=0.01, metadata=doc("reject a 3D estimate whose two centroid rays miss by more, m", 1e-6, 1.0)
     )
     vision_timeout_s: float = field(
-        default=0.05, metadata=doc("no fresh features for this long: the heads hold position, s")
+        default=0.05,
+        metadata=doc("no fresh features for this long: the heads hold position, s", 1e-4, 10.0),
     )
     max_pair_skew_s: float = field(
         default=0.0006,
         metadata=doc(
-            "pair the two views' frames exposed at most this far apart (boards not synchronised: ~T/2), s"
+            "pair the two views' frames exposed at most this far apart (boards not synchronised: ~T/2), s",
+            1e-6,
+            1.0,
         ),
     )
     self_window: str = field(
@@ -114,7 +133,7 @@ class TrackingSettings:
         ),
     )
     mask_dilation_px: int = field(
-        default=1, metadata=doc("3d: each epipolar line of a mask is moved this far outward, px")
+        default=1, metadata=doc("3d: each epipolar line of a mask is moved this far outward, px", 0, 255)
     )
     perspective_correction: bool = field(
         default=True,
@@ -124,65 +143,58 @@ class TrackingSettings:
         default=100,
         metadata=doc(
             "propagate the moments' noise to the covariance of every Nth 3D estimate (0: never);"
-            " each estimate carries the newest"
+            " each estimate carries the newest",
+            0,
+            1_000_000,
         ),
     )
     moment_noise_flip_prob: float = field(
         default=2e-4,
         metadata=doc(
             "probability that a board's thresholded pixel is wrong, per frame, for that covariance"
-            " (the mock's: [sim.noise] pixel_flip_prob)"
+            " (the mock's: [sim.noise] pixel_flip_prob)",
+            0.0,
+            0.25,
         ),
     )
     moment_noise_window_px: int = field(
         default=3,
         metadata=doc(
-            "the boards' self-window dilation, for that covariance (the mock's: [sim.board] dilation_px)"
+            "the boards' self-window dilation, for that covariance (the mock's: [sim.board] dilation_px)",
+            0,
+            255,
         ),
     )
     shape_filter_s: float = field(
         default=0.25,
-        metadata=doc("time constant of the low-pass on the target's axis and semi-axes (0: none), s"),
+        metadata=doc(
+            "time constant of the low-pass on the target's axis and semi-axes (0: none), s", 0.0, 60.0
+        ),
     )
 
-    def __post_init__(self) -> None:
-        if self.reacquire_after_frames < 1:
-            raise ConfigurationError("tracking.reacquire_after_frames must be >= 1")
+    def check(self) -> None:
         if self.self_window not in SELF_WINDOW_MODES:
-            raise ConfigurationError(
-                f"tracking.self_window: {self.self_window!r} is not one of {', '.join(SELF_WINDOW_MODES)}"
-            )
-        if not 0 <= self.mask_dilation_px <= 255:
-            raise ConfigurationError("tracking.mask_dilation_px must be in 0..255")
-        if not self.shape_filter_s >= 0:
-            raise ConfigurationError("tracking.shape_filter_s must be >= 0")
-        if self.covariance_every < 0 or self.moment_noise_window_px < 0:
-            raise ConfigurationError(
-                "tracking.covariance_every and tracking.moment_noise_window_px must be >= 0"
-            )
-        if not 0 <= self.moment_noise_flip_prob < 0.5:
-            raise ConfigurationError("tracking.moment_noise_flip_prob must be in [0, 0.5)")
-        if self.max_ray_gap_m <= 0 or self.vision_timeout_s <= 0 or self.max_pair_skew_s <= 0:
-            raise ConfigurationError(
-                "tracking.max_ray_gap_m, tracking.vision_timeout_s and tracking.max_pair_skew_s must be > 0"
+            raise FieldError(
+                "self_window", f"must be one of {', '.join(SELF_WINDOW_MODES)}", self.self_window
             )
 
 
 @dataclass(frozen=True)
-class ControlSettings:
-    kp: float = field(default=60.0, metadata=doc("gaze PD proportional gain, 1/s (rad/s per rad of error)"))
-    kd: float = field(default=0.0, metadata=doc("gaze PD derivative gain (rad/s per rad/s of error rate)"))
+class ControlSettings(Settings):
+    kp: float = field(
+        default=60.0, metadata=doc("gaze PD proportional gain, 1/s (rad/s per rad of error)", 0.0, 10_000.0)
+    )
+    kd: float = field(
+        default=0.0, metadata=doc("gaze PD derivative gain (rad/s per rad/s of error rate)", 0.0, 100.0)
+    )
     feedforward: bool = field(
         default=False,
         metadata=doc("add the target's estimated angular velocity (head rate + error rate) to the command"),
     )
     derivative_tau_s: float = field(
-        default=0.01, metadata=doc("low-pass time constant of the error rate (quantised centroids), s")
+        default=0.01,
+        metadata=doc("low-pass time constant of the error rate (quantised centroids), s", 0.0, 10.0),
     )
-
-    def __post_init__(self) -> None:
-        if self.kp < 0 or self.kd < 0 or self.derivative_tau_s < 0:
-            raise ConfigurationError("control.kp, control.kd and control.derivative_tau_s must be >= 0")
 
 
 # Largest sensor side accepted: the moments of a binary frame up to 4096 x 4096 stay
@@ -191,14 +203,17 @@ MAX_SENSOR_PX = 4096
 
 
 @dataclass(frozen=True)
-class CameraSettings:
-    fx: float = field(default=200.0, metadata=doc("focal length along u, px"))
-    fy: float = field(default=200.0, metadata=doc("focal length along v, px"))
-    cx: float = field(default=63.5, metadata=doc("principal point u, px (pixel centres at integers)"))
-    cy: float = field(default=63.5, metadata=doc("principal point v, px"))
-    skew: float = field(default=0.0, metadata=doc("skew, px"))
-    width: int = field(default=128, metadata=doc("sensor width, px"))
-    height: int = field(default=128, metadata=doc("sensor height, px"))
+class CameraSettings(Settings):
+    fx: float = field(default=200.0, metadata=doc("focal length along u, px", 1.0, 1e6))
+    fy: float = field(default=200.0, metadata=doc("focal length along v, px", 1.0, 1e6))
+    cx: float = field(
+        default=63.5,
+        metadata=doc("principal point u, px (pixel centres at integers)", -MAX_SENSOR_PX, 2 * MAX_SENSOR_PX),
+    )
+    cy: float = field(default=63.5, metadata=doc("principal point v, px", -MAX_SENSOR_PX, 2 * MAX_SENSOR_PX))
+    skew: float = field(default=0.0, metadata=doc("skew, px", -10_000.0, 10_000.0))
+    width: int = field(default=128, metadata=doc("sensor width, px", 1, MAX_SENSOR_PX))
+    height: int = field(default=128, metadata=doc("sensor height, px", 1, MAX_SENSOR_PX))
     calibration: str = field(
         default="",
         metadata=doc(
@@ -207,32 +222,24 @@ class CameraSettings:
         ),
     )
 
-    def __post_init__(self) -> None:
-        if self.fx <= 0 or self.fy <= 0:
-            raise ConfigurationError("camera fx and fy must be > 0")
-        if not (0 < self.width <= MAX_SENSOR_PX and 0 < self.height <= MAX_SENSOR_PX):
-            raise ConfigurationError(
-                f"camera width and height must lie in 1 .. {MAX_SENSOR_PX} px,"
-                f" got {self.width} x {self.height}"
-            )
-
     def intrinsics(self) -> CameraIntrinsics:
         return CameraIntrinsics(self.fx, self.fy, self.cx, self.cy, self.skew, self.width, self.height)
 
 
 @dataclass(frozen=True)
-class MountSettings:
+class MountSettings(Settings):
     base_position_m: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata=doc("head base origin in the rig frame, m")
+        default=(0.0, 0.0, 0.0), metadata=doc("head base origin in the rig frame, m", -100.0, 100.0)
     )
     base_rotation_rad: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata=doc("head base orientation (rx, ry, rz), R = Rz Ry Rx, rad")
+        default=(0.0, 0.0, 0.0),
+        metadata=doc("head base orientation (rx, ry, rz), R = Rz Ry Rx, rad", -10.0, 10.0),
     )
     camera_position_m: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata=doc("camera origin on the head (hand-eye offset), m")
+        default=(0.0, 0.0, 0.0), metadata=doc("camera origin on the head (hand-eye offset), m", -100.0, 100.0)
     )
     camera_rotation_rad: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata=doc("camera orientation on the head (rx, ry, rz), rad")
+        default=(0.0, 0.0, 0.0), metadata=doc("camera orientation on the head (rx, ry, rz), rad", -10.0, 10.0)
     )
     hand_eye_calibration: str = field(
         default="",
@@ -249,27 +256,27 @@ class MountSettings:
 
 
 @dataclass(frozen=True)
-class AxisSettings:
-    min_rad: float = field(default=-0.5, metadata=doc("lowest position, rad"))
-    max_rad: float = field(default=0.5, metadata=doc("highest position, rad"))
-    max_velocity_rad_s: float = field(default=6.0, metadata=doc("speed limit, rad/s"))
-    max_acceleration_rad_s2: float = field(default=300.0, metadata=doc("acceleration limit, rad/s^2"))
+class AxisSettings(Settings):
+    min_rad: float = field(default=-0.5, metadata=doc("lowest position, rad", -10.0, 10.0))
+    max_rad: float = field(default=0.5, metadata=doc("highest position, above min_rad, rad", -10.0, 10.0))
+    max_velocity_rad_s: float = field(default=6.0, metadata=doc("speed limit, rad/s", 0.001, 1000.0))
+    max_acceleration_rad_s2: float = field(
+        default=300.0, metadata=doc("acceleration limit, rad/s^2", 0.001, 1e6)
+    )
     drive: Cia402AxisSettings = field(
         default_factory=Cia402AxisSettings, metadata=doc("the axis' CiA 402 drive (can:// heads only)")
     )
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         if not self.min_rad < self.max_rad:
-            raise ConfigurationError(f"axis min_rad {self.min_rad} must be below max_rad {self.max_rad}")
-        if self.max_velocity_rad_s <= 0 or self.max_acceleration_rad_s2 <= 0:
-            raise ConfigurationError("axis max_velocity_rad_s and max_acceleration_rad_s2 must be > 0")
+            raise FieldError("max_rad", f"must be above min_rad = {self.min_rad:g}", self.max_rad)
 
     def limits(self) -> AxisLimits:
         return AxisLimits(self.min_rad, self.max_rad, self.max_velocity_rad_s, self.max_acceleration_rad_s2)
 
 
 @dataclass(frozen=True)
-class ViewSettings:
+class ViewSettings(Settings):
     """One camera on one pan-tilt head."""
 
     name: str = field(metadata=doc("name of this view, used in logs and addresses"))
@@ -280,15 +287,25 @@ class ViewSettings:
     pan: AxisSettings = field(default_factory=AxisSettings, metadata=doc("pan axis limits"))
     tilt: AxisSettings = field(default_factory=AxisSettings, metadata=doc("tilt axis limits"))
 
+    def check(self) -> None:
+        if not self.name:
+            raise FieldError("name", "must not be empty", self.name)
+
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self.pan.limits(), self.tilt.limits()
 
 
 @dataclass(frozen=True)
-class RigConfig:
-    """A whole rig: the loop, tracking and control settings, two views, and the simulator."""
+class RigConfig(Settings):
+    """A whole rig: the loop, tracking and control settings, two views, and the simulator.
 
-    view: tuple[ViewSettings, ...] = field(metadata=doc("the two views, first = camera 1 of the 3D math"))
+    ``source`` is the rig file it was read from (None for a rig built in code): errors found
+    when a copy is made (``with_overrides``) name that file's lines.
+    """
+
+    view: tuple[ViewSettings, ...] = field(
+        metadata=doc("the two views, first = camera 1 of the 3D math", entries=(2, 2))
+    )
     loop: LoopSettings = field(default_factory=LoopSettings, metadata=doc("the cyclic loop"))
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings, metadata=doc("real-time runs"))
     tracking: TrackingSettings = field(default_factory=TrackingSettings, metadata=doc("the pipeline"))
@@ -306,26 +323,168 @@ class RigConfig:
             " so that camera 2 sits where it says, relative to camera 1"
         ),
     )
+    source: Source | None = field(default=None, compare=False, repr=False, metadata={"file": False})
 
-    def __post_init__(self) -> None:
-        if len(self.view) != 2:
-            raise ConfigurationError(f"a rig has exactly two [[view]] tables, this one has {len(self.view)}")
+    def check(self) -> None:
         if self.view[0].name == self.view[1].name:
-            raise ConfigurationError(f"the two views share the name {self.view[0].name!r}")
+            raise FieldError("view[1].name", "both views share the name", self.view[1].name)
+        _check_devices(self)
+        _check_can_heads(self)
 
     def uses_sim(self) -> bool:
-        """Whether any device is simulated, ``sim://`` or ``sim+...://`` (then ``[sim]`` is validated
-        and passed to them)."""
+        """Whether any device is simulated, ``sim://`` or ``sim+...://`` (then ``[sim]`` is passed
+        to them)."""
         return any(address_scheme(a).partition("+")[0] == "sim" for v in self.view for a in (v.board, v.head))
 
     def can_head(self, view: ViewSettings) -> CanHeadConfig:
         """The settings a CAN head of ``view`` gets: the bus's and its two drives'."""
         return CanHeadConfig(self.can, view.pan.drive, view.tilt.drive)
 
+    def device_context(self, view: ViewSettings, seed: int, shared: dict[str, Any]) -> DeviceContext:
+        """What the backends of ``view`` get from the rig file (``shared``: one dict per run)."""
+        return DeviceContext(
+            name=view.name,
+            intrinsics=view.camera.intrinsics(),
+            mount=view.mount.mount(),
+            limits=view.limits(),
+            period=self.loop.period_ns * 1e-9,
+            seed=seed,
+            settings=self.sim if self.uses_sim() else {},
+            shared=shared,
+            self_window=self.tracking.self_window,
+        )
+
+    def head_context(self, view: ViewSettings, context: DeviceContext) -> DeviceContext:
+        """``context`` for ``view``'s head: a CAN head (``CAN_HEAD_SCHEMES``) gets the rig's
+        ``CanHeadConfig`` as its settings; the simulated drives of ``sim+can://`` find the
+        ``[sim]`` table in ``shared["sim.settings"]``."""
+        if address_scheme(view.head) not in CAN_HEAD_SCHEMES:
+            return context
+        context.shared.setdefault("sim.settings", self.sim)
+        return replace(context, settings=self.can_head(view))
+
 
 def address_scheme(address: str) -> str:
     """The scheme of a device address, lower case: ``"sim+can"`` for ``sim+can://head/left``."""
     return address.partition("://")[0].lower()
+
+
+# ---- the rig's devices ----------------------------------------------------------------------------
+
+
+def _rule(err: Exception, address: str) -> str:
+    """``err``'s message without the address it starts with (the key path shows it already)."""
+    message = str(err)
+    for prefix in (f"{address!r}: ", f"{address}: "):
+        if message.startswith(prefix):
+            return message[len(prefix) :]
+    return message
+
+
+def _check_devices(rig: RigConfig) -> None:
+    """Each view's board and head address, as its backend would check it on opening, and the
+    clock: a device that keeps time of its own cannot run on the virtual clock."""
+    shared: dict[str, Any] = {}
+    for i, view in enumerate(rig.view):
+        context = rig.device_context(view, 0, shared)
+        devices = (
+            (f"view[{i}].board", view.board, check_board, context),
+            (f"view[{i}].head", view.head, check_head, rig.head_context(view, context)),
+        )
+        for key, address, check, device_context in devices:
+            try:
+                parsed = check(address, device_context)
+            except (ConfigurationError, BackendUnavailableError) as err:
+                raise FieldError(key, _rule(err, address), address) from None
+            reason = REALTIME_SCHEMES.get(parsed.scheme)
+            if reason and rig.loop.clock == "virtual":
+                raise FieldError(key, f"{reason}: run this rig with --clock realtime", address)
+
+
+def _check_can_heads(rig: RigConfig) -> None:
+    """The CAN heads (``CAN_HEAD_SCHEMES``): each drive's limits against its axis', the loop
+    period as the drives' interpolation period, and per bus distinct node ids, one set of options
+    and a worst-case load within ``can.max_bus_load``."""
+    heads = [(i, view) for i, view in enumerate(rig.view) if address_scheme(view.head) in CAN_HEAD_SCHEMES]
+    if not heads:
+        return
+    # Imported here: python-can is loaded only for rigs with CAN heads.
+    from drivers.cia402.busload import bus_load, check_bus_load
+    from drivers.cia402.dictionary import interpolation_period
+
+    period = rig.loop.period_ns * 1e-9
+    try:
+        interpolation_period(period)
+    except ConfigurationError as err:
+        raise FieldError("loop.rate_hz", f"{err} (the CAN heads need one)", rig.loop.rate_hz) from None
+    buses: dict[str, _Bus] = {}
+    for i, view in heads:
+        _check_drive_limits(i, view)
+        named = _Bus.of(i, view)
+        bus = buses.setdefault(named.key, named)
+        bus.add_head(i, view, named.options)
+        load = bus_load(
+            bus.bitrate,
+            period,
+            [rig.can.heartbeat_producer_ms] * len(bus.drives),
+            velocity_pdo=rig.can.velocity_pdo,
+        )
+        try:
+            check_bus_load(load, rig.can.max_bus_load, rig.can.allow_overload)
+        except ConfigurationError as err:
+            raise FieldError(f"view[{i}].head", str(err), view.head) from None
+
+
+def _check_drive_limits(i: int, view: ViewSettings) -> None:
+    """A drive's own limits must not be tighter than its axis' (``drivers.cia402.settings``)."""
+    for name in ("pan", "tilt"):
+        axis = getattr(view, name)
+        for key in ("max_velocity_rad_s", "max_acceleration_rad_s2"):
+            limit, drive_limit = getattr(axis, key), getattr(axis.drive, key)
+            if drive_limit < limit:
+                raise FieldError(
+                    f"view[{i}].{name}.drive.{key}",
+                    f"below view[{i}].{name}.{key} = {limit:g}: the drive would lag setpoints"
+                    " the runtime considers feasible",
+                    drive_limit,
+                )
+
+
+@dataclass
+class _Bus:
+    """One CAN bus of a rig: its heads' address options and its drives (node id -> key path)."""
+
+    key: str
+    bitrate: int
+    options: dict[str, Any]
+    head: str  # the key path of the first head on it
+    drives: dict[int, str] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, i: int, view: ViewSettings) -> _Bus:
+        """The bus of view ``i``'s head: its address's, or a sim+can head's own virtual bus."""
+        from drivers.cia402.address import DEFAULT_BITRATE, parse_can_address
+
+        parsed = parse_address(view.head)
+        if parsed.scheme != "can":
+            return cls(f"{parsed.scheme}/{view.name}", DEFAULT_BITRATE, {}, f"view[{i}].head")
+        can = parse_can_address(parsed)
+        return cls(can.key, can.bitrate, can.bus_kwargs(), f"view[{i}].head")
+
+    def add_head(self, i: int, view: ViewSettings, options: dict[str, Any]) -> None:
+        """Put view ``i``'s drives on this bus (``options``: those its head's address gives the bus)."""
+        if options != self.options:
+            raise FieldError(
+                f"view[{i}].head", f"names the bus of {self.head} ({self.key}) with other options", view.head
+            )
+        for name in ("pan", "tilt"):
+            node_id, key = getattr(view, name).drive.node_id, f"view[{i}].{name}.drive.node_id"
+            if node_id in self.drives:
+                raise FieldError(key, f"{self.drives[node_id]} has it too, on the bus {self.key}", node_id)
+            self.drives[node_id] = key
+
+
+# ---- reading, writing, overriding -----------------------------------------------------------------
 
 
 def load_rig(path: str | Path) -> RigConfig:
@@ -337,17 +496,9 @@ def load_rig(path: str | Path) -> RigConfig:
 def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = None) -> RigConfig:
     """Validate rig-file ``text``; ``source_name`` names it in errors.  Calibration files are
     found relative to ``base_dir`` (the rig file's folder), read and checked here."""
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigurationError(f"{source_name}: not valid TOML: {err}") from None
-    rig = load(RigConfig, table, source_name=source_name, text=text)
-    if rig.uses_sim():
-        try:
-            rig.sim.validate()
-        except ConfigurationError as err:
-            raise ConfigurationError(f"{source_name}: sim: {err}") from None
-    rig = _with_calibration_paths(rig, base_dir)
+    table = parse_toml(text, source_name)
+    source = Source(source_name, text)
+    rig = load(RigConfig, _with_calibration_paths(table, base_dir), source=source, given={"source": source})
     try:
         tracking_geometry(rig)
     except ConfigurationError as err:
@@ -355,17 +506,19 @@ def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = Non
     return rig
 
 
-def _with_calibration_paths(rig: RigConfig, base_dir: Path | None) -> RigConfig:
-    """``rig`` with every calibration file's path made relative to ``base_dir``."""
-    views = tuple(
-        replace(
-            v,
-            camera=replace(v.camera, calibration=resolve_path(v.camera.calibration, base_dir)),
-            mount=replace(v.mount, hand_eye_calibration=resolve_path(v.mount.hand_eye_calibration, base_dir)),
-        )
-        for v in rig.view
-    )
-    return replace(rig, view=views, stereo_calibration=resolve_path(rig.stereo_calibration, base_dir))
+def _with_calibration_paths(table: dict[str, Any], base_dir: Path | None) -> dict[str, Any]:
+    """``table`` with every calibration file's path (where it is a string) made relative to ``base_dir``."""
+
+    def resolved(parent: Any, key: str) -> None:
+        if isinstance(parent, dict) and isinstance(parent.get(key), str):
+            parent[key] = resolve_path(parent[key], base_dir)
+
+    resolved(table, "stereo_calibration")
+    for view in table.get("view", []) if isinstance(table.get("view"), list) else []:
+        if isinstance(view, dict):
+            resolved(view.get("camera"), "calibration")
+            resolved(view.get("mount"), "hand_eye_calibration")
+    return table
 
 
 def mock_rig() -> RigConfig:
@@ -394,10 +547,18 @@ def dump_rig(rig: RigConfig) -> str:
     """The rig as a commented TOML file that ``parse_rig`` reads back to an equal rig."""
     header = (
         "# gazeloop rig file (TOML).  Angles in radians (the [sim] fields named *_deg excepted),\n"
-        "# lengths in metres.\n"
+        "# lengths in metres; each number's comment ends with the range it must lie in.\n"
         "# Generated by `gazeloop config --mock`; edit the device addresses for a real rig.\n\n"
     )
     return header + dump(rig)
+
+
+def _replaced(obj: _S, path: str, **changes: Any) -> _S:
+    """``dataclasses.replace(obj, **changes)``, its errors' keys prefixed with ``path``, ``obj``'s."""
+    try:
+        return replace(obj, **changes)  # type: ignore[type-var]
+    except FieldError as err:
+        raise err.under(path) from None
 
 
 def with_overrides(
@@ -407,12 +568,14 @@ def with_overrides(
     clock: str | None = None,
     self_window: str | None = None,
 ) -> RigConfig:
-    """A copy of ``rig`` with the command line's overrides applied and checked."""
-    if self_window is not None:
-        rig = replace(rig, tracking=replace(rig.tracking, self_window=self_window))
-    if scenario is not None:
-        rig = replace(rig, sim=replace(rig.sim, scenario=scenario))
-        rig.sim.validate()
-    if clock is not None:
-        rig = replace(rig, loop=replace(rig.loop, clock=clock))
-    return rig
+    """A copy of ``rig`` with the command line's overrides applied, checked as if the rig file
+    said so: an error is the one line that file would give (naming its line, ``rig.source``)."""
+    try:
+        tracking = rig.tracking
+        if self_window is not None:
+            tracking = _replaced(tracking, "tracking", self_window=self_window)
+        sim = rig.sim if scenario is None else _replaced(rig.sim, "sim", scenario=scenario)
+        loop = rig.loop if clock is None else _replaced(rig.loop, "loop", clock=clock)
+        return replace(rig, tracking=tracking, sim=sim, loop=loop)
+    except FieldError as err:
+        raise (err if rig.source is None else rig.source.error(err)) from None

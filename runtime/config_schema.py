@@ -3,19 +3,22 @@
 ``load(cls, table, source=...)`` builds a dataclass tree from a parsed TOML
 table, checking every value's type against the field's annotation and
 rejecting unknown keys with the file, the line (when it can be found) and
-the nearest valid name.  ``dump(obj)`` writes the tree back as TOML, each
-field preceded by the one-line ``doc`` from its metadata, so a dumped file
-is a commented template.  Supported field types: ``bool``, ``int``,
-``float`` (ints accepted), ``str``, ``Literal[...]`` of strings, fixed-length
-``tuple[float, ...]``-style tuples, nested dataclasses, and
-``tuple[Dataclass, ...]`` (a TOML array of tables).
+the nearest valid name.  The dataclasses check their values themselves when
+constructed (``drivers.fields``): their ``FieldError`` gets the table's path
+and the line, ``file:line: view[0].pan.drive.node_id = 0: must lie in 1..127``.
+``dump(obj)`` writes the tree back as TOML, each field preceded by the
+one-line ``doc`` from its metadata, so a dumped file is a commented template.
+Supported field types: ``bool``, ``int``, ``float`` (ints accepted), ``str``,
+``Literal[...]`` of strings, fixed-length ``tuple[float, ...]``-style tuples,
+nested dataclasses, and ``tuple[Dataclass, ...]`` (a TOML array of tables).
+A field whose metadata says ``"file": False`` is not part of the file
+(neither read nor written).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
 import math
 import re
 import types
@@ -24,16 +27,12 @@ from collections.abc import Mapping
 from typing import Any, TypeVar
 
 from drivers.errors import ConfigurationError
+from drivers.fields import FieldError, field_error, spell
 
 T = TypeVar("T")
 
 
-def doc(text: str) -> dict[str, str]:
-    """Field metadata carrying the one-line description ``dump`` writes as a comment."""
-    return {"doc": text}
-
-
-class _Source:
+class Source:
     """Where each table and key of a TOML text starts, for error messages.
 
     Paths are written as the loader writes them: ``view[1].camera.fx`` is the
@@ -83,16 +82,33 @@ class _Source:
                 return self.name
             path = path[: max(path.rfind("."), path.rfind("["))]
 
+    def error(self, err: FieldError) -> ConfigurationError:
+        """``err`` (its key a path from the top level) as one line that starts with ``file:line``."""
+        return ConfigurationError(f"{self.locate(err.key)}: {err}")
 
-def load(cls: type[T], table: Mapping[str, Any], *, source_name: str = "<config>", text: str = "") -> T:
-    """Build ``cls`` from ``table``; raise ``ConfigurationError`` naming the first problem."""
-    return _build(cls, table, "", _Source(source_name, text))
+
+def load(
+    cls: type[T],
+    table: Mapping[str, Any],
+    *,
+    source: Source | None = None,
+    given: Mapping[str, Any] | None = None,
+) -> T:
+    """Build ``cls`` from ``table``; raise ``ConfigurationError`` naming the first problem.
+
+    ``source`` (default: none known) is the text ``table`` was parsed from, for the lines;
+    ``given`` holds the values of ``cls``'s fields that are not part of the file."""
+    src = source if source is not None else Source("<config>", "")
+    try:
+        return _build(cls, table, "", src, given or {})
+    except FieldError as err:
+        raise src.error(err) from None
 
 
-def _build(cls: type[T], table: Any, path: str, src: _Source) -> T:
+def _build(cls: type[T], table: Any, path: str, src: Source, given: Mapping[str, Any]) -> T:
     if not isinstance(table, Mapping):
         raise ConfigurationError(f"{src.locate(path)}: {path or 'top level'} must be a table")
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    fields = {f.name: f for f in file_fields(cls)}
     hints = typing.get_type_hints(cls)
     for key in table:
         if key not in fields:
@@ -102,23 +118,28 @@ def _build(cls: type[T], table: Any, path: str, src: _Source) -> T:
             raise ConfigurationError(
                 f"{src.locate(_join(path, key))}: unknown key {_join(path, key)!r}{hint}; valid here: {valid}"
             )
-    values = {}
+    values = dict(given)
     for name, f in fields.items():
         if name in table:
+            if "entries" in f.metadata and isinstance(table[name], list):
+                # An array of tables of the wrong length is refused before its entries are built.
+                error = field_error(f, table[name])
+                if error is not None:
+                    raise error.under(path)
             values[name] = _convert(hints[name], table[name], _join(path, name), src)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigurationError(f"{src.locate(path)}: missing key {_join(path, name)!r}")
     try:
         return cls(**values)
-    except ConfigurationError as err:
-        raise ConfigurationError(f"{src.locate(path)}: {path or 'top level'}: {err}") from None
+    except FieldError as err:  # its key is relative to this table
+        raise err.under(path) from None
 
 
-def _convert(hint: Any, value: Any, path: str, src: _Source) -> Any:
+def _convert(hint: Any, value: Any, path: str, src: Source) -> Any:
     origin = typing.get_origin(hint)
     where = src.locate(path)
     if dataclasses.is_dataclass(hint):
-        return _build(hint, value, path, src)  # type: ignore[arg-type]
+        return _build(hint, value, path, src, {})  # type: ignore[arg-type]
     if origin is typing.Literal:
         choices = typing.get_args(hint)
         if value not in choices:
@@ -159,6 +180,11 @@ def _convert(hint: Any, value: Any, path: str, src: _Source) -> Any:
     raise TypeError(f"config field {path}: unsupported type {hint!r}")
 
 
+def file_fields(cls: Any) -> list[dataclasses.Field[Any]]:
+    """The fields of the dataclass (or dataclass instance) ``cls`` that the file holds."""
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("file", True)]
+
+
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
@@ -181,7 +207,7 @@ def _dump_table(obj: Any, path: str, out: list[str], *, array: bool) -> None:
         out.append("")
         out.append(f"[[{path}]]" if array else f"[{path}]")
     nested: list[tuple[dataclasses.Field[Any], Any]] = []
-    for f in dataclasses.fields(obj):
+    for f in file_fields(obj):
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value) or _is_table_array(value):
             nested.append((f, value))
@@ -206,12 +232,6 @@ def _is_table_array(value: Any) -> bool:
 
 
 def _scalar(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a JSON string is a valid TOML basic string
-    if isinstance(value, tuple):
-        return "[" + ", ".join(_scalar(v) for v in value) + "]"
+    if isinstance(value, bool | int | float | str | tuple):
+        return spell(value)
     raise TypeError(f"cannot write {value!r} to TOML")

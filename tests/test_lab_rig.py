@@ -3,11 +3,15 @@ real device addresses, and a run without the hardware fails at once naming the f
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
-from runtime.config import load_rig
+from drivers.fields import range_text
+from runtime.config import RigConfig, load_rig
+from runtime.config_schema import load
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "examples" / "lab-rig.toml"
 
@@ -28,6 +32,43 @@ def test_every_key_of_the_lab_rig_carries_a_comment() -> None:
     assert keys
     uncommented = [lines[i] for i in keys if not lines[i - 1].lstrip().startswith("#")]
     assert not uncommented
+
+
+def test_the_comment_of_every_number_of_the_lab_rig_states_its_range() -> None:
+    """The lab rig's comments are written by hand: each number's must end with its range, as the
+    ``doc`` the rig-file writer would print does."""
+    text = LAB_RIG.read_text(encoding="utf-8")
+    rig = load(RigConfig, tomllib.loads(text))
+    lines = text.splitlines()
+    stated = 0
+    path = ""
+    for i, line in enumerate(lines):
+        if line.startswith("["):
+            path = line.strip("[]")
+            continue
+        if "=" not in line or line.startswith("#"):
+            continue
+        key = line.split("=")[0].strip()
+        f = _field(rig, f"{path}.{key}" if path else key)
+        if "range" not in f.metadata:
+            continue
+        above = i - 1
+        while lines[above - 1].startswith("#"):
+            above -= 1
+        comment = " ".join(lines[above:i])
+        assert range_text(*f.metadata["range"]) in comment, (line, comment)
+        stated += 1
+    assert stated > 60
+
+
+def _field(rig: RigConfig, dotted: str) -> dataclasses.Field:
+    """The dataclass field a rig file's ``[table] key`` names (arrays of tables: their first element)."""
+    obj: object = rig
+    *tables, key = dotted.split(".")
+    for name in tables:
+        obj = getattr(obj, name)
+        obj = obj[0] if isinstance(obj, tuple) else obj
+    return next(f for f in dataclasses.fields(obj) if f.name == key)
 
 
 def test_running_the_lab_rig_without_hardware_names_the_first_missing_device() -> None:

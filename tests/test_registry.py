@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -103,3 +104,13 @@ def test_a_missing_backend_library_fails_the_check(monkeypatch: pytest.MonkeyPat
     with pytest.raises(BackendUnavailableError, match="needs 'gazeloop_no_such_module'"):
         check_board("fancy://x", _context())
 
+
+def test_loading_a_rig_imports_only_its_backends() -> None:
+    lab_rig = Path(__file__).resolve().parents[1] / "examples" / "lab-rig.toml"
+    probe = (
+        f"import sys; from runtime.config import load_rig; load_rig({str(lab_rig)!r}); "
+        "modules = ('sim_backends.devices', 'drivers.opencv_board', 'can'); "
+        "print(sorted(m for m in modules if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['can']"  # the lab rig's heads are can://; no simulator, no OpenCV

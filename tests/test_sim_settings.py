@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import pytest
 
 from drivers.errors import ConfigurationError
-from sim_backends.settings import BoardSettings, NoiseSettings, SimSettings, TargetSettings
+from drivers.fields import FieldError
+from sim_backends.settings import (
+    AxisPhysics,
+    BoardSettings,
+    HeadDynamicsSettings,
+    MotionSettings,
+    NoiseSettings,
+    SimSettings,
+    TargetSettings,
+)
 
 
 def all_fields(cls):
@@ -34,32 +44,49 @@ def test_every_field_is_documented_on_one_line():
 
 
 @pytest.mark.parametrize(
-    "settings, field",
+    "make, message",
     [
-        (SimSettings(scenario="orbit"), "sim.scenario"),
-        (SimSettings(target=TargetSettings(semi_axes_m=(0.1, -0.05))), "sim.target.semi_axes_m"),
-        (SimSettings(target=TargetSettings(semi_axes_m=(0.05, 0.1))), "sim.target.semi_axes_m"),
+        (lambda: SimSettings(scenario="orbit"), 'scenario = "orbit": unknown scenario'),
+        (lambda: TargetSettings(semi_axes_m=(0.1, -0.05)), "semi_axes_m = [0.1, -0.05]: must lie in"),
+        (lambda: TargetSettings(semi_axes_m=(0.05, 0.1)), "semi_axes_m = [0.05, 0.1]: a prolate spheroid"),
         (
-            SimSettings(target=TargetSettings(axis_rotation_about=(0.0, 0.0, 0.0))),
-            "sim.target.axis_rotation_about",
+            lambda: TargetSettings(axis_rotation_about=(0.0, 0.0, 0.0)),
+            "axis_rotation_about = [0.0, 0.0, 0.0]: must be a non-zero direction",
         ),
-        (SimSettings(noise=NoiseSettings(pixel_flip_prob=1.5)), "sim.noise.pixel_flip_prob"),
-        (SimSettings(noise=NoiseSettings(drop_prob=-0.1)), "sim.noise.drop_prob"),
-        (SimSettings(noise=NoiseSettings(exposure_jitter_s=1e-3)), "sim.noise.exposure_jitter_s"),
-        (SimSettings(board=BoardSettings(threshold=300)), "sim.board.threshold"),
-        (SimSettings(board=BoardSettings(threshold=20)), "sim.board.threshold"),
-        (SimSettings(board=BoardSettings(dilation_px=100_000)), "sim.board.dilation_px"),
-        (SimSettings(board=BoardSettings(frame_rate_hz=0.0)), "sim.board.frame_rate_hz"),
+        (lambda: NoiseSettings(pixel_flip_prob=1.5), "pixel_flip_prob = 1.5: must lie in 0..1"),
+        (lambda: NoiseSettings(drop_prob=-0.1), "drop_prob = -0.1: must lie in 0..1"),
+        (
+            lambda: SimSettings(noise=NoiseSettings(exposure_jitter_s=1e-3)),
+            "noise.exposure_jitter_s = 0.001: 3 sigma must be below half a frame period",
+        ),
+        (lambda: BoardSettings(threshold=300), "threshold = 300: must lie in 0..255"),
+        (lambda: BoardSettings(threshold=20), "threshold = 20: must satisfy background_level < threshold"),
+        (lambda: BoardSettings(dilation_px=100_000), "dilation_px = 100000: must lie in 0..32"),
+        (lambda: BoardSettings(frame_rate_hz=0.0), "frame_rate_hz = 0.0: must lie in 1..10000"),
+        (lambda: HeadDynamicsSettings(substeps=10**9), "substeps = 1000000000: must lie in 1..64"),
+        (lambda: MotionSettings(random_walk_components=10**6), "random_walk_components = 1000000: must lie"),
+        (lambda: AxisPhysics(control_rate_hz=1e9), "control_rate_hz = 1000000000.0: must lie in 100..100000"),
+        (
+            lambda: AxisPhysics(torque_limit_nm=0.001),
+            "torque_limit_nm = 0.001: must exceed coulomb_friction_nm",
+        ),
+        (lambda: AxisPhysics(initial_position_rad=5.0), "initial_position_rad = 5.0: must lie between"),
+        (lambda: AxisPhysics(inertia_kg_m2=float("nan")), "inertia_kg_m2 = nan: must lie in"),
     ],
 )
-def test_invalid_values_name_the_field(settings, field):
+def test_invalid_values_name_the_field(make: Callable[[], object], message: str):
     # (Types and tuple lengths are the rig-file parser's job: tests/test_config.py.)
-    with pytest.raises(ConfigurationError) as info:
-        settings.validate()
-    message = str(info.value)
-    assert message.startswith(field + ":") and "\n" not in message
+    with pytest.raises(FieldError) as info:
+        make()
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+    assert isinstance(info.value, ConfigurationError)
+
+
+def test_replace_checks_again():
+    with pytest.raises(FieldError, match=r"^scenario = "):
+        dataclasses.replace(SimSettings(), scenario="teleport")
 
 
 def test_unknown_scenario_lists_the_valid_ones():
     with pytest.raises(ConfigurationError, match="static, linear, circular, lissajous, random_walk"):
-        SimSettings(scenario="orbit").validate()
+        SimSettings(scenario="orbit")
