@@ -39,7 +39,6 @@ from drivers.registry import parse_address
 from drivers.types import HeadSetpoint
 from runtime.config import RealtimeSettings, mock_rig
 from runtime.realtime import realtime_process
-from runtime.session import device_context
 from sim_backends.can_heads import open_sim_can_head
 from sim_backends.cia402 import AxisPhysics, DriveRack
 from sim_backends.links.pty_server import spawn_device_process
@@ -50,7 +49,7 @@ PERIOD = 1e-3
 
 def _head(address: str) -> PanTiltHead:
     rig = mock_rig()
-    context = device_context(rig, rig.view[0], seed=0, shared={})
+    context = rig.device_context(rig.view[0], seed=0, shared={})
     config = CanHeadConfig(can=CanSettings(heartbeat_timeout_s=1.0))
     context = replace(context, settings=config, shared={"sim.settings": rig.sim})
     if address.startswith("sim+can://"):

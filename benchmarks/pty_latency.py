@@ -28,7 +28,6 @@ import numpy as np
 from drivers.cpv_board import open_cpv_board
 from drivers.registry import DeviceContext, parse_address
 from runtime.config import mock_rig
-from runtime.session import device_context
 from sim_backends.cpv_firmware import settings_from_options
 from sim_backends.links.pty_server import spawn_pty_device
 
@@ -39,7 +38,7 @@ FRAME_RATE_HZ = 1000
 
 def _context() -> DeviceContext:
     rig = mock_rig()
-    return device_context(rig, rig.view[0], seed=0, shared={})
+    return rig.device_context(rig.view[0], seed=0, shared={})
 
 
 def run(seconds: float = 3.0) -> dict[str, object]:

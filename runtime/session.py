@@ -13,15 +13,15 @@ import logging
 import math
 import sys
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from drivers.errors import ConfigurationError, GazeloopError
+from drivers.errors import GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
-from drivers.registry import DeviceContext, open_board, open_head
+from drivers.registry import open_board, open_head
 from runtime import stop
 from runtime.clock import Clock, RealTimeClock, VirtualClock
-from runtime.config import RigConfig, ViewSettings, address_scheme
+from runtime.config import RigConfig
 from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
@@ -30,13 +30,6 @@ from runtime.timing_stats import DurationHistogram
 from runtime.uncertainty_metrics import UncertaintyMetrics
 
 log = logging.getLogger("gazeloop.session")
-
-CAN_HEAD_SCHEMES = ("can", "sim+can")
-"""Head schemes whose backends take a ``CanHeadConfig`` as ``DeviceContext.settings``."""
-THREADED_HEAD_SCHEMES = ("sim+can",)
-"""Simulated heads with clocks of their own (heartbeats): a virtual clock would outrun them."""
-REALTIME_BOARD_SCHEMES = ("opencv",)
-"""Boards that deliver frames in real time (a camera, a video paced at its frame rate)."""
 
 
 @dataclass(frozen=True)
@@ -94,24 +87,13 @@ def _build_loop(
 def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] = ()) -> RunResult:
     """Run ``rig`` for ``options.duration_s``; ``recorders`` see every finished cycle too.
 
-    Raises ``GazeloopError`` when the run cannot start (a device missing, a
-    bad address).  An error during the run (a device fault, a broken link)
+    ``rig`` was checked when it was built (``RigConfig``: addresses, clock,
+    CAN buses).  Raises ``GazeloopError`` when the run cannot start (a device
+    missing or not answering).  An error during the run (a device fault, a broken link)
     ends it: the devices are deactivated and the result says what happened,
     with the figures of the cycles that ran.
     """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
-    paced = [v.board for v in rig.view if address_scheme(v.board) in REALTIME_BOARD_SCHEMES]
-    if paced and rig.loop.clock == "virtual":
-        raise ConfigurationError(
-            f"{paced[0]}: a camera or video delivers its frames in real time;"
-            " run this rig with --clock realtime"
-        )
-    threaded = [v.head for v in rig.view if address_scheme(v.head) in THREADED_HEAD_SCHEMES]
-    if threaded and rig.loop.clock == "virtual":
-        raise ConfigurationError(
-            f"{threaded[0]}: simulated CAN drives send their heartbeats in real time;"
-            " run this rig with --clock realtime"
-        )
     clock = _make_clock(rig)
     progress = None
     if options.progress is not None:
@@ -161,10 +143,10 @@ def active_devices(
         try:
             with stop.interruptible():
                 for view in rig.view:
-                    context = device_context(rig, view, seed, shared)
+                    context = rig.device_context(view, seed, shared)
                     boards[view.name] = open_board(view.board, context)
                     opened.append(boards[view.name])
-                    heads[view.name] = open_head(view.head, head_context(rig, view, context))
+                    heads[view.name] = open_head(view.head, rig.head_context(view, context))
                     opened.append(heads[view.name])
                 for device in opened:
                     device.configure()
@@ -179,31 +161,6 @@ def active_devices(
                     log.warning("%s: deactivate failed: %s", device.name, err)
             for device in reversed(opened):
                 device.close()
-
-
-def device_context(rig: RigConfig, view: ViewSettings, seed: int, shared: dict[str, Any]) -> DeviceContext:
-    """What the backends of ``view`` get from the rig file (``shared``: one dict per run)."""
-    return DeviceContext(
-        name=view.name,
-        intrinsics=view.camera.intrinsics(),
-        mount=view.mount.mount(),
-        limits=view.limits(),
-        period=rig.loop.period_ns * 1e-9,
-        seed=seed,
-        settings=rig.sim if rig.uses_sim() else {},
-        shared=shared,
-        self_window=rig.tracking.self_window,
-    )
-
-
-def head_context(rig: RigConfig, view: ViewSettings, context: DeviceContext) -> DeviceContext:
-    """``context`` for ``view``'s head: a CAN head (``can://``, ``sim+can://``) gets the rig's
-    ``CanHeadConfig`` as its settings; the simulated drives of ``sim+can://`` find the ``[sim]``
-    table in ``shared["sim.settings"]``."""
-    if address_scheme(view.head) not in CAN_HEAD_SCHEMES:
-        return context
-    context.shared.setdefault("sim.settings", rig.sim)
-    return replace(context, settings=rig.can_head(view))
 
 
 def _make_clock(rig: RigConfig) -> Clock:

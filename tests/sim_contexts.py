@@ -7,7 +7,6 @@ from typing import Any
 
 from drivers.registry import DeviceContext
 from runtime.config import mock_rig
-from runtime.session import device_context
 
 MOCK_RIG = mock_rig()
 MOCK_INTRINSICS = MOCK_RIG.view[0].camera.intrinsics()
@@ -22,5 +21,5 @@ def mock_context(
     backends must reject what is not a ``SimSettings``).
     """
     rig_view = next(v for v in MOCK_RIG.view if v.name == view)
-    context = device_context(MOCK_RIG, rig_view, seed, {} if shared is None else shared)
+    context = MOCK_RIG.device_context(rig_view, seed, {} if shared is None else shared)
     return context if settings is None else replace(context, settings=settings)

@@ -108,10 +108,10 @@ def test_malformed_config_and_unknown_address(tmp_path: Path) -> None:
     _assert_clean_failure(["run", str(unknown)], "unknown scheme 'warp'")
     huge = tmp_path / "huge.toml"
     huge.write_text(dump_rig(mock_rig()).replace("width = 128", "width = 100000", 1))
-    _assert_clean_failure(["run", str(huge)], "width and height must lie in 1 .. 4096")
+    _assert_clean_failure(["run", str(huge)], "view[0].camera.width = 100000: must lie in 1..4096")
     wide = tmp_path / "wide.toml"
     wide.write_text(dump_rig(mock_rig()).replace("dilation_px = 3", "dilation_px = 100000"))
-    _assert_clean_failure(["run", str(wide)], "sim.board.dilation_px: 100000 is outside 0..32")
+    _assert_clean_failure(["run", str(wide)], "sim.board.dilation_px = 100000: must lie in 0..32")
     wrong = tmp_path / "wrong.toml"
     wrong.write_text(dump_rig(mock_rig()).replace("sim://board/left", "sim://toaster/left"))
     _assert_clean_failure(["run", str(wrong)], "sim://toaster/left")

@@ -482,10 +482,10 @@ def test_a_rig_with_an_opencv_board_refuses_the_virtual_clock() -> None:
     from dataclasses import replace
 
     from runtime.config import mock_rig
-    from runtime.session import RunOptions, run_rig
 
     rig = mock_rig()
     left, right = rig.view
-    rig = replace(rig, view=(replace(left, board="opencv://0"), right))
-    with pytest.raises(ConfigurationError, match=r"^opencv://0: .*run this rig with --clock realtime$"):
-        run_rig(rig, RunOptions(duration_s=0.1))
+    with pytest.raises(
+        ConfigurationError, match=r'^view\[0\]\.board = "opencv://0": .*run this rig with --clock realtime$'
+    ):
+        replace(rig, view=(replace(left, board="opencv://0"), right))

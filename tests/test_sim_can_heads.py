@@ -54,9 +54,10 @@ def test_axis_track_interpolates_and_holds_at_both_ends() -> None:
 
 def test_a_virtual_clock_is_refused_with_one_line() -> None:
     with pytest.raises(
-        ConfigurationError, match=r"^sim\+can://head/left: .*run this rig with --clock realtime$"
+        ConfigurationError,
+        match=r'^view\[0\]\.head = "sim\+can://head/left": .*run this rig with --clock realtime$',
     ):
-        run_rig(_can_rig("virtual"), RunOptions(duration_s=0.1))
+        _can_rig("virtual")  # a RigConfig is checked when built: run_rig never sees one
 
 
 def test_the_mock_rig_tracks_with_its_heads_on_simulated_can_drives() -> None:

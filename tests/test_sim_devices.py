@@ -71,8 +71,8 @@ def test_settings_must_be_sim_settings_and_match_the_shared_world():
     open_board("sim://board/left", mock_context("left", seed=1, shared=shared))
     with pytest.raises(ConfigurationError, match="seed"):
         open_head("sim://head/left", mock_context("left", seed=2, shared=shared))
-    with pytest.raises(ConfigurationError, match=r"sim\.scenario"):
-        open_board("sim://board/left", mock_context("left", settings=SimSettings(scenario="nope")))
+    with pytest.raises(ConfigurationError, match=r'^scenario = "nope": unknown scenario'):
+        SimSettings(scenario="nope")  # a SimSettings is checked when constructed
 
 
 def test_lifecycle():
