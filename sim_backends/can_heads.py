@@ -20,8 +20,9 @@ Settings: ``context.settings`` is the rig's ``CanHeadConfig`` (bus watchdogs, ea
 node id, encoder scale, direction, zero offset); the axis physics are the ``[sim]`` table's
 ``pan_drive``/``tilt_drive`` (``context.shared["sim.settings"]``), their encoder scale the
 rig's.  The drives' heartbeats come from their own threads in real time, so these heads
-need the real-time clock (a rig file asking for a virtual one is refused, ``drivers.registry.REALTIME_SCHEMES``): a virtual run faster than
-real time would see heartbeats late and fault.
+need the real-time clock (a rig asking for a virtual one is refused when it is loaded,
+``drivers.registry.REALTIME_SCHEMES``): a virtual run faster than real time would see
+heartbeats late and fault.
 """
 
 from __future__ import annotations
