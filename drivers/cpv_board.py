@@ -42,12 +42,21 @@ CONFIGURE, the clock sync and (if active) START.  Meanwhile ``read`` returns
 reported ``frame_id`` continuous by estimating the frames lost during the
 outage from the exposure times, and counts them in ``dropped`` like any other
 frame-id gap.
+
+A board lost for good.  The reader retries for as long as the board is open: a driver never gives
+up on a board, and ``read`` never raises for a lost link.  While it is down, ``outage()`` says
+since when and why (``link to serial:///dev/pts/5 lost at 2.31 s (nothing received for 0.5 s while
+streaming)``, the time on the run's clock); a reconnect clears it.  What that means for a run is
+the runtime's: the heads hold position without fresh frames (``tracking.vision_timeout_s``), the
+run goes on to its end (a board plugged back in is tracked again), and a board still down at the
+end fails the run with that line (``runtime.verdict``, docs/safety.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time as _time
@@ -297,6 +306,7 @@ class CpvBoard(VisionBoard):
         )
         self._last_rx_seq: int | None = None
         self._last_rx = _time.monotonic()
+        self._outage: tuple[float, str] | None = None  # (monotonic time, why) of the break not yet repaired
 
     # -- lifecycle ----------------------------------------------------------------------------------
 
@@ -418,6 +428,21 @@ class CpvBoard(VisionBoard):
                 out[key] = out.get(key, 0) + value
         out.update(self._counts)
         return out
+
+    def outage(self) -> str | None:
+        """``link to ADDRESS lost at T s (WHY)`` while the reader is reconnecting, else None.
+
+        ``T`` is on the run's clock (left out before the loop's first ``read``).  After ``close()``,
+        the state at close.
+        """
+        outage = self._outage
+        if outage is None:
+            return None
+        host_s, why = outage
+        epoch = self._run_time.epoch
+        when = f" at {host_s - epoch:.2f} s" if math.isfinite(epoch) else ""
+        where = self.address.text
+        return f"link to {where} lost{when} ({why.removeprefix(where + ': ')})"
 
     @property
     def clock_fit(self) -> ClockFit | None:
@@ -762,6 +787,7 @@ class CpvBoard(VisionBoard):
     def _broken(self, session: _Session, why: str) -> None:
         log.warning("%s: link lost (%s); reconnecting", self.name, why)
         self._counts["link_errors"] += 1
+        self._outage = (_time.monotonic(), why)
         self._session = None
         with self._answer_cond:
             self._answer_cond.notify_all()
@@ -785,6 +811,7 @@ class CpvBoard(VisionBoard):
                 session.link.close()
                 return
             self._session = session
+            self._outage = None
             self._counts["reconnects"] += 1
             log.warning("%s: reconnected", self.name)
             return

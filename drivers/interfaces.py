@@ -65,6 +65,17 @@ class Device(ABC):
         """Monotonic event counters (frames, drops, faults...) for the run summary."""
         return {}
 
+    def outage(self) -> str | None:
+        """Why the device is down (it delivers nothing until it recovers), or None while it works.
+
+        One line naming what is lost, when and why, e.g. ``link to serial:///dev/pts/5 lost at
+        2.31 s (nothing received for 0.5 s while streaming)``.  A device that recovers by itself
+        (a board's driver reconnecting) reports its outage here instead of raising from ``read``;
+        after ``close()`` it tells the state at close, so a run's summary can say that a device
+        was still down at its end.  Never raises; cheap (read once per run, never in a cycle).
+        """
+        return None
+
 
 class VisionBoard(Device):
     """A source of feature frames (a CPV board, its simulator, a software board)."""

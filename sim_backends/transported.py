@@ -40,7 +40,7 @@ from drivers.types import BoardRequest, FeatureFrame, TargetTruth
 from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, settings_from_options
 from sim_backends.devices import SimWorld, _view_name, _world_of
 from sim_backends.head_angles import AnglePublisher
-from sim_backends.links.pty_server import spawn_device_process
+from sim_backends.links.pty_server import DeviceProcess, spawn_device_process
 
 # Only the pty so far: through pyserial's socket:// the driver received its frames in
 # bursts in this set-up (most cycles without a pair), which is not yet understood.
@@ -60,6 +60,8 @@ class TransportedBoard(VisionBoard):
         self.period = period
         self.options = options  # the driver's: the rig's threshold, dilation and self-window mode
         self.board: CpvBoard | None = None
+        self.firmware: DeviceProcess | None = None
+        """The simulated firmware's process, once configured."""
         self._resources = contextlib.ExitStack()
 
     def configure(self) -> None:
@@ -75,6 +77,7 @@ class TransportedBoard(VisionBoard):
             )
         except RuntimeError as err:
             raise DeviceNotFoundError(f"{self.name}: the simulated firmware did not start: {err}") from None
+        self.firmware = child
         address = parse_address(f"serial://{child.path}")
         self.board = CpvBoard(
             self.name, address, sensor_size=(128, 128), period=self.period, options=self.options
@@ -105,6 +108,14 @@ class TransportedBoard(VisionBoard):
 
     def counters(self) -> dict[str, int]:
         return self.board.counters() if self.board is not None else {}
+
+    def outage(self) -> str | None:
+        """The driver's lost link, and the firmware process's exit status if it has ended."""
+        outage = self.board.outage() if self.board is not None else None
+        if outage is None or self.firmware is None:
+            return outage
+        status = self.firmware.process.poll()
+        return outage if status is None else f"{outage}; the simulated firmware exited with status {status}"
 
     def target_truth(self, time: float) -> TargetTruth:
         """The target's true state at ``time`` (``GroundTruthSource``)."""

@@ -10,6 +10,8 @@ full simulated firmware.  Waiting is on bounded polls, never a fixed sleep.
 from __future__ import annotations
 
 import random
+import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,10 +28,10 @@ from drivers.errors import (
 )
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.registry import DeviceContext, open_board, parse_address
-from drivers.types import AxisLimits, BoardRequest, WindowFlags
+from drivers.types import AxisLimits, BoardRequest, FeatureFrame, WindowFlags
 from firmware_protocol import MessageType, NakCode, Sender, StreamDecoder
 from sim_backends.links.faults import LinkSchedule
-from sim_backends.links.pty_server import PtyServer
+from sim_backends.links.pty_server import PtyServer, spawn_device_process
 from sim_backends.links.tcp_server import TcpServer
 from sim_backends.links.usb import SimUsbBackend, SimUsbDevice
 
@@ -382,3 +384,36 @@ def test_usb_open_errors_are_one_line() -> None:
     sim.interface_busy = True
     with pytest.raises(DeviceBusyError, match="busy"):
         open_board("usb://1209:0001", _usb_context(backend)).configure()
+
+
+# -- a board lost for good ---------------------------------------------------------------------------
+
+
+def test_a_board_whose_process_is_killed_reports_its_outage_until_closed() -> None:
+    """`gazeloop sim cpv --pty` killed while streaming: ``read`` goes on returning None (the reader
+    keeps trying to reconnect) and ``outage()`` names the link, when it was lost on the run's
+    clock and why, during the outage and after ``close()``."""
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "cpv", "--pty", "seed=1", "--stdin-eof-stops"]
+    with pytest.raises(RuntimeError, match="status -9"), spawn_device_process(argv) as device:
+        board = open_cpv_board(parse_address(f"serial://{device.path}"), context())
+        start = time.monotonic()
+
+        def cycle() -> FeatureFrame | None:
+            return board.read(time.monotonic() - start, 0.001)  # the run's clock starts at `start`
+
+        try:
+            board.configure()
+            board.activate()
+            assert wait_until(lambda: cycle() is not None, 10.0)
+            assert board.outage() is None
+            device.process.kill()
+            assert wait_until(lambda: (cycle(), board.outage() is not None)[1], 10.0)
+            assert cycle() is None
+        finally:
+            board.close()
+        outage = board.outage()
+        assert outage is not None
+        assert re.fullmatch(rf"link to serial://{re.escape(device.path)} lost at \d+\.\d\d s \(.+\)", outage)
+        assert float(outage.split(" lost at ")[1].split(" s ")[0]) > 0.0
+        counters = board.counters()
+        assert counters["link_errors"] == 1 and counters["reconnects"] == 0
