@@ -14,6 +14,10 @@ and, whenever a new ellipse arrives in either view, the two-view spheroid
 estimate (tracking.spheroid) from it and the other view's ellipse exposed
 closest in time (within ``tracking.max_pair_skew_s``), with each camera's pose from its
 head encoders interpolated to that frame's exposure time (section 6).
+
+Every cycle either yields an estimate (counted ``estimates``) or is counted once under the cause
+that kept it from one (``NO_ESTIMATE_CAUSES``), so ``estimates`` plus those counters is the
+number of cycles; ``runtime.verdict`` names the most common.
 Everything here is plain arithmetic on the values the cycle carries: no
 I/O, no clock.
 """
@@ -51,6 +55,25 @@ _REACQUIRING = int(WindowFlags.REACQUIRING)
 # How many encoder samples and ellipses each view keeps: enough to reach a
 # frame's exposure time across a board latency of up to this many periods.
 HISTORY = 16
+
+# Why a view has no new sighting this cycle (ViewTracker.missing); the first of the views'
+# names the cycle's cause when no pair is new, in this order (a lost target explains more).
+LOST_TARGET = "lost_target"
+UNPOSED_FRAME = "unposed_frame"
+NO_FRAME = "no_frame"
+UNPAIRED = "unpaired"
+_PAIRLESS_RANK = {LOST_TARGET: 0, UNPOSED_FRAME: 1, NO_FRAME: 2}
+
+NO_ESTIMATE_CAUSES = {
+    LOST_TARGET: "a view's newest frame held no target (out of its view?)",
+    UNPOSED_FRAME: "a view's frame was exposed before its head's oldest encoder sample kept",
+    NO_FRAME: "a view had no new frame from its board",
+    UNPAIRED: "the two views' newest frames were exposed further apart than tracking.max_pair_skew_s",
+    "no_solution": "the two ellipses gave no 3D solution (parallel rays, rays meeting behind a camera,"
+    " coinciding interpretation planes, round images)",
+    "rejected_ray_gap": "the two centroid rays missed each other by more than tracking.max_ray_gap_m",
+}
+"""Every cause of a cycle without a 3D estimate: counter name -> what it means."""
 
 
 class Sighting(NamedTuple):
@@ -126,7 +149,7 @@ class ViewTracker:
         self.tilt: SetpointLimiter | None = None
         self.heads: deque[HeadState] = deque(maxlen=HISTORY)
         self.sightings: deque[Sighting] = deque(maxlen=HISTORY)
-        self.fresh = False  # a new sighting arrived this cycle
+        self.missing: str | None = NO_FRAME  # why no new sighting arrived this cycle, None if one did
         self.last_frame_time = float("-inf")
         self.frames_without_target = 0
         self.command = (0.0, 0.0)  # pan, tilt rad/s
@@ -145,7 +168,7 @@ class ViewTracker:
             self.pan = SetpointLimiter(self.limits[0], self.period, head.pan.position)
             self.tilt = SetpointLimiter(self.limits[1], self.period, head.tilt.position)
         self.heads.append(head)
-        self.fresh = False
+        self.missing = NO_FRAME
         if frame is None:
             if time - self.last_frame_time > self.vision_timeout:
                 self.command = (0.0, 0.0)
@@ -156,12 +179,14 @@ class ViewTracker:
             # pose then is unknown, and the oldest sample held in its place threw 3D estimates off
             # by decimetres.  Not a sighting, and not a sign of life for the vision timeout.
             self.unposed_frames += 1
+            self.missing = UNPOSED_FRAME
             return _KEEP
         self.last_frame_time = time
         window = frame.windows[0]
         raw = None if int(window.flags) & _LOST else ellipse_from_moments(window.moments)
         if raw is None:
             self.lost_frames += 1
+            self.missing = LOST_TARGET
             self.frames_without_target += 1
             self.command = (0.0, 0.0)
             self.controller.reset()
@@ -182,11 +207,16 @@ class ViewTracker:
                 self.whole_frame or bool(int(window.flags) & _REACQUIRING),
             )
         )
-        self.fresh = True
+        self.missing = None
         error = angular_error(raw.u, raw.v, self.intrinsics)
         velocity = (head.pan.velocity, head.tilt.velocity)
         self.command = self.controller.update(error, frame.exposure_time, velocity)
         return _KEEP
+
+    @property
+    def fresh(self) -> bool:
+        """A new sighting arrived this cycle."""
+        return self.missing is None
 
     def setpoint(self) -> HeadSetpoint:
         """The limited position setpoint for the next cycle, from the current command."""
@@ -242,8 +272,7 @@ class TrackingTask:
         self.covariance = CovarianceWork(rig, self.views)  # type: ignore[arg-type]
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
         self.estimates = 0
-        self.rejected_ray_gap = 0
-        self.no_solution = 0
+        self.missed = dict.fromkeys(NO_ESTIMATE_CAUSES, 0)  # cycles without an estimate, by cause
         self._last_pair: tuple[int, int] | None = None
         # (exposure time, T_rig<-cam) of each view in the last pair estimated, for the masker
         self._pair_poses: tuple[tuple[float, Pose], tuple[float, Pose]] = (
@@ -296,9 +325,10 @@ class TrackingTask:
         return poses[0], poses[1]
 
     def _estimate(self) -> TargetEstimate | None:
+        """This cycle's estimate, or None with the cause counted in ``self.missed``."""
         pair = self._pair()
         if pair is None:
-            return None
+            return self._miss(self._pairless_cause())
         s1, s2 = pair
         first, second = self.views
         pose1 = first.pose_at(s1.exposure_time)
@@ -307,8 +337,7 @@ class TrackingTask:
         baseline = relative_pose(pose1, pose2)
         spheroid = estimate_spheroid(s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation)
         if spheroid is None:
-            self.no_solution += 1
-            return None
+            return self._miss("no_solution")
         if self.perspective_correction:
             # with this pair's own first estimate (perspective.self_corrected_estimate, its first
             # solve not repeated), so that the estimate stays a function of the moments alone,
@@ -325,22 +354,37 @@ class TrackingTask:
             )
             spheroid = spheroid if corrected is None else corrected
         if spheroid.ray_gap > self.max_ray_gap:
-            self.rejected_ray_gap += 1
-            return None
-        self.estimates += 1
+            return self._miss("rejected_ray_gap")
         position = pose1.apply(np.asarray(spheroid.position_cam1))
         time = 0.5 * (s1.exposure_time + s2.exposure_time)  # the mean of the two exposures
         xyz = (float(position[0]), float(position[1]), float(position[2]))
+        self.estimates += 1
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))
         self.covariance.offer(self.estimates, s1, s2, baseline, pose1, time, xyz)
         return TargetEstimate(time, xyz, spheroid, (pose1, pose2), shape, centroids, self.covariance.latest)
 
+    def _miss(self, cause: str) -> None:
+        self.missed[cause] += 1
+
+    def _pairless_cause(self) -> str:
+        """Why no pair is new: a view without a new sighting says why (the more telling reason of
+        the two, ``_PAIRLESS_RANK``); with a new sighting in both, they were not exposed together."""
+        first, second = self.views[0].missing, self.views[1].missing
+        if first is None:
+            return second or UNPAIRED
+        if second is None or _PAIRLESS_RANK[first] <= _PAIRLESS_RANK[second]:
+            return first
+        return second
+
     def counters(self) -> dict[str, int]:
+        """``estimates`` (cycles with one), then each of ``NO_ESTIMATE_CAUSES`` (cycles without one,
+        by cause: they add up to the cycles stepped), ``covariance_failures``, the masker's (3D
+        self-windowing) and each view's, prefixed ``VIEW.``: ``lost_frames``, ``unposed_frames``,
+        ``reacquire_requests`` and the setpoint limiter's clamps per axis."""
         counts = {
             "estimates": self.estimates,
-            "rejected_ray_gap": self.rejected_ray_gap,
-            "no_solution": self.no_solution,
+            **self.missed,
             "covariance_failures": self.covariance.failures,
         }
         if self.masker is not None:

@@ -28,6 +28,7 @@ from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
 from runtime.scheduler import Cycle, OverrunPolicy, Recorder, Scheduler, Task
 from runtime.uncertainty_metrics import UncertaintyMetrics
+from runtime.verdict import verdict
 
 log = logging.getLogger("gazeloop.session")
 
@@ -52,11 +53,6 @@ class RunResult:
 
     ok: bool
     summary: dict[str, Any] = field(default_factory=dict)
-
-
-# A run whose tracker produced a 3D estimate in fewer cycles than this share failed:
-# the target was out of one camera's view most of the time.
-MIN_ESTIMATE_SHARE = 0.5
 
 
 @dataclass
@@ -248,13 +244,11 @@ def _summary(
     truth: dict[str, Any] = loop.metrics.summary() if loop.metrics else dict.fromkeys(TruthMetrics.ERRORS)
     if loop.uncertainty is not None:
         truth.update(loop.uncertainty.summary())
-    ok = tracking.estimates >= MIN_ESTIMATE_SHARE * timings.cycles
-    error = (
-        None
-        if ok
-        else f"3D estimates in only {tracking.estimates} of {timings.cycles} cycles:"
-        " the target was out of a camera's view most of the run"
-    )
+    counters = tracking.counters()
+    outages = {f"board {n}": b.outage() for n, b in boards.items()} | {
+        f"head {n}": h.outage() for n, h in heads.items()
+    }
+    ok, error = verdict(timings.cycles, counters, outages)
     return {
         "ok": ok,
         "error": error,
@@ -273,7 +267,7 @@ def _summary(
         "digest": loop.digest.hexdigest(),
         "realtime_settings": applied,
         "counters": {
-            "tracking": tracking.counters(),
+            "tracking": counters,
             **{f"board.{n}": b.counters() for n, b in boards.items()},
             **{f"head.{n}": h.counters() for n, h in heads.items()},
         },

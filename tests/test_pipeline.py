@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import json
 from collections import deque
+from dataclasses import replace as with_
 
 import pytest
 
 from drivers import registry
 from drivers.errors import DeviceFaultError
 from drivers.registry import DeviceAddress, DeviceContext
-from drivers.types import AxisState, HeadState, Moments, WindowFeatures, WindowFlags
+from drivers.types import AxisState, FeatureFrame, HeadState, Moments, WindowFeatures, WindowFlags
 from runtime.cli import main
 from runtime.config import mock_rig
-from runtime.pipeline import TrackingTask, interpolate_head
+from runtime.pipeline import NO_ESTIMATE_CAUSES, TrackingTask, interpolate_head
 from runtime.scheduler import Cycle
 from sim_backends.devices import SimHead, open_sim_head
 
@@ -33,9 +34,7 @@ def test_interpolation_between_samples_and_at_the_ends() -> None:
     assert interpolate_head(deque([_head(0.0, 0.7)]), 0.5)[0] == 0.7
 
 
-def _frame(frame_id: int, exposure: float, u: int = 60) -> object:
-    from drivers.types import FeatureFrame
-
+def _frame(frame_id: int, exposure: float, u: int = 60) -> FeatureFrame:
     # a 3 x 2 block of pixels at columns u..u+2, rows 60..61
     pixels = [(uu, vv) for uu in range(u, u + 3) for vv in (60, 61)]
     m = Moments(
@@ -55,16 +54,51 @@ def _cycle(index: int, frames: dict, pans: dict) -> Cycle:
     return Cycle(index, t, 1e-3, frames, heads)
 
 
+def _solved(task: TrackingTask) -> int:
+    """Pairs that reached the two-view solution: estimates, and the pairs it refused."""
+    return task.estimates + task.missed["no_solution"] + task.missed["rejected_ray_gap"]
+
+
 def test_views_are_paired_by_exposure_time_across_cycles() -> None:
     """A frame that arrives a cycle later than its partner is still paired, once."""
     task = TrackingTask(mock_rig(), 1e-3)
     pans = {"left": 0.0625, "right": -0.0625}
     task.step(_cycle(10, {"left": _frame(9, 0.009), "right": None}, pans))
-    assert task.estimates == 0  # the right frame exposed at 9 ms has not arrived yet
+    assert _solved(task) == 0 and task.missed["no_frame"] == 1  # the right frame has not arrived yet
     task.step(_cycle(11, {"left": None, "right": _frame(9, 0.009, u=64)}, pans))
-    assert task.estimates + task.no_solution + task.rejected_ray_gap == 1
+    assert _solved(task) == 1
     task.step(_cycle(12, {"left": None, "right": None}, pans))
-    assert task.estimates + task.no_solution + task.rejected_ray_gap == 1  # no pair used twice
+    assert _solved(task) == 1 and task.missed["no_frame"] == 2  # no pair used twice
+
+
+def _empty(frame_id: int, exposure: float) -> FeatureFrame:
+    return FeatureFrame(frame_id, exposure, (WindowFeatures(Moments(0, 0, 0, 0, 0, 0), WindowFlags.LOST),))
+
+
+def test_each_cycle_without_a_pair_is_counted_once_by_its_cause() -> None:
+    task = TrackingTask(mock_rig(), 1e-3)
+    pans = {"left": 0.0625, "right": -0.0625}
+    steps = [
+        ({"left": None, "right": None}, "no_frame"),
+        ({"left": _frame(1, 0.001), "right": _empty(1, 0.001)}, "lost_target"),
+        ({"left": _empty(2, 0.002), "right": None}, "lost_target"),  # a lost target says more
+        # both views see the target, in frames exposed 1 ms apart (max_pair_skew_s is 0.6 ms)
+        ({"left": _frame(3, 0.0025), "right": _frame(3, 0.0035, u=64)}, "unpaired"),
+    ]
+    for k, (frames, cause) in enumerate(steps):
+        before = dict(task.missed)
+        task.step(_cycle(k, frames, pans))
+        assert {c: n - before[c] for c, n in task.missed.items() if n != before[c]} == {cause: 1}, k
+    counts = task.counters()
+    assert counts["estimates"] + sum(counts[c] for c in NO_ESTIMATE_CAUSES) == len(steps)
+
+
+def test_every_cycle_of_a_mock_run_is_an_estimate_or_a_counted_cause(capsys) -> None:
+    status = main(["run", "--mock", "--duration", "1", "--scenario", "occlusion", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    counts = summary["counters"]["tracking"]
+    assert counts["estimates"] + sum(counts[c] for c in NO_ESTIMATE_CAUSES) == summary["cycles"]
+    assert status == (0 if summary["ok"] else 1)
 
 
 def test_a_faulted_head_stops_the_task() -> None:
@@ -83,9 +117,7 @@ def test_a_faulted_head_stops_the_task() -> None:
 def test_lost_target_asks_for_reacquisition_after_n_frames() -> None:
     rig = mock_rig()
     task = TrackingTask(rig, 1e-3)
-    from drivers.types import FeatureFrame
-
-    empty = FeatureFrame(0, 0.0, (WindowFeatures(Moments(0, 0, 0, 0, 0, 0), WindowFlags.LOST),))
+    empty = _empty(0, 0.0)
     requests = []
     for k in range(2 * rig.tracking.reacquire_after_frames):
         cycle = _cycle(k, {"left": empty, "right": None}, {"left": 0.0, "right": 0.0})
@@ -121,8 +153,6 @@ def test_a_head_fault_fails_the_run_cleanly(monkeypatch: pytest.MonkeyPatch, cap
 def test_3d_masks_go_to_the_other_board_and_never_carry_nan() -> None:
     """In 3D mode a sighting in one view sends the other board a mask (lines through its epipole);
     encoders reading NaN make F non-finite: no mask is sent, the skip is counted."""
-    from dataclasses import replace as with_
-
     rig = mock_rig()
     task = TrackingTask(with_(rig, tracking=with_(rig.tracking, self_window="3d")), 1e-3)
     pans = {"left": 0.0625, "right": -0.0625}
@@ -157,6 +187,7 @@ def test_a_frame_older_than_the_encoder_history_is_not_used() -> None:
     left, right = task.views
     assert left.unposed_frames == right.unposed_frames == 1
     assert not left.sightings and not right.sightings and task.estimates == 0
+    assert task.missed["unposed_frame"] == 1  # the cycle's cause
     task.step(
         _cycle(k + 1, {"left": _frame(2, oldest + 1e-3), "right": _frame(2, oldest + 1e-3, u=64)}, pans)
     )
