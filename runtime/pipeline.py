@@ -13,7 +13,8 @@ from each new sighting's frontier points (``runtime.epipolar_masker``, section 9
 and, whenever a new ellipse arrives in either view, the two-view spheroid
 estimate (tracking.spheroid) from it and the other view's ellipse exposed
 closest in time (within ``tracking.max_pair_skew_s``), with each camera's pose from its
-head encoders interpolated to that frame's exposure time (section 6).
+head encoders interpolated to that frame's exposure time (section 6), kept only if it passes
+the plausibility gate (``runtime.tracking.gate``).
 
 Every cycle either yields an estimate (counted ``estimates``) or is counted once under the cause
 that kept it from one (``NO_ESTIMATE_CAUSES``), so ``estimates`` plus those counters is the
@@ -40,6 +41,7 @@ from runtime.epipolar_masker import EpipolarMasker
 from runtime.safety import SetpointLimiter
 from runtime.scheduler import Cycle
 from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_ellipse
+from runtime.tracking.gate import REJECTIONS, GateLimits, PlausibilityGate
 from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.perspective import (
     corrected_estimate,
@@ -69,9 +71,10 @@ NO_ESTIMATE_CAUSES = {
     UNPOSED_FRAME: "a view's frame was exposed before its head's oldest encoder sample kept",
     NO_FRAME: "a view had no new frame from its board",
     UNPAIRED: "the two views' newest frames were exposed further apart than tracking.max_pair_skew_s",
-    "no_solution": "the two ellipses gave no 3D solution (parallel rays, rays meeting behind a camera,"
-    " coinciding interpretation planes, round images)",
+    "no_solution": "the two ellipses gave no 3D solution (heads that do not both look at the target:"
+    " see tracking.min_vergence_ratio; rays meeting behind a camera; round images)",
     "rejected_ray_gap": "the two centroid rays missed each other by more than tracking.max_ray_gap_m",
+    **REJECTIONS,
 }
 """Every cause of a cycle without a 3D estimate: counter name -> what it means."""
 
@@ -271,6 +274,11 @@ class TrackingTask:
         self.perspective_correction = rig.tracking.perspective_correction
         self.covariance = CovarianceWork(rig, self.views)  # type: ignore[arg-type]
         self.shape_filter = ShapeFilter(rig.tracking.shape_filter_s, rig.tracking.vision_timeout_s)
+        self.min_vergence_ratio = rig.tracking.min_vergence_ratio
+        self.gate = PlausibilityGate(
+            GateLimits(*(getattr(rig.tracking, name) for name in GateLimits._fields)),  # same names
+            tuple((v.intrinsics.width, v.intrinsics.height) for v in self.views),  # type: ignore[arg-type]
+        )
         self.estimates = 0
         self.missed = dict.fromkeys(NO_ESTIMATE_CAUSES, 0)  # cycles without an estimate, by cause
         self._last_pair: tuple[int, int] | None = None
@@ -330,14 +338,28 @@ class TrackingTask:
         if pair is None:
             return self._miss(self._pairless_cause())
         s1, s2 = pair
+        gate = self.gate
+        rejection = gate.border(s1, s2)
+        if rejection is not None:
+            return self._miss(rejection)
         first, second = self.views
         pose1 = first.pose_at(s1.exposure_time)
         pose2 = second.pose_at(s2.exposure_time)
         self._pair_poses = ((s1.exposure_time, pose1), (s2.exposure_time, pose2))
         baseline = relative_pose(pose1, pose2)
-        spheroid = estimate_spheroid(s1.ellipse, s2.ellipse, baseline.rotation, baseline.translation)
+        spheroid = estimate_spheroid(
+            s1.ellipse,
+            s2.ellipse,
+            baseline.rotation,
+            baseline.translation,
+            min_vergence_ratio=self.min_vergence_ratio,
+        )
         if spheroid is None:
             return self._miss("no_solution")
+        # The correction builds on this first shape: a wild one would move the position by decimetres.
+        rejection = gate.implausible(spheroid)
+        if rejection is not None:
+            return self._miss(rejection)
         if self.perspective_correction:
             # with this pair's own first estimate (perspective.self_corrected_estimate, its first
             # solve not repeated), so that the estimate stays a function of the moments alone,
@@ -352,12 +374,19 @@ class TrackingTask:
                 spheroid.axis_cam1,
                 spheroid.semi_axes,
             )
-            spheroid = spheroid if corrected is None else corrected
+            if corrected is not None:
+                spheroid = corrected
+                rejection = gate.implausible(spheroid)
+                if rejection is not None:
+                    return self._miss(rejection)
         if spheroid.ray_gap > self.max_ray_gap:
             return self._miss("rejected_ray_gap")
         position = pose1.apply(np.asarray(spheroid.position_cam1))
         time = 0.5 * (s1.exposure_time + s2.exposure_time)  # the mean of the two exposures
         xyz = (float(position[0]), float(position[1]), float(position[2]))
+        rejection = gate.follow(time, xyz)
+        if rejection is not None:
+            return self._miss(rejection)
         self.estimates += 1
         shape = self.shape_filter.update(time, pose1.rotation @ spheroid.axis_cam1, spheroid.semi_axes)
         centroids = ((s1.pixel_ellipse.u, s1.pixel_ellipse.v), (s2.pixel_ellipse.u, s2.pixel_ellipse.v))

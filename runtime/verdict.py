@@ -8,8 +8,8 @@
 2. A run with a 3D estimate in fewer than ``MIN_ESTIMATE_SHARE`` of its cycles failed; the line
    names the most common reason of the cycles without one (the tracking task counts every such
    cycle once, by cause: ``runtime.pipeline.NO_ESTIMATE_CAUSES``), with its count.
-3. Otherwise it is ok.  Rejected estimates are among those causes, so the figures of an ok
-   run are those of the estimates it kept.
+3. Otherwise it is ok.  Estimates the plausibility gate rejected (``runtime.tracking.gate``)
+   are among those causes, so the figures of an ok run are those of the estimates it kept.
 
 A device fault that stops the run is not judged here: the session reports that error instead.
 """

@@ -16,6 +16,8 @@ from runtime.cli import main
 from runtime.config import mock_rig
 from runtime.pipeline import NO_ESTIMATE_CAUSES, TrackingTask, interpolate_head
 from runtime.scheduler import Cycle
+from runtime.session import RunOptions, run_rig
+from runtime.tracking.gate import REJECTIONS
 from sim_backends.devices import SimHead, open_sim_head
 
 
@@ -55,8 +57,8 @@ def _cycle(index: int, frames: dict, pans: dict) -> Cycle:
 
 
 def _solved(task: TrackingTask) -> int:
-    """Pairs that reached the two-view solution: estimates, and the pairs it refused."""
-    return task.estimates + task.missed["no_solution"] + task.missed["rejected_ray_gap"]
+    """Pairs that reached the two-view solution: estimates, and the pairs it or the gate refused."""
+    return task.estimates + sum(task.missed[k] for k in ("no_solution", "rejected_ray_gap", *REJECTIONS))
 
 
 def test_views_are_paired_by_exposure_time_across_cycles() -> None:
@@ -193,3 +195,41 @@ def test_a_frame_older_than_the_encoder_history_is_not_used() -> None:
     )
     assert len(left.sightings) == len(right.sightings) == 1  # a frame inside the history is used
     assert task.counters()["left.unposed_frames"] == 1
+
+
+def _rig(
+    pan: tuple[float, float],
+    amplitude_m: tuple[float, float, float] | None = None,
+    scenario: str = "circular",
+):
+    """The mock rig with both pan axes limited to ``pan`` and the target's motion widened."""
+    rig = mock_rig()
+    views = tuple(with_(v, pan=with_(v.pan, min_rad=pan[0], max_rad=pan[1])) for v in rig.view)
+    motion = rig.sim.motion if amplitude_m is None else with_(rig.sim.motion, amplitude_m=amplitude_m)
+    return with_(rig, view=views, sim=with_(rig.sim, scenario=scenario, motion=motion))
+
+
+def test_heads_that_look_parallel_fail_the_run_naming_no_solution() -> None:
+    """Heads that cannot turn look straight ahead, in parallel: under weak perspective both views
+    then see the target's axis alike, and the solution was noise (56 % position error, semi-axes
+    of kilometres) in a run that said ok; now there is no solution, and the run says so."""
+    result = run_rig(_rig((-0.001, 0.001)), RunOptions(duration_s=0.5))
+    summary = result.summary
+    assert not result.ok
+    assert summary["error"].startswith("3D estimates in only 0 of 500 cycles, most often no_solution"), (
+        summary
+    )
+    assert summary["counters"]["tracking"]["no_solution"] >= 490
+
+
+def test_a_head_held_at_its_pan_limit_gives_no_wrong_estimates() -> None:
+    """The target swings 0.3 m to each side, the heads may pan 0.2 rad: at the limit it runs to the
+    image edge (a truncated blob) and the heads look near parallel.  Those pairs gave semi-axes of
+    kilometres and a 32 % RMS position error in a run that said ok; the gate and the vergence
+    bound reject them, counted by reason, and the estimates kept are as good as the mock rig's."""
+    summary = run_rig(_rig((-0.5, 0.2), (0.3, 0.03, 0.02)), RunOptions(duration_s=2.5)).summary
+    counts = summary["counters"]["tracking"]
+    assert counts["rejected_border"] > 100 and counts["no_solution"] > 100, counts
+    assert summary["position_max_error_m"] < 0.02, counts  # 7.9 mm; 1.48 m before the gate
+    assert summary["position_rms_error_pct"] < 1.0  # 0.28 %
+    assert counts["estimates"] + sum(counts[c] for c in NO_ESTIMATE_CAUSES) == summary["cycles"]

@@ -180,6 +180,7 @@ def _truth_as_estimate(scene: StereoScene) -> SpheroidEstimate:
         (th_y[0], th_y[1]),
         scene.semi_axes,
         axis_cam1,
+        math.nan,  # a figure of the pair's rays, not of the truth
     )
 
 

@@ -61,6 +61,7 @@ class SpheroidEstimate(NamedTuple):
     theta_y: tuple[float, float]  # per view, rad, in (-pi/2, pi/2]: axis' tilt out of the image plane
     semi_axes: tuple[float, float]  # (as, bs), m; as along the symmetry axis
     axis_cam1: NDArray[np.float64]  # unit vector along the symmetry axis, camera-1 frame (sign meaningless)
+    ray_sin2: float  # sin^2 of the angle between the two centroid rays: the depths' conditioning
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -80,6 +81,7 @@ def estimate_spheroid(
     *,
     min_ray_sin2: float = MIN_RAY_SIN2,
     min_plane_sin: float = MIN_PLANE_SIN,
+    min_vergence_ratio: float = 0.0,
 ) -> SpheroidEstimate | None:
     """Centre, axis and semi-axes of a prolate spheroid seen in two views.
 
@@ -108,6 +110,15 @@ def estimate_spheroid(
 
     Returns ``None`` (degenerate input) when:
 
+    * the optical axes converge less than ``min_vergence_ratio`` (0, the default: never
+      checked) times the two centroid rays do (sines of the angles): the weak-perspective
+      model sees each view along its optical axis, so with heads that do not look at the
+      target (parallel heads, or one held at its limit while the other follows) its error
+      swamps what the two views tell of the axis.  Parallel optical axes give both images of
+      the axis the same direction, and the small differences perspective adds a solution
+      that is noise: semi-axes of kilometres, and a perspective correction built on them
+      moved the position by decimetres in the mock rig.  Heads that track the target have a
+      ratio of 1 (0.82 at least over the mock rig's scenarios);
     * the rays are parallel, ``sin^2(angle) < min_ray_sin2``: the target is on
       the baseline (both cameras see it in the same direction) or at
       infinity; the depths are unobservable;
@@ -141,6 +152,10 @@ def estimate_spheroid(
     # det = |p x q2|^2 = pp qq sin^2(angle between the rays).
     det = pp * qq - pq * pq
     if not det >= min_ray_sin2 * pp * qq:  # `not >=` also rejects NaN input
+        return None
+    ray_sin2 = det / (pp * qq)
+    # R_b e_z is camera 1's optical axis in camera 2: its sine with e_z is the optical axes'.
+    if r02 * r02 + r12 * r12 < min_vergence_ratio * min_vergence_ratio * ray_sin2:
         return None
     tz1 = (pq * qt - qq * pt) / det
     tz2 = (pp * qt - pq * pt) / det
@@ -218,4 +233,6 @@ def estimate_spheroid(
     a_s = math.sqrt(as2) if as2 > 0.0 else 0.0
 
     axis = np.array((cz1 * cy1, sz1 * cy1, -sy1))
-    return SpheroidEstimate(position, (tz1, tz2), ray_gap, (th_z1, th_z2), (th_y1, th_y2), (a_s, bs), axis)
+    return SpheroidEstimate(
+        position, (tz1, tz2), ray_gap, (th_z1, th_z2), (th_y1, th_y2), (a_s, bs), axis, ray_sin2
+    )
