@@ -237,6 +237,15 @@ def _summary(
     heads: dict[str, PanTiltHead],
     applied: list[str],
 ) -> dict[str, Any]:
+    """What ``--json`` prints of a run that ended, its devices closed.
+
+    ``ok`` and ``error`` are ``runtime.verdict``'s, from the tracking counters and each device's
+    ``outage()``.  A board whose link broke is not a reason to stop the run: its driver keeps
+    reconnecting, the heads hold position without its frames (``tracking.vision_timeout_s``)
+    and a board plugged back in is tracked again; one still down at the end fails the run,
+    named with its last link error (docs/safety.md).  ``run_rig`` puts the error of a run that
+    stopped on a fault in their place.
+    """
     timings = loop.scheduler.timings
     assert timings is not None
     tracking = loop.tracking
