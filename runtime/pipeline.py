@@ -58,8 +58,9 @@ _REACQUIRING = int(WindowFlags.REACQUIRING)
 # frame's exposure time across a board latency of up to this many periods.
 HISTORY = 16
 
-# Why a view has no new sighting this cycle (ViewTracker.missing); the first of the views'
-# names the cycle's cause when no pair is new, in this order (a lost target explains more).
+# Why a view has no new sighting this cycle (ViewTracker.missing).  When no pair is new, the
+# views' reasons name the cycle's cause, the lower rank winning (a lost target explains more),
+# and with a new sighting in both it is UNPAIRED.
 LOST_TARGET = "lost_target"
 UNPOSED_FRAME = "unposed_frame"
 NO_FRAME = "no_frame"
