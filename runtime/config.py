@@ -175,38 +175,50 @@ class TrackingSettings(Settings):
         default=0.5,
         metadata=doc(
             "no 3D solution while the optical axes converge less than this share of the angle between"
-            " the two lines of sight to the target (heads that do not look at it: its axis is lost)"
+            " the two lines of sight to the target (heads that do not look at it: its axis is lost)",
+            0.0,
+            1.0,
         ),
     )
     min_ray_angle_rad: float = field(
         default=0.01,
         metadata=doc(
-            "reject a 3D estimate whose two centroid rays are nearer parallel (depth ill-posed), rad"
+            "reject a 3D estimate whose two centroid rays are nearer parallel (depth ill-posed), rad",
+            0.0,
+            1.0,
         ),
     )
     min_semi_axis_m: float = field(
-        default=0.002, metadata=doc("reject a 3D estimate with a semi-axis shorter than this, m")
+        default=0.002, metadata=doc("reject a 3D estimate with a semi-axis shorter than this, m", 1e-6, 10.0)
     )
     max_semi_axis_m: float = field(
-        default=0.5, metadata=doc("reject a 3D estimate with a semi-axis longer than this, m")
+        default=0.5, metadata=doc("reject a 3D estimate with a semi-axis longer than this, m", 1e-6, 100.0)
     )
     min_depth_m: float = field(
         default=0.2,
-        metadata=doc("reject a 3D estimate nearer to either camera than this (along its axis), m"),
+        metadata=doc(
+            "reject a 3D estimate nearer to either camera than this (along its axis), m", 1e-3, 100.0
+        ),
     )
     max_depth_m: float = field(
-        default=5.0, metadata=doc("reject a 3D estimate further from either camera than this, m")
+        default=5.0, metadata=doc("reject a 3D estimate further from either camera than this, m", 1e-3, 1e4)
     )
     max_target_speed_m_s: float = field(
         default=10.0,
-        metadata=doc("reject a 3D estimate further from the last accepted one than this speed reaches, m/s"),
+        metadata=doc(
+            "reject a 3D estimate further from the last accepted one than this speed reaches, m/s",
+            1e-3,
+            1e4,
+        ),
     )
     jump_tolerance_m: float = field(
-        default=0.01, metadata=doc("what that reach adds for the estimates' noise, m")
+        default=0.01, metadata=doc("what that reach adds for the estimates' noise, m", 0.0, 10.0)
     )
     border_margin_px: float = field(
         default=1.0,
-        metadata=doc("reject a 3D estimate whose target comes this near an image border (truncated), px"),
+        metadata=doc(
+            "reject a 3D estimate whose target comes this near an image border (truncated), px", 0.0, 64.0
+        ),
     )
 
     def check(self) -> None:
@@ -214,19 +226,9 @@ class TrackingSettings(Settings):
             raise FieldError(
                 "self_window", f"must be one of {', '.join(SELF_WINDOW_MODES)}", self.self_window
             )
-        if not 0 <= self.min_vergence_ratio <= 1:
-            raise ConfigurationError("tracking.min_vergence_ratio must be in [0, 1]")
-        if not 0 <= self.min_ray_angle_rad <= 1:
-            raise ConfigurationError("tracking.min_ray_angle_rad must be in [0, 1] rad")
-        # an infinite upper bound (TOML inf) turns its check off
-        if not 0 < self.min_semi_axis_m < self.max_semi_axis_m:
-            raise ConfigurationError("tracking: need 0 < min_semi_axis_m < max_semi_axis_m")
-        if not 0 < self.min_depth_m < self.max_depth_m:
-            raise ConfigurationError("tracking: need 0 < min_depth_m < max_depth_m")
-        if not (self.max_target_speed_m_s > 0 and self.jump_tolerance_m >= 0):
-            raise ConfigurationError("tracking.max_target_speed_m_s must be > 0 and jump_tolerance_m >= 0")
-        if not 0 <= self.border_margin_px <= 64:
-            raise ConfigurationError("tracking.border_margin_px must be in [0, 64]")
+        for low, high in (("min_semi_axis_m", "max_semi_axis_m"), ("min_depth_m", "max_depth_m")):
+            if not getattr(self, low) < getattr(self, high):
+                raise FieldError(high, f"must exceed {low} = {getattr(self, low)!r}", getattr(self, high))
 
 
 @dataclass(frozen=True)

@@ -75,8 +75,9 @@ def test_a_short_report_measures_the_mock_rig() -> None:
     assert rows["distance to camera 1"]["sigma"] > 0.0  # a covariance was propagated
     assert report["table2"]["static"]["position"]["nees"] > 0.0
     occlusion = {r["self_window"]: r for r in report["occlusion"]}
-    assert occlusion["3d"]["position_rms_error_mm"] < 0.3 * occlusion["2d"]["position_rms_error_mm"]
-    assert occlusion["3d"]["centroid_rms_error_px"] < 0.2 * occlusion["2d"]["centroid_rms_error_px"]
+    # the 2D window's merged blob gives implausible estimates, which the gate rejects (so the ones
+    # kept are as accurate as 3D's): 3D keeps nearly every cycle (99.9 % against 52.8 % measured)
+    assert occlusion["3d"]["estimate_share_pct"] > 1.5 * occlusion["2d"]["estimate_share_pct"]
     text = format_report(report)
     assert "Table 2, static target" in text and "Occlusion scenario" in text and "Sensitivity" in text
     one_degree_y = next(r for r in report["sensitivity"] if r["axis"] == "y" and r["angle_deg"] == 1.0)

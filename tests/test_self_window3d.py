@@ -28,11 +28,14 @@ def runs() -> dict[str, dict]:
 
 def test_3d_self_windowing_keeps_the_obstacle_out_of_the_estimate(runs: dict[str, dict]) -> None:
     """The seed's claim: the conventional window merges target and obstacle once they touch in one
-    view and keeps both; the epipolar mask from the other view cuts the obstacle away."""
+    view and keeps both; the epipolar mask from the other view cuts the obstacle away.  The merged
+    blob's estimates (decimetres off) are rejected by the plausibility gate, so in 2D the tracker
+    loses its 3D estimate for much of the run; in 3D it keeps nearly every cycle."""
     two, three = runs["2d"], runs["3d"]
     assert three["ok"], three.get("error")
-    assert two["position_rms_error_m"] > 0.05  # the merged window drags the estimate by > 5 cm
-    assert three["position_rms_error_m"] < 0.2 * two["position_rms_error_m"]
+    assert two["counters"]["tracking"]["rejected_shape"] > 0.2 * two["cycles"]  # 641 of 1600
+    assert three["counters"]["tracking"]["rejected_shape"] == 0
+    assert three["counters"]["tracking"]["estimates"] > 1.5 * two["counters"]["tracking"]["estimates"]
     assert three["position_rms_error_pct"] < 2.0
     counters = three["counters"]["tracking"]
     assert counters["masks_sent"] > 2 * 0.9 * DURATION_S * 1000  # both boards, nearly every cycle
