@@ -2,7 +2,7 @@
 
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [--symlink PATH]
                          [--heartbeat-lost NODE] [--tpdo-drop NODE:P] [--tpdo-delay NODE:SYNCS]
-                         [--bus-off NODE] [--seed N]
+                         [--bus-off NODE] [--seed N] [--malformed-every N]
 
 prints the pty's path (or ``--symlink``) on stdout, one line, then serves until Ctrl-C or
 SIGTERM.  Point the loop or the conformance suite at it with
@@ -11,6 +11,8 @@ and a real serial link; the adapter process hosts one ``SimDrive`` per node on i
 bus (``sim_backends.links.slcan_pty``, ``sim_backends.cia402``).  The default nodes are the
 mock rig's: left head 1 (pan) and 2 (tilt), right head 3 and 4.  The fault options start a
 drive with that standing fault (``FaultSettings``), for trying a host's watchdogs.
+``--malformed-every N`` makes the adapter follow every N-th frame to the host with a line that is
+no slcan frame (``sim_backends.links.slcan.MALFORMED_LINES``), for trying that a host drops them.
 Exit status 0 after a stop, 2 for bad options (one line on stderr).
 """
 
@@ -49,6 +51,16 @@ def _pair(text: str, kind: type[float] | type[int]) -> tuple[int, float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not NODE:VALUE") from None
 
 
+def _non_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 0")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gazeloop sim pantilt", description="Serve simulated CiA 402 drives behind an slcan pty."
@@ -66,6 +78,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--tpdo-delay", type=lambda t: _pair(t, int), action="append", default=[], metavar="NODE:SYNCS"
+    )
+    parser.add_argument(
+        "--malformed-every",
+        type=_non_negative,
+        default=0,
+        metavar="N",
+        help="the adapter sends a malformed line after every N-th frame (0: never)",
     )
     parser.add_argument("--stdin-eof-stops", action="store_true", help=argparse.SUPPRESS)
     return parser
@@ -119,6 +138,10 @@ def serve(argv: Sequence[str]) -> int:
 
     with _drives_on_a_direct_link(ns.nodes, faults) as link:
         serve_slcan_pty(
-            bus=link.host, bus_pushes=link.push_to, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops
+            bus=link.host,
+            bus_pushes=link.push_to,
+            symlink=ns.symlink,
+            stdin_eof_stops=ns.stdin_eof_stops,
+            malformed_every=ns.malformed_every,
         )
     return 0

@@ -30,6 +30,7 @@ from sim_backends.links.pty_server import DeviceProcess
 from sim_backends.links.slcan import (
     FLAG_DATA_OVERRUN,
     FLAG_RX_QUEUE_FULL,
+    MALFORMED_LINES,
     EchoNode,
     SlcanAdapter,
     SlcanPtyServer,
@@ -145,6 +146,8 @@ def test_frames_from_the_host_go_onto_the_bus(line: bytes, expected: can.Message
         b"t1239" + b"00" * 9,  # DLC 9
         b"t1232AA",  # fewer data bytes than the DLC
         b"t1231AABB",  # more
+        b"t1231A",  # half a data byte
+        b"T123456782AAB",  # one and a half
         b"t12310x",  # not hex
         b"t 1231A",
         b"t1_231A",
@@ -172,6 +175,15 @@ def test_bus_frames_reach_the_host_in_order_as_slcan_lines() -> None:
         assert a.device.deliver(msg, 0.0)
     assert a.device.transmit(0.0, 1000) == b"t7FF80001020304050607\rT0000000A0\rr0122\rR1ABCDEF00\r"
     assert a.device.next_event(0.0) is None
+
+
+def test_malformed_every_n_follows_every_nth_frame_with_the_next_malformed_line() -> None:
+    a = Adapter(malformed_every=2).opened()
+    for i in range(4):
+        assert a.device.deliver(frame(i), 0.0)
+    lines = [b"t0000\r", b"t0010\r", MALFORMED_LINES[0], b"t0020\r", b"t0030\r", MALFORMED_LINES[1]]
+    assert a.device.transmit(0.0, 1000) == b"".join(lines)
+    assert (a.device.counters.frames_to_host, a.device.counters.malformed_to_host) == (4, 2)
 
 
 def test_a_line_split_by_a_small_budget_arrives_whole() -> None:
@@ -245,7 +257,13 @@ def test_a_full_tx_queue_loses_new_frames_counts_them_and_flags_an_overrun() -> 
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"tx_queue_frames": 0}, {"version": "10.3"}, {"version": "10131"}, {"serial_number": "GZ-1"}],
+    [
+        {"tx_queue_frames": 0},
+        {"version": "10.3"},
+        {"version": "10131"},
+        {"serial_number": "GZ-1"},
+        {"malformed_every": -1},
+    ],
 )
 def test_bad_adapter_settings_are_refused(kwargs: dict[str, object]) -> None:
     with pytest.raises(ConfigurationError):
@@ -259,6 +277,23 @@ def test_any_bytes_get_exactly_one_answer_per_cr_and_never_raise(chunks: list[by
     out = b"".join(a.ask(chunk) for chunk in chunks)
     # Every answer ends in CR or is a BEL, and no answer contains another.
     assert out.count(b"\r") + out.count(b"\a") == b"".join(chunks).count(b"\r")
+
+
+# Lines that look like frame commands: a frame letter, then mostly hex digits, some not.
+FRAME_LIKE = st.builds(
+    lambda command, body: (command + body + "\r").encode("latin-1"),
+    st.sampled_from("tTrR"),
+    st.text(alphabet="0123456789ABCDEFabcdef8xZ \x00\xff", max_size=26),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(FRAME_LIKE, min_size=1, max_size=8))
+def test_an_open_channel_answers_any_frame_like_garbage_and_goes_on(lines: list[bytes]) -> None:
+    a = Adapter().opened()
+    out = a.ask(b"".join(lines))
+    assert out.count(b"\r") + out.count(b"\a") == b"".join(lines).count(b"\r")
+    assert a.ask(b"V\r") == b"V1013\r"
 
 
 # -- python-can's slcan driver on the pty ------------------------------------------------

@@ -48,6 +48,11 @@ python-can's driver ignores every answer (it never reads one except for
 (already open) are answered BEL, as a Lawicel adapter does, and counted in
 ``SlcanCounters.bels``; nothing else of a normal session draws a BEL.
 
+A faulty adapter (or a noisy USB link) is one option away: with ``malformed_every=N`` every N-th
+frame queued for the host is followed by one line that is no slcan frame or answer, the next of
+``MALFORMED_LINES`` in turn (counted in ``SlcanCounters.malformed_to_host``), for testing that a
+host drops such lines and reads on.
+
 The link to the host is modelled, not the CAN wire: frames for the host wait
 in a bounded queue (``tx_queue_frames`` entries, answers included) while the
 host does not read; what finds it full is lost and counted as an overrun
@@ -109,14 +114,25 @@ _BEL = b"\a"
 _MAX_LINE = 1 + 8 + 1 + 16
 _STANDARD_MAX_ID = 0x7FF
 _EXTENDED_MAX_ID = 0x1FFFFFFF
-# One regex per frame command: id digits, DLC, data digits (none for remote
+# One regex per frame command: id digits, DLC, data bytes as digit pairs (none for remote
 # frames).  Explicit hex classes, because int(x, 16) also takes "0x", "_" and spaces.
 _FRAME_COMMANDS = {
-    "t": (re.compile(r"([0-9A-Fa-f]{3})([0-8])([0-9A-Fa-f]*)"), False, False),
-    "T": (re.compile(r"([0-9A-Fa-f]{8})([0-8])([0-9A-Fa-f]*)"), True, False),
+    "t": (re.compile(r"([0-9A-Fa-f]{3})([0-8])((?:[0-9A-Fa-f]{2})*)"), False, False),
+    "T": (re.compile(r"([0-9A-Fa-f]{8})([0-8])((?:[0-9A-Fa-f]{2})*)"), True, False),
     "r": (re.compile(r"([0-9A-Fa-f]{3})([0-8])()"), False, True),
     "R": (re.compile(r"([0-9A-Fa-f]{8})([0-8])()"), True, True),
 }
+MALFORMED_LINES: tuple[bytes, ...] = (
+    b"t12Z1AA\r",  # a letter among the id digits
+    b"t1238AA\r",  # truncated: DLC 8, one data byte
+    b"t1239" + b"00" * 9 + b"\r",  # DLC 9 on classic CAN
+    b"T" + b"F" * 300 + b"\r",  # longer than any slcan line
+    b"\xfe\xed\x80\xff\r",  # not ASCII
+    b"\x00\x17q#\x7f\r",  # control bytes
+    b"t12\r",  # cut off before the DLC
+)
+"""What ``malformed_every`` injects, in this order, round and round; none contains a CR or BEL
+before its end, so each is exactly one line for the host."""
 _VERSION = re.compile(r"[0-9]{4}")
 _SERIAL = re.compile(r"[0-9A-Za-z]{4}")
 # How often the bridge's and the echo node's reader threads look for a stop
@@ -140,6 +156,8 @@ class SlcanCounters:
     """Bus frames the host did not get: channel closed, or slcan cannot carry them (CAN FD, error frames)."""
     not_sent: int = 0
     """Frames the host sent (and had answered) that the bus refused."""
+    malformed_to_host: int = 0
+    """Malformed lines injected (``malformed_every``) and queued for the host."""
 
 
 class SlcanAdapter:
@@ -153,7 +171,7 @@ class SlcanAdapter:
     node sends in reply to it, as on a real adapter.  ``version`` is four
     digits (hardware, software: python-can reads them as two decimal
     numbers), ``serial_number`` four letters or digits.  ``counters`` may be
-    shared with other sessions' adapters.
+    shared with other sessions' adapters.  ``malformed_every``: see the module docstring (0: never).
     """
 
     def __init__(
@@ -164,7 +182,10 @@ class SlcanAdapter:
         version: str = "1013",
         serial_number: str = "GZL0",
         counters: SlcanCounters | None = None,
+        malformed_every: int = 0,
     ) -> None:
+        if malformed_every < 0:
+            raise ConfigurationError(f"malformed_every must be >= 0 (0: never), got {malformed_every}")
         if tx_queue_frames < 1:
             raise ConfigurationError(f"tx_queue_frames must be >= 1, got {tx_queue_frames}")
         if not _VERSION.fullmatch(version):
@@ -176,6 +197,8 @@ class SlcanAdapter:
         self._version = version
         self._serial = serial_number
         self.counters = counters if counters is not None else SlcanCounters()
+        self._malformed_every = malformed_every
+        self._frames_queued = 0  # this session's, for malformed_every
         self._lock = threading.Lock()
         self._out: deque[bytes] = deque()
         self._line = bytearray()
@@ -260,6 +283,9 @@ class SlcanAdapter:
                 return False
             self._out.append(self._encode(msg, now))
             self.counters.frames_to_host += 1
+            self._frames_queued += 1
+            if self._malformed_every and self._frames_queued % self._malformed_every == 0:
+                self._inject_malformed()
             return True
 
     # -- inside the lock ----------------------------------------------------------
@@ -270,6 +296,13 @@ class SlcanAdapter:
             self._overlong = True
             part = part[: max(0, room)]
         self._line += part
+
+    def _inject_malformed(self) -> None:
+        """Queue the next of ``MALFORMED_LINES`` (if there is room: else it is simply not sent)."""
+        if len(self._out) < self._queue_limit:
+            line = MALFORMED_LINES[self.counters.malformed_to_host % len(MALFORMED_LINES)]
+            self._out.append(line)
+            self.counters.malformed_to_host += 1
 
     def _reply(self, answer: bytes) -> None:
         if answer == _BEL:
@@ -363,6 +396,7 @@ class SlcanPtyServer(PtyServer):
     Nothing else may read ``bus``; send on it from other bus instances.
     With ``pushed``, nothing reads ``bus``: its owner hands each frame on it
     to ``from_bus`` (from any thread), e.g. a ``DirectLink``'s ``push_to``.
+    ``malformed_every``: every session's adapter injects malformed lines (``SlcanAdapter``).
     """
 
     def __init__(
@@ -376,6 +410,7 @@ class SlcanPtyServer(PtyServer):
         symlink: str | os.PathLike[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
         pushed: bool = False,
+        malformed_every: int = 0,
     ) -> None:
         self.counters = SlcanCounters()
         """Totals over all sessions."""
@@ -387,6 +422,7 @@ class SlcanPtyServer(PtyServer):
                 version=version,
                 serial_number=serial_number,
                 counters=self.counters,
+                malformed_every=malformed_every,
             )
 
         new_adapter()  # check the settings now, not at the first host open

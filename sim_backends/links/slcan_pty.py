@@ -9,7 +9,8 @@ do not end it (a host may reopen, as with an adapter that stays plugged in).
 Command line (what ``spawn_slcan_pty`` runs)::
 
     python -m sim_backends.links.slcan_pty [package.module:on_bus [ARG ...]]
-        [--channel NAME] [--tx-queue FRAMES] [--symlink PATH] [--stdin-eof-stops]
+        [--channel NAME] [--tx-queue FRAMES] [--malformed-every N] [--symlink PATH]
+        [--stdin-eof-stops]
 
 prints the pty path (or ``--symlink``) on stdout, one line, then serves
 until SIGTERM or SIGINT (or, with ``--stdin-eof-stops``, until its stdin
@@ -50,6 +51,7 @@ def serve_slcan_pty(
     stdin_eof_stops: bool = False,
     bus: can.BusABC | None = None,
     bus_pushes: Callable[[Callable[[can.Message], None] | None], None] | None = None,
+    malformed_every: int = 0,
 ) -> None:
     """Serve an slcan adapter on a new pty, ``on_bus``'s nodes on its internal bus, until stopped.
 
@@ -63,13 +65,20 @@ def serve_slcan_pty(
     internal bus, already with its nodes, instead of a ``virtual_can`` with ``on_bus``'s.
     ``bus_pushes(receiver)``: ``bus`` hands its frames to ``receiver`` itself (``DirectLink.push_to``)
     instead of being read by a thread of the server's (called with None once the server is gone).
+    ``malformed_every``: the adapter follows every N-th frame to the host with a malformed line
+    (``SlcanAdapter``; 0: never).
     Returns normally after a stop; errors of the server or the nodes propagate.
     """
     internal = contextlib.nullcontext(bus) if bus is not None else virtual_can(on_bus, channel=channel)
     pushed = bus_pushes is not None
     with internal as port:
         server = SlcanPtyServer(
-            port, tx_queue_frames=tx_queue_frames, link=link, symlink=symlink, pushed=pushed
+            port,
+            tx_queue_frames=tx_queue_frames,
+            link=link,
+            symlink=symlink,
+            pushed=pushed,
+            malformed_every=malformed_every,
         )
         if bus_pushes is not None:
             bus_pushes(server.from_bus)
@@ -91,6 +100,7 @@ def spawn_slcan_pty(
     *on_bus_args: str,
     channel: str | None = None,
     tx_queue_frames: int | None = None,
+    malformed_every: int | None = None,
     symlink: str | os.PathLike[str] | None = None,
     python: str = sys.executable,
     timeout: float = 10.0,
@@ -114,6 +124,8 @@ def spawn_slcan_pty(
         argv += ["--channel", channel]
     if tx_queue_frames is not None:
         argv += ["--tx-queue", str(tx_queue_frames)]
+    if malformed_every is not None:
+        argv += ["--malformed-every", str(malformed_every)]
     if symlink is not None:
         argv += ["--symlink", os.fspath(symlink)]
     argv.append("--stdin-eof-stops")
@@ -130,6 +142,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("args", nargs="*", help="on_bus arguments, as strings")
     parser.add_argument("--channel", help="name of the internal virtual CAN channel")
     parser.add_argument("--tx-queue", type=int, default=DEFAULT_TX_QUEUE_FRAMES, help="TX queue, in lines")
+    parser.add_argument(
+        "--malformed-every", type=int, default=0, metavar="N", help="a malformed line after every N-th frame"
+    )
     parser.add_argument("--symlink", help="keep a stable symlink to the pty here (printed instead)")
     parser.add_argument("--stdin-eof-stops", action="store_true", help="stop when stdin is closed")
     ns = parser.parse_intermixed_args(argv)
@@ -137,6 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("arguments given without on_bus")
     if ns.tx_queue < 1:
         parser.error("--tx-queue must be >= 1")
+    if ns.malformed_every < 0:
+        parser.error("--malformed-every must be >= 0")
     on_bus: OnBus | None = None
     if ns.on_bus is not None:
         try:
@@ -154,6 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             on_bus,
             channel=ns.channel,
             tx_queue_frames=ns.tx_queue,
+            malformed_every=ns.malformed_every,
             symlink=ns.symlink,
             stdin_eof_stops=ns.stdin_eof_stops,
         )
