@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import termios
 import time
+import tty
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -12,7 +15,9 @@ import pytest
 
 from drivers.cia402.address import CanAddress
 from drivers.cia402.bus import SharedBus, shared_bus_key
+from drivers.cia402.slcan import BufferedSlcanBus
 from drivers.errors import LinkBrokenError
+from sim_backends.links.slcan import MALFORMED_LINES
 
 
 @dataclass(eq=False)
@@ -123,3 +128,33 @@ def test_a_vanished_bus_is_one_link_broken_error_naming_the_drives_lost(shared: 
         match=r"CAN bus virtual/.* broke \(Cannot operate on a closed bus\): lost left node 1, left node 2$",
     ):
         shared.check()
+
+
+def test_malformed_slcan_lines_are_counted_and_reception_goes_on() -> None:
+    master, slave = os.openpty()
+    tty.setraw(slave, termios.TCSANOW)
+    path = os.ttyname(slave)
+    os.close(slave)
+    slcan = SharedBus(
+        CanAddress("slcan", path, 1_000_000),
+        opener=lambda: BufferedSlcanBus(channel=path, bitrate=1_000_000, sleep_after_open=0),
+    )
+    try:
+        received: list[bytes] = []
+        slcan.acquire().subscribe(0x181, lambda can_id, data, timestamp: received.append(bytes(data)))
+        for i in range(4):  # the reader thread receives: every frame, past every malformed line
+            os.write(master, b"t1811%02X\r" % i + MALFORMED_LINES[i])
+        deadline = time.monotonic() + 5.0
+        while len(received) < 4 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        slcan.use_polling()  # and so does poll(), in the caller's thread
+        os.write(master, MALFORMED_LINES[4] + b"t181104\r")
+        while len(received) < 5 and time.monotonic() < deadline:
+            slcan.poll()
+        assert received == [bytes([i]) for i in range(5)]
+        assert slcan.error is None and slcan.malformed_lines == 5
+        slcan.release()
+        assert slcan.malformed_lines == 5  # kept once the bus is closed
+    finally:
+        slcan.release()
+        os.close(master)

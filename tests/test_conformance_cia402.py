@@ -314,6 +314,20 @@ def test_the_pantilt_simulator_behind_its_slcan_pty_passes_every_clause() -> Non
         )
     assert report.passed, format_table(report)
     assert [v.status for v in report.verdicts()] == [Status.PASS] * len(IDS)
+    assert report.properties["malformed lines dropped"] == "0"
+
+
+def test_malformed_lines_from_the_adapter_are_dropped_counted_and_the_drive_passes(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # The same through the command, with the adapter following every 20th frame by a malformed line.
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", "1"]
+    with spawn_device_process([*argv, "--malformed-every", "20", "--stdin-eof-stops"], cwd=REPO) as sim:
+        status = main([f"can://slcan/{sim.path}?sleep_after_open=0&node=1", *FAST_ARGS])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    dropped = re.search(r"^  malformed lines dropped: (\d+) \(the last: .+\)$", out, re.MULTILINE)
+    assert dropped is not None and int(dropped[1]) > 0, out
 
 
 def test_drive_that_goes_silent_mid_run_gives_a_report_and_is_left_alone() -> None:

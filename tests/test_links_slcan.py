@@ -44,6 +44,8 @@ ROOT = Path(__file__).resolve().parent.parent
 ECHO = "sim_backends.links.slcan:EchoNode"
 # What the adapter answers to python-can's open sequence C, S8, "", O, O.
 OPEN_ANSWERS = b"\a\r\r\r\a"
+# python-can sends the empty line (no CAN FD data bitrate) from 4.6 on; 4.5 opens with C, S8, O, O.
+HOST_OPEN_ANSWERS = OPEN_ANSWERS if tuple(map(int, can.__version__.split(".")[:2])) >= (4, 6) else b"\a\r\r\a"
 
 
 @pytest.fixture(autouse=True)
@@ -341,7 +343,7 @@ def test_in_a_thread_host_frames_appear_on_the_internal_bus_and_back() -> None:
         observer = can.Bus(interface="virtual", channel=port.channel_id)
         try:
             with slcan_host(server.path) as host:
-                assert read_exact(host.serialPortOrig, len(OPEN_ANSWERS)) == OPEN_ANSWERS
+                assert read_exact(host.serialPortOrig, len(HOST_OPEN_ANSWERS)) == HOST_OPEN_ANSWERS
                 assert host.get_version(5.0) == (10, 13)
                 assert host.get_serial_number(5.0) == "GZL0"
                 sent = frame(0x321, b"\x01\x02\x03")

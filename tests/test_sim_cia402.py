@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import can
 import canopen
 import pytest
-from canopen.objectdictionary import UNSIGNED24, VISIBLE_STRING, ODVariable
+from canopen.objectdictionary import VISIBLE_STRING, ODVariable
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
@@ -61,6 +61,7 @@ P402_NAMES = {  # canopen's names, to check our statuswords against its decoder
     PowerState.FAULT: "FAULT",
 }
 UNLIMITED = 0xFFFFFFFF
+UNSIGNED24 = 0x0016  # CiA 301's data type index (canopen names it only from 2.3 on)
 
 
 def trapezoid(t: float, accel: float = 100.0, speed: float = 3.0) -> float:

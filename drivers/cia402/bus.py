@@ -17,6 +17,10 @@ the whole run, kept in ``DeviceContext.shared`` under ``shared_bus_key``:
   answers.  That attribution assumes a drive answers a SYNC before the next
   one (CiA 301's synchronous window), which the bus-load check keeps
   plausible.
+* ``malformed_lines``: what the adapter sent that was neither a frame nor an
+  answer, dropped by the slcan bus (``drivers.cia402.slcan``), over every
+  opening of the bus; reception goes on past them.  Other interfaces hand
+  python-can no such bytes: 0.
 
 Reception.  Frames go to canopen's listener (which dispatches them by COB-ID
 to the SDO clients, NMT masters and the heads' callbacks) from one of two
@@ -50,6 +54,7 @@ import canopen
 from drivers.cia402.address import CanAddress, open_bus
 from drivers.cia402.busload import BusLoad, bus_load
 from drivers.cia402.dictionary import SYNC_COB_ID
+from drivers.cia402.slcan import BufferedSlcanBus
 from drivers.errors import LinkBrokenError
 
 log = logging.getLogger(__name__)
@@ -79,6 +84,11 @@ class BusUser(Protocol):
 
     @property
     def drive_labels(self) -> tuple[str, ...]: ...
+
+
+def _malformed_lines(bus: can.BusABC | None) -> int:
+    """The malformed lines ``bus`` dropped: an slcan bus counts them, no other bus meets any."""
+    return bus.malformed_lines if isinstance(bus, BufferedSlcanBus) else 0
 
 
 class _Reader:
@@ -130,6 +140,7 @@ class SharedBus:
         self.sync: tuple[int, float] = (0, float("-inf"))
         self.syncs = 0
         self.incomplete_cycles = 0
+        self._malformed_closed = 0  # malformed_lines of the buses already shut down
 
     # -- membership ---------------------------------------------------------------------------------
 
@@ -190,11 +201,17 @@ class SharedBus:
         self._listeners = []
         if reader is not None:
             reader.stop()
+        self._malformed_closed += _malformed_lines(bus)
         if bus is not None:
             try:
                 bus.shutdown()
             except Exception as err:  # a vanished bus may fail its shutdown too; release never raises
                 log.debug("%s: shutdown: %s", self.address.key, err)
+
+    @property
+    def malformed_lines(self) -> int:
+        """Lines the adapter sent that were neither a frame nor an answer, dropped; never decreases."""
+        return self._malformed_closed + _malformed_lines(self.bus)
 
     @property
     def error(self) -> Exception | None:

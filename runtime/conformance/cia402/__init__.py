@@ -37,7 +37,9 @@ are judged once: lost TPDOs fail D4.3 and D7.1, late ones D7.2; the CSP clauses 
 TPDOs that arrived, so a lossy bus does not fail the following error by accident.  A drive that
 sends every TPDO one SYNC late cannot be told by timing from one that answers at once: it shows
 as a longer setpoint -> position delay (D6.2) and, when the SYNCs stop, as the last SYNC's answer
-missing (D4.3).
+missing (D4.3).  On an slcan bus, what the adapter sends that is neither a frame nor an answer is
+dropped (``drivers.cia402.slcan``) and the run goes on; the report's property "malformed lines
+dropped" counts those of the node's run.
 
 The package, a module a job: ``options`` (``SuiteOptions``, the address), ``objects`` (CANopen
 numbers and the object dictionary), ``recording`` (heartbeats and TPDOs, ``CyclicRun``),

@@ -14,6 +14,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.cia402.address import open_bus
+from drivers.cia402.slcan import BufferedSlcanBus
 from drivers.errors import DeviceNotFoundError, GazeloopError, LinkBrokenError
 from runtime.conformance.cia402.configuration import ConfigurationSteps
 from runtime.conformance.cia402.csp import CspSteps
@@ -50,6 +51,7 @@ class Cia402Conformance(
     def run(self) -> ConformanceReport:
         """Every step in order (the package docstring); the drive is left safe whatever happens."""
         started = time.monotonic()
+        malformed_before = self._malformed_lines()
         try:
             self._boot_up()
             self._identity()
@@ -64,8 +66,23 @@ class Cia402Conformance(
             self.report.fatal = f"the CAN bus failed: {err}"
         finally:
             self._leave()
+            self._note_malformed_lines(malformed_before)
             self.report.duration_s = time.monotonic() - started
         return self.report
+
+    def _malformed_lines(self) -> int | None:
+        """The bus's count of lines dropped as neither frame nor answer (slcan), or None if it keeps none."""
+        bus = self.network.bus
+        return bus.malformed_lines if isinstance(bus, BufferedSlcanBus) else None
+
+    def _note_malformed_lines(self, before: int | None) -> None:
+        """The lines the adapter sent during this run that were dropped as malformed, as a property."""
+        bus = self.network.bus
+        if before is None or not isinstance(bus, BufferedSlcanBus):
+            return
+        dropped = bus.malformed_lines - before
+        text = f"{dropped} (the last: {bus.last_malformed})" if dropped else "0"
+        self.report.properties["malformed lines dropped"] = text
 
     # 3 ---------------------------------------------------------------- PDOs at the loop rate, CSP, fault
 
