@@ -40,6 +40,12 @@ recovery from bus-off (0x8140); these are warnings, not faults.  A rising edge o
 clears active errors (EMCY error reset, 0x1001 = 0, 0x603F = 0) and leaves fault for switch on
 disabled; 0x1003 keeps the history.
 
+Malformed frames.  An SDO request that is not 8 bytes or an NMT command that is not 2 (CiA 301
+gives them no other length) is dropped and counted (``malformed_frames``).  canopen's SDO server
+answers an 8-byte request it cannot serve with an abort, except before it has served one (the
+abort takes the last request's index): that one is dropped and counted too.  Nothing a master
+sends makes the drive raise.
+
 Objects stored for the master but without effect here: 0x6083 (profile acceleration, for profile
 position mode, which this drive does not have).
 
@@ -58,6 +64,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -145,14 +152,23 @@ def _int32(value: int) -> int:
 
 
 class _DriveNode(LocalNode):
-    """A ``LocalNode`` that also reports each value after storing it.
+    """A ``LocalNode`` with one write callback, ``before_store``, that also reports each value after
+    storing it (``on_stored``).
 
     ``LocalNode.set_data`` runs its write callbacks before it stores the value; the drive needs to
     act on the stored state too (rebuild its PDOs from the mapping just written).
     """
 
-    def __init__(self, node_id: int, od: ObjectDictionary, on_stored: Callable[[int, int], None]) -> None:
+    def __init__(
+        self,
+        node_id: int,
+        od: ObjectDictionary,
+        before_store: Callable[..., None],
+        on_stored: Callable[[int, int], None],
+    ) -> None:
         super().__init__(node_id, od)
+        self.add_write_callback(before_store)
+        self._before_store = before_store
         self._on_stored = on_stored
 
     def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
@@ -166,8 +182,7 @@ class _DriveNode(LocalNode):
         written (the object exists, and ``data`` is its size): two objects a SYNC, four drives.
         """
         index, subindex = mapped.index, mapped.subindex
-        for callback in self._write_callbacks:
-            callback(index=index, subindex=subindex, od=mapped.od, data=data)
+        self._before_store(index=index, subindex=subindex, od=mapped.od, data=data)
         self.data_store.setdefault(index, {})[subindex] = data
         self._on_stored(index, subindex)
 
@@ -227,9 +242,9 @@ class SimDrive:
         self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
         self._sync_settings: SyncSettings | None = None  # read once, again after a store (_settings)
         self._variables: dict[tuple[int, int], ODVariable] = {}  # see _variable
-        self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_stored)
+        self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_write, self._on_stored)
         self.node.add_read_callback(self._on_read)
-        self.node.add_write_callback(self._on_write)
+        self._malformed_frames = 0
         self._readers: dict[int, Callable[[int], int | None]] = {
             obj.ERROR_REGISTER: lambda _: self._errors.register,
             obj.PREDEFINED_ERROR_FIELD: self._error_field,
@@ -262,6 +277,11 @@ class SimDrive:
             # NmtSlave.send_command, which does both.
             self._port.unsubscribe(0, self.node.nmt.on_command)
             self._port.subscribe(0, self._on_nmt)
+            # canopen's SDO server unpacks a request without checking its length (a short one
+            # raised inside it); SDO frames are 8 bytes (CiA 301) and the drive drops any other.
+            sdo = self.node.sdo
+            self._port.unsubscribe(sdo.rx_cobid, sdo.on_request)
+            self._port.subscribe(sdo.rx_cobid, self._on_sdo_request)
             self._apply_communication()
 
     def power_on(self) -> None:
@@ -335,6 +355,13 @@ class SimDrive:
             return tuple(self._history)
 
     @property
+    def malformed_frames(self) -> int:
+        """Frames dropped unanswered: SDO requests not of 8 bytes, NMT commands not of 2 (CiA 301
+        gives them no other length), SDO requests canopen's server fails to abort."""
+        with self._lock:
+            return self._malformed_frames
+
+    @property
     def tpdos_dropped(self) -> int:
         """TPDOs lost to the drop fault so far."""
         with self._lock:
@@ -393,11 +420,12 @@ class SimDrive:
         return state != "INITIALISING"
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) < 2 or data[1] not in (0, self.node_id):
-            return
-        command = data[0]
         with self._lock:
-            if self._port is None:
+            if len(data) != 2:
+                self._malformed_frames += 1
+                return
+            command, addressee = data
+            if self._port is None or addressee not in (0, self.node_id):
                 return
             if command in (_NMT_RESET_NODE, _NMT_RESET_COMMUNICATION):
                 self._boot(command)
@@ -408,6 +436,18 @@ class SimDrive:
                     self._pdo_traffic_reset()
                 if self.nmt_state == "OPERATIONAL":
                     self._event_tpdos()
+
+    def _on_sdo_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) == 8:
+            try:
+                self.node.sdo.on_request(can_id, data, timestamp)
+                return
+            except struct.error:
+                # canopen's server aborts a request it cannot serve with the index of the last one it
+                # served; before it has served any (index None) packing the abort fails: no answer.
+                pass
+        with self._lock:
+            self._malformed_frames += 1
 
     def _boot(self, reset: int) -> None:
         """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
