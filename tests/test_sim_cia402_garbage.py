@@ -12,12 +12,14 @@ import queue
 import random
 import struct
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import canopen
 import pytest
+import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -120,12 +122,13 @@ def test_no_frame_a_master_sends_makes_the_drive_raise(
 
 
 def test_random_bytes_from_a_host_leave_the_pantilt_simulator_serving() -> None:
-    # The whole path: a host writes random bytes and frame-like lines to the simulated adapter's
-    # pty (frame commands of any length, SDO requests of every length, NMT commands of every
-    # length but 2); adapter and drive answer or drop each, and the drive still answers SDO once
-    # the channel is opened again.
+    # The whole path: a host writes random bytes and then, with the channel open, frame-like lines
+    # (frame commands of any length, SDO requests of every length, NMT commands of every length
+    # but 2) to the simulated adapter's pty; adapter and drive answer or drop each.  The adapter
+    # still answers at the end, and in the next session the drive still answers SDO (a session of
+    # its own: the drive's answers to the garbage cannot pass for the answer to that request).
     rng = random.Random(11)
-    garbage = [rng.randbytes(4096)]
+    garbage = [rng.randbytes(4096), b"\rC\rZ0\rS8\rO\r"]  # whatever the bytes set, open at 1 Mbit/s
     for _ in range(100):
         digits = "".join(rng.choices("0123456789ABCDEF", k=rng.randrange(20)))
         garbage.append(f"{rng.choice('tTrR')}{digits}\r".encode())
@@ -133,17 +136,20 @@ def test_random_bytes_from_a_host_leave_the_pantilt_simulator_serving() -> None:
         can_id, length = rng.choice([(SDO_REQUEST, rng.randrange(9)), (0x000, rng.choice([0, 1, 3, 8]))])
         msg = can.Message(arbitration_id=can_id, data=rng.randbytes(length), is_extended_id=False)
         garbage.append(format_slcan_frame(msg))
-    garbage.append(b"\rC\rZ0\rS8\rO\r")  # whatever the bytes set, the channel open again at 1 Mbit/s
     argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", str(NODE)]
     with spawn_device_process([*argv, "--stdin-eof-stops"], cwd=ROOT) as sim:
+        with serial.Serial(sim.path, timeout=0.05) as port:
+            port.write(b"".join(garbage) + b"\rV\r")
+            answered = bytearray()  # the adapter answers V after every line before it
+            deadline = time.monotonic() + 10.0
+            while b"V1013\r" not in answered and time.monotonic() < deadline:
+                answered += port.read(4096)
+            assert b"V1013\r" in answered
         bus = BufferedSlcanBus(channel=sim.path, bitrate=1_000_000, sleep_after_open=0)
         network = canopen.Network(bus)
         try:
-            for chunk in garbage:
-                bus.serialPortOrig.write(chunk)
             network.connect()
             node = network.add_node(NODE, str(EDS_PATH))
-            node.sdo.RESPONSE_TIMEOUT = 5.0  # the adapter first answers every line before
             assert struct.unpack("<I", node.sdo.upload(0x1000, 0))[0] == DEVICE_TYPE
             assert sim.process.poll() is None
         finally:
