@@ -49,8 +49,9 @@ def realtime_rig(tmp_path: Path, *, slcan_heads: tuple[str, str] | None = None, 
 
 
 @contextlib.contextmanager
-def drives(nodes: str) -> Iterator[DeviceProcess]:
-    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", nodes]
+def drives(nodes: str, *options: str) -> Iterator[DeviceProcess]:
+    """``gazeloop sim pantilt`` serving ``nodes`` (``"1,2"``) behind an slcan pty, with ``options``."""
+    argv = [sys.executable, "-m", "runtime.cli", "sim", "pantilt", "--slcan-pty", "--nodes", nodes, *options]
     with spawn_device_process([*argv, "--stdin-eof-stops"], cwd=ROOT) as proc:
         yield proc
 

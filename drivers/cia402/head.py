@@ -407,12 +407,14 @@ class Cia402Head(PanTiltHead):
         (per axis) NaN or infinite; ``tpdos`` position samples used; ``superseded_tpdos`` TPDOs a
         newer one replaced before a read; ``missing_tpdos`` SYNCs a drive had not answered by the
         next read; ``heartbeats``; ``emcys``; ``faults`` latched; ``tpdos_received`` by the reader
-        thread, read or not yet; and the shared bus's ``bus_syncs`` and ``bus_incomplete_cycles``.
+        thread, read or not yet; and the shared bus's ``bus_syncs``, ``bus_incomplete_cycles`` and
+        ``bus_malformed_lines`` (lines from the adapter that were no frame, dropped).
         """
         out = dict(self._counts)
         out["tpdos_received"] = self._tpdos_received
         out["bus_syncs"] = self._bus.syncs
         out["bus_incomplete_cycles"] = self._bus.incomplete_cycles
+        out["bus_malformed_lines"] = self._bus.malformed_lines
         return out
 
     # -- frames from the reader thread ---------------------------------------------------------------
