@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -40,7 +41,7 @@ finally:
 OPERATION_ENABLED_MASK, OPERATION_ENABLED = 0x006F, 0x0027  # CiA 402 statusword bits
 
 
-def _readdrives(path: str, nodes: str) -> dict[str, dict]:
+def _read_drives(path: str, nodes: str) -> dict[str, dict]:
     done = subprocess.run(
         [sys.executable, "-c", READ_DRIVES, path, nodes],
         cwd=ROOT,
@@ -88,8 +89,8 @@ def test_a_stop_signal_mid_run_leaves_the_can_drives_stopped(
         assert summary["interrupted"] == signals[0].name and summary["ok"] is False
         assert summary["cycles"] > 0, summary
         assert f"stopped by {signals[0].name}; devices stopped" in err
-        _assert_stopped(_readdrives(left.path, "1,2"))
-        _assert_stopped(_readdrives(right.path, "3,4"))
+        _assert_stopped(_read_drives(left.path, "1,2"))
+        _assert_stopped(_read_drives(right.path, "3,4"))
 
 
 def _children(pid: int) -> set[int]:
@@ -126,3 +127,35 @@ def test_sigterm_mid_run_leaves_no_firmware_process_or_shared_memory_file(tmp_pa
     assert len(firmware) == 2 and len(files) == 2, (firmware, files)
     assert not [p for p in firmware if Path(f"/proc/{p}").exists()], "a firmware process outlived the run"
     assert not [f for f in files if Path(f).exists()], "a shared-memory file outlived the run"
+
+
+def test_sigterm_during_the_drive_conformance_suite_leaves_the_drives_stopped() -> None:
+    """Wherever the signal lands in the suite (its steps, or its leaving), the drives end disabled
+    and pre-operational: the assertion holds for any moment, so the moment need not be exact."""
+    with drives("1,2") as bench:
+        suite = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "runtime.cli",
+                "conformance",
+                f"can://slcan/{bench.path}?sleep_after_open=0&node=1&node=2",
+                "--duration",
+                "5",
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            time.sleep(2.0)  # somewhere in the suite's steps on most machines
+            suite.send_signal(signal.SIGTERM)
+            out, err = suite.communicate(timeout=60)
+        finally:
+            if suite.poll() is None:
+                suite.kill()
+                suite.wait()
+        assert suite.returncode == 143, (out, err)
+        assert "Traceback" not in err and err.strip().splitlines()[-1].endswith("stopped by SIGTERM"), err
+        _assert_stopped(_read_drives(bench.path, "1,2"))

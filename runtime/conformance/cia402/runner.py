@@ -16,6 +16,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from drivers.cia402.address import open_bus
 from drivers.cia402.slcan import BufferedSlcanBus
 from drivers.errors import DeviceNotFoundError, GazeloopError, LinkBrokenError
+from runtime import stop
 from runtime.conformance.cia402.configuration import ConfigurationSteps
 from runtime.conformance.cia402.csp import CspSteps
 from runtime.conformance.cia402.cyclic import CyclicSteps
@@ -52,22 +53,26 @@ class Cia402Conformance(
         """Every step in order (the package docstring); the drive is left safe whatever happens."""
         started = time.monotonic()
         malformed_before = self._malformed_lines()
-        try:
-            self._boot_up()
-            self._identity()
-            self._configure()
-            self._heartbeat()
-            self._pdo_mapping()
-            self._state_machine()
-            self._operational()
-        except _Abort as err:
-            self.report.fatal = str(err)
-        except can.CanError as err:
-            self.report.fatal = f"the CAN bus failed: {err}"
-        finally:
-            self._leave()
-            self._note_malformed_lines(malformed_before)
-            self.report.duration_s = time.monotonic() - started
+        # A stop signal (runtime.stop) cuts the steps short, never the leaving: the drive is left
+        # disabled and pre-operational however the run ends.
+        with stop.deferred():
+            try:
+                with stop.interruptible():
+                    self._boot_up()
+                    self._identity()
+                    self._configure()
+                    self._heartbeat()
+                    self._pdo_mapping()
+                    self._state_machine()
+                    self._operational()
+            except _Abort as err:
+                self.report.fatal = str(err)
+            except can.CanError as err:
+                self.report.fatal = f"the CAN bus failed: {err}"
+            finally:
+                self._leave()
+                self._note_malformed_lines(malformed_before)
+                self.report.duration_s = time.monotonic() - started
         return self.report
 
     def _malformed_lines(self) -> int | None:
