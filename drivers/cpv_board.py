@@ -42,12 +42,21 @@ CONFIGURE, the clock sync and (if active) START.  Meanwhile ``read`` returns
 reported ``frame_id`` continuous by estimating the frames lost during the
 outage from the exposure times, and counts them in ``dropped`` like any other
 frame-id gap.
+
+A board lost for good.  The reader retries for as long as the board is open: a driver never gives
+up on a board, and ``read`` never raises for a lost link.  While it is down, ``outage()`` says
+since when and why (``link to serial:///dev/pts/5 lost at 2.31 s (nothing received for 0.5 s while
+streaming)``, the time on the run's clock); a reconnect clears it.  What that means for a run is
+the runtime's: the heads hold position without fresh frames (``tracking.vision_timeout_s``), the
+run goes on to its end (a board plugged back in is tracked again), and a board still down at the
+end fails the run with that line (``runtime.verdict``, docs/safety.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time as _time
@@ -56,7 +65,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.cpv_link import ByteLink, open_link
+from drivers.cpv_link import BOARD_OPTIONS, ByteLink, open_link, parse_usb_target, split_serial_address
 from drivers.errors import ConfigurationError, DeviceTimeoutError, GazeloopError, LinkBrokenError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
@@ -125,7 +134,9 @@ class BoardOptions:
     (``none``, ``2d``, ``3d``; default the rig's ``tracking.self_window`` when that is none or 3d,
     else 2d if the board has it, else none; with a 3d rig only 3d is accepted),
     ``windows`` (``x0,y0,x1,y1;...``; default the whole sensor), ``reply_timeout``
-    (s per HELLO/command attempt, default 0.1 per C8.2).
+    (s per HELLO/command attempt, default 0.1 per C8.2).  A ``serial://`` address also
+    takes ``baud`` (``drivers.cpv_link``) and, when its target is a pyserial URL
+    (``serial://socket://...``), that URL's own options; any other option is refused.
     """
 
     frame_rate_hz: int | None = None
@@ -139,6 +150,7 @@ class BoardOptions:
     def from_address(cls, address: DeviceAddress, context: DeviceContext | None = None) -> BoardOptions:
         """Parse the options; ``ConfigurationError`` naming the address if one is malformed."""
         opts = address.options
+        _check_option_names(address)
         board_settings = getattr(getattr(context, "settings", None), "board", None)
         threshold = int(getattr(board_settings, "threshold", 128))
         dilation = int(getattr(board_settings, "dilation_px", 2))
@@ -181,6 +193,28 @@ class BoardOptions:
             windows=windows,  # type: ignore[arg-type]
             answer_timeout_s=timeout,
         )
+
+
+def _check_option_names(address: DeviceAddress) -> None:
+    """Refuse an option that neither the driver, the link nor a pyserial URL handler takes."""
+    if address.scheme == "serial" and "://" in address.target:
+        return  # a pyserial URL: its handler parses the options the link does not take
+    known = BOARD_OPTIONS if address.scheme == "serial" else BOARD_OPTIONS - {"baud"}
+    unknown = sorted(set(address.options) - known)
+    if unknown:
+        raise ConfigurationError(
+            f"{address.text!r}: unknown option {', '.join(unknown)} (known: {', '.join(sorted(known))})"
+        )
+
+
+def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``serial://`` and ``usb://`` boards: the link's part of the address
+    and the driver's options, opening nothing."""
+    if address.scheme == "usb":
+        parse_usb_target(address)
+    else:
+        split_serial_address(address)
+    BoardOptions.from_address(address, context)
 
 
 def _offset_only(samples: list[SyncSample]) -> ClockFit:
@@ -297,6 +331,7 @@ class CpvBoard(VisionBoard):
         )
         self._last_rx_seq: int | None = None
         self._last_rx = _time.monotonic()
+        self._outage: tuple[float, str] | None = None  # (monotonic time, why) of the break not yet repaired
 
     # -- lifecycle ----------------------------------------------------------------------------------
 
@@ -418,6 +453,21 @@ class CpvBoard(VisionBoard):
                 out[key] = out.get(key, 0) + value
         out.update(self._counts)
         return out
+
+    def outage(self) -> str | None:
+        """``link to ADDRESS lost at T s (WHY)`` while the reader is reconnecting, else None.
+
+        ``T`` is on the run's clock (left out before the loop's first ``read``).  After ``close()``,
+        the state at close.
+        """
+        outage = self._outage
+        if outage is None:
+            return None
+        host_s, why = outage
+        epoch = self._run_time.epoch
+        when = f" at {host_s - epoch:.2f} s" if math.isfinite(epoch) else ""
+        where = self.address.text
+        return f"link to {where} lost{when} ({why.removeprefix(where + ': ')})"
 
     @property
     def clock_fit(self) -> ClockFit | None:
@@ -762,6 +812,7 @@ class CpvBoard(VisionBoard):
     def _broken(self, session: _Session, why: str) -> None:
         log.warning("%s: link lost (%s); reconnecting", self.name, why)
         self._counts["link_errors"] += 1
+        self._outage = (_time.monotonic(), why)
         self._session = None
         with self._answer_cond:
             self._answer_cond.notify_all()
@@ -785,6 +836,7 @@ class CpvBoard(VisionBoard):
                 session.link.close()
                 return
             self._session = session
+            self._outage = None
             self._counts["reconnects"] += 1
             log.warning("%s: reconnected", self.name)
             return

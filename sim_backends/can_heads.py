@@ -20,8 +20,9 @@ Settings: ``context.settings`` is the rig's ``CanHeadConfig`` (bus watchdogs, ea
 node id, encoder scale, direction, zero offset); the axis physics are the ``[sim]`` table's
 ``pan_drive``/``tilt_drive`` (``context.shared["sim.settings"]``), their encoder scale the
 rig's.  The drives' heartbeats come from their own threads in real time, so these heads
-need the real-time clock (``run_rig`` refuses a virtual one): a virtual run faster than
-real time would see heartbeats late and fault.
+need the real-time clock (a rig asking for a virtual one is refused when it is loaded,
+``drivers.registry.REALTIME_SCHEMES``): a virtual run faster than real time would see
+heartbeats late and fault.
 """
 
 from __future__ import annotations
@@ -186,11 +187,18 @@ def _on_sync(track: AxisTrack, sync_times: SyncTimes, axis: Cia402AxisSettings, 
     return record
 
 
-def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanHead:
-    """The registry factory for ``sim+can://head/<view>``."""
+def check_sim_can_head(address: DeviceAddress, context: DeviceContext) -> None:
+    """The registry's check of ``sim+can://head/<view>`` (the view's own head, no options; the
+    drives' settings are the rig's), starting nothing."""
     what, _, view_name = address.target.partition("/")
     if what != "head" or view_name != context.name or address.options:
         raise ConfigurationError(f"{address.text!r}: expected sim+can://head/{context.name} (no options)")
+    context.settings_as(CanHeadConfig, "sim+can")
+
+
+def open_sim_can_head(address: DeviceAddress, context: DeviceContext) -> SimCanHead:
+    """The registry factory for ``sim+can://head/<view>``."""
+    check_sim_can_head(address, context)
     config = context.settings_as(CanHeadConfig, "sim+can")
     sim = context.shared.get("sim.settings")
     sim = sim if isinstance(sim, SimSettings) else SimSettings()
