@@ -12,7 +12,7 @@ Targets (each module's docstring says what it feeds and the contract it checks):
   garbage, in random chunkings, through ``StreamDecoder.feed_events``; every intact frame must
   come out;
 * ``slcan`` (``benchmarks/fuzz_slcan.py``): malformed slcan lines through ``BufferedSlcanBus``,
-  over a pty and from memory; every valid frame between them must come out;
+  over a pty and through its ``parse_slcan_line``; every valid frame between them must come out;
 * ``rig`` (``benchmarks/fuzz_rig.py``): mutated rig files through ``parse_rig``, ``load_rig`` and
   ``gazeloop config FILE``;
 * ``calibration`` (``benchmarks/fuzz_calibration.py``): mutated calibration files through
@@ -71,7 +71,7 @@ def default_counts() -> dict[str, int]:
 _REPLAYERS = {
     "wire": fuzz_wire.replay,
     "slcan-pty": fuzz_slcan.replay,
-    "slcan-direct": fuzz_slcan.replay,
+    "slcan-parse": fuzz_slcan.replay,
     "rig": fuzz_rig.replay,
     "calibration": fuzz_calibration.replay,
     "cia402": fuzz_cia402.replay,
@@ -88,7 +88,7 @@ def run_campaign(
     """Run each target of ``counts`` (target -> inputs) in order; the JSON report.
 
     ``out`` receives the reproducers (None: nothing is written).  Per-target results are under
-    ``results``, the slcan target's two modes as ``slcan (pty)`` and ``slcan (direct)``.  With
+    ``results``, the slcan target's two modes as ``slcan (pty)`` and ``slcan (parse)``.  With
     ``atheris_runs`` (and ``out``), the targets the coverage-guided mode has then run that many
     inputs each, as ``TARGET (atheris)``.
     """

@@ -72,7 +72,7 @@ def _wire_check(data: bytes, meta: dict[str, Any], folder: Path) -> None:
 def _slcan_check(data: bytes, meta: dict[str, Any], folder: Path) -> None:
     from benchmarks import fuzz_slcan
 
-    fuzz_slcan.replay(data, meta)
+    fuzz_slcan.check_line(data)
 
 
 def _rig_check(data: bytes, meta: dict[str, Any], folder: Path) -> None:
@@ -100,8 +100,11 @@ def _wire_corpus(seed: int) -> list[bytes]:
 def _slcan_corpus(seed: int) -> list[bytes]:
     from benchmarks import fuzz_slcan
 
+    # one line each: parse_slcan_line's input (half valid frames, half malformed)
+    rngs = [input_rng(seed, "slcan-parse", k) for k in range(CORPUS_SIZE)]
     return [
-        b"".join(fuzz_slcan.build_group(input_rng(seed, "slcan-direct", k), 4)) for k in range(CORPUS_SIZE)
+        fuzz_slcan.valid_line(r).encode() + b"\r" if k % 2 else fuzz_slcan.malformed_line(r)
+        for k, r in enumerate(rngs)
     ]
 
 
@@ -132,12 +135,12 @@ Split = Callable[[bytes], tuple[bytes, dict[str, Any]]]
 #: libFuzzer's -max_len, the reproducers' extension)
 TARGETS: dict[str, tuple[Split, Check, Callable[[int], list[bytes]], int, str]] = {
     "wire": (_wire_input, _wire_check, _wire_corpus, WIRE_MAX_LEN, ".bin"),
-    "slcan": (_plain_input, _slcan_check, _slcan_corpus, 4096, ".bin"),
+    "slcan": (_plain_input, _slcan_check, _slcan_corpus, 512, ".bin"),
     "rig": (_plain_input, _rig_check, _rig_corpus, 64 * 1024, ".toml"),
     "calibration": (_plain_input, _calibration_check, _calibration_corpus, 16 * 1024, ".json"),
 }
 #: the seeded mode's replayer of each target's reproducers
-REPLAY_AS = {"wire": "wire", "slcan": "slcan-direct", "rig": "rig", "calibration": "calibration"}
+REPLAY_AS = {"wire": "wire", "slcan": "slcan-parse", "rig": "rig", "calibration": "calibration"}
 
 
 class Campaign:

@@ -15,7 +15,9 @@ swallows it.  The bound is seconds, where an input takes milliseconds.
 
 from __future__ import annotations
 
+import faulthandler
 import json
+import math
 import os
 import random
 import signal
@@ -55,11 +57,18 @@ def input_rng(seed: int, target: str, index: int) -> random.Random:
 
 
 class Deadline:
-    """Bounds each input's time with SIGALRM (main thread only); tracks the slowest input."""
+    """Bounds each input's time with SIGALRM (main thread only); tracks the slowest input.
+
+    SIGALRM interrupts Python code, and C code that checks for signals (``re`` does); a C loop
+    that does not (an extension's kernel, say) never sees it.  For that, ``faulthandler``'s watchdog thread, re-armed
+    at most once per bound, ends the whole process with a traceback of where it hung, between
+    2 and 3 bounds after the input started.
+    """
 
     def __init__(self, bound_s: float = INPUT_BOUND_S) -> None:
         self.bound_s = bound_s
         self.slowest_s = 0.0
+        self._armed_at = -math.inf
 
     @contextmanager
     def installed(self) -> Iterator[Deadline]:
@@ -74,17 +83,28 @@ class Deadline:
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, previous)
+            faulthandler.cancel_dump_traceback_later()
+            self._armed_at = -math.inf
 
     @contextmanager
     def bound(self) -> Iterator[None]:
         """Run the body under the bound (``InputTimeout`` past it)."""
         start = time.perf_counter()
+        if start - self._armed_at > self.bound_s:  # re-arming costs ~0.1 ms: not once per input
+            self._arm_watchdog()
+            self._armed_at = start
         signal.setitimer(signal.ITIMER_REAL, self.bound_s)
         try:
             yield
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
             self.slowest_s = max(self.slowest_s, time.perf_counter() - start)
+
+    def _arm_watchdog(self) -> None:
+        # the process's own stderr: a test runner's capture of sys.stderr has no file descriptor
+        stderr = sys.__stderr__
+        if stderr is not None:
+            faulthandler.dump_traceback_later(3 * self.bound_s, exit=True, file=stderr)
 
 
 def _short_path(filename: str) -> str:

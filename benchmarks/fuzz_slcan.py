@@ -1,4 +1,4 @@
-"""Fuzz target ``slcan``: malformed slcan lines through ``drivers.cia402.slcan.BufferedSlcanBus``.
+"""Fuzz target ``slcan``: malformed slcan lines through ``drivers.cia402.slcan``.
 
 The lines an adapter could send a host, damaged every way a serial line or a firmware can damage
 them: non-hex ids and data, truncated lines, wrong or non-digit DLCs, huge DLCs, data longer or
@@ -6,27 +6,27 @@ shorter than the DLC, odd hex counts, non-ASCII bytes, control characters, rando
 lines, CAN FD letters, answers (``z``, ``V1013``...), and valid frames with one byte changed.
 Each garbage line ends with CR or BEL, so the next line starts clean, and every few lines a
 *marker* (a valid frame carrying a counter, standard or extended) follows: every marker must come
-out of ``recv``, in order.
+out, in order.
 
 Two modes, the same lines (``--slcan-lines`` each):
 
-* ``pty``: as a host runs it: a pty pair made here (``os.openpty``), the bus opened on the slave
-  path with ``drivers.cia402.address.open_bus`` (``can://slcan/PATH?sleep_after_open=0``), each
-  group of lines written to the master in one to three writes, then received the way the CiA 402
-  bus's reader does (``recv`` with a timeout until the marker came or 5 s passed);
-* ``direct``: the same class reading a port in memory (``MemoryPort``), one line at a time, with
-  ``recv(0)`` drained after each (as ``Cia402Bus.poll`` does), so an escape is pinned on one line.
+* ``pty``: ``BufferedSlcanBus`` as a host runs it: a pty pair made here (``os.openpty``), the bus
+  opened on the slave path with ``drivers.cia402.address.open_bus``
+  (``can://slcan/PATH?sleep_after_open=0``), each group of lines written to the master in one to
+  three writes, then received the way the CiA 402 bus's reader does (``recv`` with a timeout
+  until the marker came or 5 s passed).  The contract: ``recv`` never raises on what the adapter
+  sends (a malformed line is dropped and counted), every marker arrives.  An exception is an
+  escape; when the same one repeats on every later ``recv`` the bus is *wedged* (a line it can
+  neither parse nor drop): that is counted on the escape, and the harness opens a new bus to go
+  on.  Garbage that the bus takes as a frame is counted (``junk_frames``), with the frames no CAN
+  bus carries among them (``impossible_frames``: an id past 11/29 bits or negative, data longer
+  than 8 bytes for a classic frame, a DLC that is not the data's length).
+* ``parse``: each line through the bus's parsing entry point, ``parse_slcan_line``, so an escape
+  is pinned on one line.  Its contract: a frame, ``None`` for an adapter's answer, or
+  ``SlcanLineError``; a frame it returns is one a CAN bus carries, a marker the very frame sent.
 
-The direct mode is exactly reproducible from the seed; the pty mode's bytes are too, but how
+The parse mode is exactly reproducible from the seed; the pty mode's bytes are too, but how
 many lines a wedged bus had read before it was replaced depends on timing.
-
-The contract checked: ``recv`` never raises on what the adapter sends (a malformed line is
-dropped), and every marker arrives.  An exception is an escape; when the same one repeats on
-every later ``recv`` the bus is *wedged* (a line it can neither parse nor drop): that is counted
-on the escape, and the harness opens a new bus to go on.  Garbage that the bus accepts as a
-frame is counted too (``junk_frames``), and frames no CAN bus can carry among them
-(``impossible_frames``: an id past 11/29 bits or negative, data longer than 8 bytes for a classic
-frame, a DLC that is not the data's length).
 """
 
 from __future__ import annotations
@@ -43,9 +43,16 @@ from typing import Any
 
 import can
 
-from benchmarks.fuzz_common import Deadline, Findings, InputTimeout, exception_chain, input_rng
+from benchmarks.fuzz_common import (
+    ContractViolation,
+    Deadline,
+    Findings,
+    InputTimeout,
+    exception_chain,
+    input_rng,
+)
 from drivers.cia402.address import open_bus, parse_can_address
-from drivers.cia402.slcan import BufferedSlcanBus
+from drivers.cia402.slcan import SlcanLineError, parse_slcan_line
 from drivers.registry import parse_address
 
 TARGET = "slcan"
@@ -179,6 +186,15 @@ class _Stats:
         self.findings = findings
         self.lines = self.sent = self.recovered = self.junk = self.impossible = self.wedges = 0
 
+    def judge(self, msg: can.Message, expected: tuple[int, bool, bytes] | None) -> bool:
+        """Whether ``msg`` is the marker awaited (None: none is); anything else is junk taken as a frame."""
+        if expected is not None and _frame_key(msg) == expected:
+            self.recovered += 1
+            return True
+        self.junk += 1
+        self.impossible += impossible(msg)
+        return False
+
 
 class _Receiver:
     """Receives from a bus and judges what comes: markers, junk frames, escapes, wedges."""
@@ -215,15 +231,6 @@ class _Receiver:
                     self.replace_bus()
                     return None, True
 
-    def judge(self, msg: can.Message, expected: tuple[int, bool, bytes] | None) -> bool:
-        """Whether ``msg`` is the marker awaited (None: none is); anything else is junk taken as a frame."""
-        if expected is not None and _frame_key(msg) == expected:
-            self.stats.recovered += 1
-            return True
-        self.stats.junk += 1
-        self.stats.impossible += impossible(msg)
-        return False
-
     def replace_bus(self) -> None:
         self.close()
         self.bus = self.opener()
@@ -231,52 +238,6 @@ class _Receiver:
     def close(self) -> None:
         with suppress(Exception):  # a wedged bus may fail its close command too: it is replaced anyway
             self.closer(self.bus)
-
-
-class MemoryPort:
-    """The pyserial calls the bus makes, on a buffer in memory: what ``feed`` gave arrives at once.
-
-    The bus's own commands (``write``) are taken and dropped, as an adapter that answers nothing.
-    """
-
-    def __init__(self) -> None:
-        self.buffer = bytearray()
-        self.is_open = True
-        self.timeout: float | None = 0.0
-        self.write_timeout: float | None = None
-
-    def feed(self, data: bytes) -> None:
-        self.buffer += data
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self.buffer)
-
-    def read(self, size: int = 1) -> bytes:
-        out = bytes(self.buffer[:size])
-        del self.buffer[:size]
-        return out
-
-    def write(self, data: bytes) -> int:
-        return len(data)
-
-    def reset_input_buffer(self) -> None:
-        self.buffer.clear()
-
-    def close(self) -> None:
-        self.is_open = False
-
-
-def memory_bus() -> tuple[BufferedSlcanBus, MemoryPort]:
-    """``BufferedSlcanBus`` opened on pyserial's ``loop://``, then reading a ``MemoryPort`` instead.
-
-    The loop port moves one byte per queue operation (~8 us a byte): too slow to feed 10^5 lines.
-    """
-    bus = BufferedSlcanBus(channel="loop://", sleep_after_open=0)
-    bus.serialPortOrig.close()
-    port = MemoryPort()
-    bus.serialPortOrig = port
-    return bus, port
 
 
 class _Pty:
@@ -310,47 +271,39 @@ class _Pty:
         os.close(self.master)
 
 
-def _run_direct(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> None:
-    ports: list[MemoryPort] = []
-
-    def opener() -> can.BusABC:
-        bus, port = memory_bus()
-        ports[:] = [port]  # the current bus's port: a replaced bus and its port are dropped
-        return bus
-
-    recv = _Receiver(stats, opener, can.BusABC.shutdown)
+def check_line(line: bytes) -> can.Message | None:
+    """``parse_slcan_line``, held to its contract: ``ContractViolation`` for a frame no CAN bus carries."""
     try:
-        index = 0
-        while stats.lines < lines:
-            rng = input_rng(seed, "slcan-direct", index)
-            group = build_group(rng, min(rng.randrange(1, 9), lines - stats.lines))
-            line_bytes, expected = marker(index)
-            for n, line in enumerate([*group, line_bytes]):
-                meta = {"mode": "direct", "seed": seed, "group": index, "line": n}
-                judged = expected if n == len(group) else None
-                try:
-                    with deadline.bound():
-                        ports[-1].feed(line)
-                        _drain(recv, line, judged, meta)
-                except InputTimeout:
-                    stats.findings.hang(line, ".bin", meta)
-                    recv.replace_bus()
-            stats.lines += len(group)
-            stats.sent += 1
-            index += 1
-    finally:
-        recv.close()
+        msg = parse_slcan_line(line)
+    except SlcanLineError:
+        return None
+    if msg is not None and impossible(msg):
+        raise ContractViolation("parse_slcan_line returned a frame no CAN bus carries")
+    return msg
 
 
-def _drain(
-    recv: _Receiver, line: bytes, judged: tuple[int, bool, bytes] | None, meta: dict[str, Any]
-) -> None:
-    """``recv(0)`` until nothing is left (or the bus wedged and was replaced), as ``Cia402Bus.poll``."""
-    while True:
-        msg, wedged = recv.receive(0.0, line, meta)
-        if wedged or msg is None:
-            return
-        recv.judge(msg, judged)
+def _run_parse(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> None:
+    index = 0
+    while stats.lines < lines:
+        rng = input_rng(seed, "slcan-parse", index)
+        group = build_group(rng, min(rng.randrange(1, 9), lines - stats.lines))
+        line_bytes, expected = marker(index)
+        for n, line in enumerate([*group, line_bytes]):
+            meta = {"mode": "parse", "seed": seed, "group": index, "line": n}
+            try:
+                with deadline.bound():
+                    msg = check_line(line)
+            except InputTimeout:
+                stats.findings.hang(line, ".bin", meta)
+                continue
+            except Exception as err:
+                stats.findings.escape(err, line, ".bin", meta)
+                continue
+            if msg is not None:
+                stats.judge(msg, expected if n == len(group) else None)
+        stats.lines += len(group)
+        stats.sent += 1
+        index += 1
 
 
 def _run_pty(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> None:
@@ -404,20 +357,20 @@ def _feed_group(
             if not n:  # the pty is full: the host's read makes room
                 msg, was_wedged = recv.receive(0.01, data, meta)
                 wedged |= was_wedged
-                done |= msg is not None and recv.judge(msg, expected)
+                done |= msg is not None and recv.stats.judge(msg, expected)
     until = time.monotonic() + GROUP_DEADLINE_S
     while not done and time.monotonic() < until:
         msg, was_wedged = recv.receive(0.05, data, meta)
         wedged |= was_wedged
         if msg is None and wedged:
             return
-        done = msg is not None and recv.judge(msg, expected)
+        done = msg is not None and recv.stats.judge(msg, expected)
 
 
 def run(lines: int, seed: int, out: Path | None, deadline: Deadline) -> dict[str, Any]:
     """Fuzz ``lines`` malformed lines in each mode; the report (see ``benchmarks.fuzz``)."""
     report: dict[str, Any] = {}
-    for mode, runner in (("pty", _run_pty), ("direct", _run_direct)):
+    for mode, runner in (("pty", _run_pty), ("parse", _run_parse)):
         findings = Findings(f"{TARGET}-{mode}", out / f"{TARGET}-{mode}" if out else None)
         stats = _Stats(findings)
         start = time.perf_counter()
@@ -441,13 +394,20 @@ def run(lines: int, seed: int, out: Path | None, deadline: Deadline) -> dict[str
 
 
 def replay(data: bytes, meta: dict[str, Any]) -> str:
-    """Give saved bytes to a fresh bus at once and receive until nothing is left."""
-    bus, port = memory_bus()
+    """A saved line through ``parse_slcan_line``, or a saved group through a bus on a fresh pty."""
+    if meta.get("mode") != "pty":
+        msg = check_line(data)
+        return f"no escape; {'a frame' if msg is not None else 'no frame'}"
+    pty = _Pty()
+    bus = pty.open_bus()
     try:
-        port.feed(data)
+        while data:
+            data = data[pty.write_some(memoryview(data)) :]
+            bus.recv(0.01)
         frames = 0
-        while bus.recv(0) is not None:
+        while bus.recv(0.2) is not None:
             frames += 1
-        return f"no escape; {frames} frames received"
+        return f"no escape; {frames} frames received after the last write"
     finally:
         bus.shutdown()
+        pty.close()

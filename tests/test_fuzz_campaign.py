@@ -28,9 +28,9 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
 def test_every_target_is_fed_and_counted(campaign: tuple[dict, Path]) -> None:
     report, _ = campaign
     results = report["results"]
-    assert set(results) == {"wire", "slcan (pty)", "slcan (direct)", "rig", "calibration", "cia402"}
+    assert set(results) == {"wire", "slcan (pty)", "slcan (parse)", "rig", "calibration", "cia402"}
     assert results["wire"]["inputs"] == COUNTS["wire"]
-    for mode in ("slcan (pty)", "slcan (direct)"):
+    for mode in ("slcan (pty)", "slcan (parse)"):
         assert results[mode]["inputs"] == COUNTS["slcan"]
         assert results[mode]["intact_sent"] > 0  # markers went between the garbage and were counted
     assert results["rig"]["inputs"] == COUNTS["rig"] and results["rig"]["cli_runs"] > 0
