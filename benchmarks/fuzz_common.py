@@ -60,9 +60,9 @@ class Deadline:
     """Bounds each input's time with SIGALRM (main thread only); tracks the slowest input.
 
     SIGALRM interrupts Python code, and C code that checks for signals (``re`` does); a C loop
-    that does not (an extension's kernel, say) never sees it.  For that, ``faulthandler``'s watchdog thread, re-armed
-    at most once per bound, ends the whole process with a traceback of where it hung, between
-    2 and 3 bounds after the input started.
+    that does not (an extension's kernel, say) never sees it.  For that, ``faulthandler``'s
+    watchdog thread, re-armed at most once per bound, ends the whole process with a traceback of
+    where it hung, between 2 and 3 bounds after the input started.
     """
 
     def __init__(self, bound_s: float = INPUT_BOUND_S) -> None:

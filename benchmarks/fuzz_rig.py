@@ -7,9 +7,10 @@ TOML value (another type, huge, negative, NaN, infinite, 5000-digit integers, lo
 arrays, inline tables, dates); values nested thousands deep; unknown keys and tables; a
 ``[[view]]`` block copied or dropped; quotes broken; the file cut short; characters changed;
 calibration paths pointing at an empty file, a folder, a file that is not JSON or not UTF-8, or a
-valid calibration of each kind.  The contract: a ``RigConfig`` or a one-line
-``ConfigurationError``; nothing else, no hang, no ``MemoryError``.  ``gazeloop config FILE``
-must exit 0 (``FILE: ok``) or 2 with exactly one line on stderr.
+valid calibration of each kind.  The contract: a ``RigConfig`` (which ``dump_rig`` writes back
+to an equal one) or a one-line ``ConfigurationError``; nothing else, no hang, no
+``MemoryError``.  ``gazeloop config FILE`` must exit 0 (``FILE: ok``) or 2 with exactly one
+line on stderr.
 """
 
 from __future__ import annotations
@@ -220,12 +221,22 @@ def _one_line(err: ConfigurationError) -> None:
 
 
 def check_text(text: str, base_dir: Path) -> bool:
-    """``parse_rig``; True if it is a rig, False if it was refused as the contract says."""
+    """``parse_rig``; True if it is a rig, False if it was refused as the contract says.
+
+    A rig accepted must also come back equal through ``dump_rig`` and ``parse_rig`` (what
+    ``gazeloop config --mock`` promises of the file it writes).
+    """
     try:
-        parse_rig(text, "fuzz.toml", base_dir=base_dir)
+        rig = parse_rig(text, "fuzz.toml", base_dir=base_dir)
     except ConfigurationError as err:
         _one_line(err)
         return False
+    try:
+        again = parse_rig(dump_rig(rig), "dumped.toml", base_dir=base_dir)
+    except ConfigurationError as err:
+        raise ContractViolation("an accepted rig, dumped, is refused") from err
+    if again != rig:
+        raise ContractViolation("an accepted rig, dumped and read back, differs")
     return True
 
 
