@@ -1,8 +1,8 @@
 """The fuzz campaign (benchmarks/fuzz.py) runs every target end to end, a few hundred inputs each.
 
-Only the wire decoder is held to zero escapes here; the other targets are checked for the
-harness's mechanics (inputs fed and counted, valid frames between garbage counted, escapes saved
-as reproducers that replay).  The campaign itself, at its full length, is run by hand.
+The wire decoder and the slcan bus are held to zero escapes here; the other targets are checked
+for the harness's mechanics (inputs fed and counted, escapes saved as reproducers that replay).
+The campaign itself, at its full length, is run by hand.
 """
 
 from __future__ import annotations
@@ -54,6 +54,18 @@ def test_the_wire_decoder_has_no_escape_and_recovers_every_intact_frame(campaign
         "bad_version",
     ):
         assert counters[name] > 0, name  # both kinds of mutation reached every check of the decoder
+
+
+def test_the_slcan_bus_drops_every_malformed_line_and_delivers_every_frame_between(
+    campaign: tuple[dict, Path],
+) -> None:
+    for mode in ("slcan (pty)", "slcan (parse)"):
+        result = campaign[0]["results"][mode]
+        assert result["escapes"] == 0 and result["hangs"] == 0 and result["wedges"] == 0, result[
+            "escape_kinds"
+        ]
+        assert result["intact_recovered"] == result["intact_sent"]
+        assert result["impossible_frames"] == 0  # garbage taken as a frame is at least a frame CAN carries
 
 
 def test_every_escape_found_is_saved_with_what_replays_it(campaign: tuple[dict, Path]) -> None:
