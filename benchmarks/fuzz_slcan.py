@@ -8,7 +8,7 @@ Each garbage line ends with CR or BEL, so the next line starts clean, and every 
 *marker* (a valid frame carrying a counter, standard or extended) follows: every marker must come
 out, in order.
 
-Two modes, the same lines (``--slcan-lines`` each):
+Two modes, each with lines of its own from the same generator (``--slcan-lines`` each):
 
 * ``pty``: ``BufferedSlcanBus`` as a host runs it: a pty pair made here (``os.openpty``), the bus
   opened on the slave path with ``drivers.cia402.address.open_bus``
@@ -182,6 +182,8 @@ def build_group(rng: random.Random, count: int) -> list[bytes]:
 
 
 class _Stats:
+    """What one mode counted; ``judge`` sorts each frame received."""
+
     def __init__(self, findings: Findings) -> None:
         self.findings = findings
         self.lines = self.sent = self.recovered = self.junk = self.impossible = self.wedges = 0
@@ -197,14 +199,11 @@ class _Stats:
 
 
 class _Receiver:
-    """Receives from a bus and judges what comes: markers, junk frames, escapes, wedges."""
+    """Receives from a bus (``opener`` opens it, and a new one after a wedge): escapes, wedges."""
 
-    def __init__(
-        self, stats: _Stats, opener: Callable[[], can.BusABC], closer: Callable[[can.BusABC], None]
-    ) -> None:
+    def __init__(self, stats: _Stats, opener: Callable[[], can.BusABC]) -> None:
         self.stats = stats
         self.opener = opener
-        self.closer = closer
         self.bus = opener()
 
     def receive(self, timeout: float, data: bytes, meta: dict[str, Any]) -> tuple[can.Message | None, bool]:
@@ -237,7 +236,7 @@ class _Receiver:
 
     def close(self) -> None:
         with suppress(Exception):  # a wedged bus may fail its close command too: it is replaced anyway
-            self.closer(self.bus)
+            self.bus.shutdown()
 
 
 class _Pty:
@@ -308,7 +307,7 @@ def _run_parse(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> None
 
 def _run_pty(stats: _Stats, seed: int, lines: int, deadline: Deadline) -> None:
     pty = _Pty()
-    recv = _Receiver(stats, pty.open_bus, can.BusABC.shutdown)
+    recv = _Receiver(stats, pty.open_bus)
     try:
         index = 0
         while stats.lines < lines:
