@@ -50,36 +50,46 @@ _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
 _BRACKET = re.compile(r"[\[\]{}]")
 
 
+def _shown(path: str | Path) -> str:
+    """``path`` as an error message shows it: quoted when it holds a character that is not
+    printable (a newline would split the one-line message)."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)
+
+
 def read_text_file(path: str | Path, what: str) -> str:
     """The UTF-8 text of the regular file ``path`` (at most ``MAX_TEXT_BYTES``); anything else is a
     one-line ``ConfigurationError`` that starts with the path and names it a ``what`` file
     (``"rig"``, ``"calibration"``...)."""
+    shown = _shown(path)
     try:
         # O_NONBLOCK: opening a FIFO must not wait for a writer (it is refused just below).
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
-        raise ConfigurationError(f"{path}: no such {what} file") from None
+        raise ConfigurationError(f"{shown}: no such {what} file") from None
     except OSError as err:
-        raise ConfigurationError(f"{path}: cannot read {what} file ({err.strerror or err})") from None
+        raise ConfigurationError(f"{shown}: cannot read {what} file ({err.strerror or err})") from None
     try:
         kind = stat.S_IFMT(os.fstat(fd).st_mode)
         if kind != stat.S_IFREG:
             what_it_is = _FILE_KINDS.get(kind, "not a regular file")
-            raise ConfigurationError(f"{path}: {what_it_is}, not a {what} file (only a regular file is read)")
+            raise ConfigurationError(
+                f"{shown}: {what_it_is}, not a {what} file (only a regular file is read)"
+            )
         with open(fd, "rb", closefd=False) as f:
             data = f.read(MAX_TEXT_BYTES + 1)
     except OSError as err:
-        raise ConfigurationError(f"{path}: cannot read {what} file ({err.strerror or err})") from None
+        raise ConfigurationError(f"{shown}: cannot read {what} file ({err.strerror or err})") from None
     finally:
         os.close(fd)
     if len(data) > MAX_TEXT_BYTES:
         raise ConfigurationError(
-            f"{path}: larger than {MAX_TEXT_BYTES >> 20} MiB, too large for a {what} file"
+            f"{shown}: larger than {MAX_TEXT_BYTES >> 20} MiB, too large for a {what} file"
         )
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigurationError(f"{path}: cannot read {what} file (not UTF-8: {err.reason})") from None
+        raise ConfigurationError(f"{shown}: cannot read {what} file (not UTF-8: {err.reason})") from None
 
 
 def _nesting(structure: str) -> int:

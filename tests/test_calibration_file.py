@@ -136,6 +136,8 @@ def _edit(table: dict, dotted: str, value: object) -> dict:
         ("intrinsics.fx", KeyError, "intrinsics.fx: missing"),
         ("intrinsics.fx", "200", "intrinsics.fx: '200' is not a finite number"),
         ("intrinsics.fx", True, "intrinsics.fx: True is not a finite number"),
+        ("intrinsics.fx", 10**400, "intrinsics.fx: 1000.* is not a finite number"),  # no float holds it
+        ("distortion", [10**400, 0, 0, 0], "distortion: must be a list of finite numbers"),
         ("intrinsics.fx", -5.0, "intrinsics: fx and fy must be > 0"),
         ("intrinsics.width", 0, "intrinsics.width: 0 is not an integer >= 1"),
         ("distortion", [0.1, 0.2, 0.3], "distortion: 3 coefficients, OpenCV takes 4, 5, 8, 12, 14"),

@@ -68,6 +68,13 @@ def test_the_slcan_bus_drops_every_malformed_line_and_delivers_every_frame_betwe
         assert result["impossible_frames"] == 0  # garbage taken as a frame is at least a frame CAN carries
 
 
+def test_rig_calibration_and_cia402_inputs_never_escape(campaign: tuple[dict, Path]) -> None:
+    report, _ = campaign
+    for target in ("rig", "calibration", "cia402"):
+        result = report["results"][target]
+        assert result["escapes"] == 0 and result["hangs"] == 0, (target, result["escape_kinds"])
+
+
 def test_every_escape_found_is_saved_with_what_replays_it(campaign: tuple[dict, Path]) -> None:
     report, out = campaign
     for result in report["results"].values():

@@ -67,6 +67,13 @@ def test_a_file_over_the_cap_is_refused_unread(tmp_path: Path) -> None:
     assert len(read_text_file(exact, "rig")) == MAX_TEXT_BYTES
 
 
+def test_a_path_with_a_newline_is_quoted_so_the_message_stays_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "two\nlines.toml"
+    with pytest.raises(ConfigurationError) as info:
+        read_text_file(path, "rig")
+    assert str(info.value) == f"{str(path)!r}: no such rig file"
+
+
 def test_missing_unreadable_and_non_utf8_files(tmp_path: Path) -> None:
     _refused(tmp_path / "absent.toml", "no such rig file$")
     binary = tmp_path / "binary.toml"

@@ -237,7 +237,7 @@ class _Reader:
 
     def number(self, key: str) -> float:
         value = self.raw(key)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        if not _finite_number(value):
             raise ConfigurationError(f"{self._name(key)}: {value!r} is not a finite number")
         return float(value)
 
@@ -293,11 +293,22 @@ class _Reader:
         return Pose(r.array("R", (3, 3)), r.array("t", (3,)))
 
 
+def _finite_number(value: Any) -> bool:
+    """Whether ``value`` is a JSON number a float can hold: not a bool, not NaN or infinite, not an
+    integer too large for a float (``math.isfinite`` raises OverflowError on those)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _numeric_tree(value: Any) -> bool:
     """Whether ``value`` is a finite number or a non-empty (nested) list of them."""
     if isinstance(value, list):
         return bool(value) and all(_numeric_tree(v) for v in value)
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return _finite_number(value)
 
 
 def _number_table(r: _Reader, key: str) -> dict[str, float] | None:
