@@ -18,11 +18,10 @@ import pytest
 
 from firmware_protocol import MessageType, encode, message
 from runtime.conformance import ConformanceReport, Status, format_table, run_cpv_conformance
-from runtime.conformance.cpv import CpvConformance
-from runtime.conformance.cpv.session import _Rx
 from sim_backends.links import EchoDevice, ScriptedDevice
 from sim_backends.links.device import DeviceFactory
 from sim_backends.links.pty_server import PtyServer
+from tests.cpv_records import WINDOW, suite_with
 
 #: a hang guard, not a timing assertion: the suite's own timeouts end such a run within a second.
 DEADLINE_S = 120.0
@@ -74,12 +73,6 @@ def test_a_silent_link_passes_no_clause() -> None:
 # ---------------------------------------------------------------- hand-made records
 
 
-class _NoLink:
-    """A link that is never read or written: the records below are judged as they are."""
-
-    name = "record"
-
-
 CAPS: dict[str, Any] = {
     "protocol_major": 1,
     "protocol_minor": 0,
@@ -96,27 +89,6 @@ CAPS: dict[str, Any] = {
     "firmware_name": "record",
     "board_serial": "0",
 }
-WINDOW = {
-    "flags": 0,
-    "m00": 10,
-    "m10": 320,
-    "m01": 240,
-    "m20": 10240,
-    "m11": 7680,
-    "m02": 5760,
-    "f_max_u": 0xFFFF,
-    "f_max_v": 0xFFFF,
-    "f_min_u": 0xFFFF,
-    "f_min_v": 0xFFFF,
-}
-
-
-def _suite_with(*msgs: Any) -> CpvConformance:
-    """A suite whose record holds ``msgs`` (and their bytes), received 1 ms apart."""
-    suite = CpvConformance(_NoLink())
-    suite.s.rx = [_Rx(1000 * i, m) for i, m in enumerate(msgs)]
-    suite.s.raw = bytearray(b"".join(encode(m) for m in msgs))
-    return suite
 
 
 def _caps(seq: int) -> Any:
@@ -125,7 +97,7 @@ def _caps(seq: int) -> Any:
 
 def test_one_frame_is_no_sequence_and_no_time_order() -> None:
     caps = _caps(7)
-    suite = _suite_with(caps)
+    suite = suite_with(caps)
     suite.ctx.caps = caps
     suite._judge_record()
     report = suite.report
@@ -141,7 +113,7 @@ def test_one_frame_is_no_sequence_and_no_time_order() -> None:
 
 def test_a_frame_cut_by_the_session_start_is_not_judged_the_next_is() -> None:
     cut, whole = _caps(1), _caps(2)
-    suite = _suite_with(whole)
+    suite = suite_with(whole)
     suite.s.raw[:0] = encode(cut)[9:]  # the tail of a frame the device was sending when the record began
     suite.s.raw += encode(cut)[:20]  # and a frame still arriving when it ended
     suite._judge_layout()
@@ -163,7 +135,7 @@ def test_frame_rate_reports_only_what_it_measured() -> None:
         )
         for i in range(10)
     ]
-    suite = _suite_with(*frames)
+    suite = suite_with(*frames)
     suite.ctx.rate_hz = 250
     suite.ctx.clean_window = (0, len(frames))
     suite._judge_rate()
@@ -176,7 +148,7 @@ def test_frame_rate_reports_only_what_it_measured() -> None:
 
 @pytest.mark.parametrize("pings", [0, 3])
 def test_time_sync_without_samples_is_not_run(pings: int) -> None:
-    suite = _suite_with()
+    suite = suite_with()
     for k in range(pings):
         suite.s.pings[1000 + k] = 0  # pings sent, no pong came
     suite._judge_timesync()

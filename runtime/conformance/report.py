@@ -45,6 +45,9 @@ class Check:
 
     ``measured`` is a short human line of values (always filled, pass or
     fail); ``message`` says what was wrong (empty when it passed).
+    ``values`` holds the main figures of ``measured`` as numbers, for tools
+    that compare runs (name -> value, the unit in the name: ``"max_ms"``);
+    a check may leave it empty.
     """
 
     name: str
@@ -53,6 +56,7 @@ class Check:
     measured: str = ""
     message: str = ""
     duration_s: float = 0.0
+    values: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass

@@ -25,6 +25,12 @@ How the run is organised, and why:
   seq gap), and commands and probes are resent as C8.2 says when their
   answer does not come.  So a noisy link fails the link clauses and not,
   by accident, the mask or the heartbeat clause.
+* What the device does is judged apart from when it does it: lateness fails
+  the clauses of its real-time behaviour (``TIMING_CLAUSES``: section 7,
+  and C9.1/C9.2 on its timestamps), and no other.  A mask applied three
+  frames late fails C7.7, not C6.7; a first frame id above 0 after START is
+  checked against the frames the host clock says the device could have
+  captured, not against the time on the device's (late) ACK.
 * The probes of refused frames (bad CRC, unknown type, oversized,
   truncated, other major version, ...) are sent while the device streams,
   because C6.11 says they change nothing: the stream must go on unbroken
@@ -42,7 +48,7 @@ The package, a module a job: ``session`` (the host's side of the link and the re
 and ``cli`` (``main``).
 """
 
-from runtime.conformance.cpv.base import SUITE_NAME, UNTESTABLE
+from runtime.conformance.cpv.base import SUITE_NAME, TIMING_CLAUSES, UNTESTABLE
 from runtime.conformance.cpv.cli import main
 from runtime.conformance.cpv.frames import raw_frame
 from runtime.conformance.cpv.runner import CpvConformance, run_cpv_conformance, run_link_conformance
@@ -52,6 +58,7 @@ from runtime.conformance.cpv.streaming import MIN_DELIVERED_FRACTION
 __all__ = [
     "MIN_DELIVERED_FRACTION",
     "SUITE_NAME",
+    "TIMING_CLAUSES",
     "UNTESTABLE",
     "CpvConformance",
     "SuiteAbort",

@@ -9,7 +9,7 @@ group calls another group's helpers through ``self`` (``_start``, ``_configure_f
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +32,17 @@ UNTESTABLE: dict[str, str] = {
     "C8.2": "binds the host (this suite resends unanswered commands 3 times after 100 ms)",
     "C8.3": "binds the host (gazeloop's decoder tests cover it)",
 }
+
+#: Clauses judged on the device's real-time behaviour: all of SPEC.md section 7, "Device timing"
+#: (answer and reply times, frame rate and send lag, first frame and stop, heartbeat, mask and
+#: reacquire timing, the clock, dropping rather than blocking), and C9.1/C9.2, judged on how truly
+#: the device stamps a ping's reception and its pong's sending (the clock fit's residual against the
+#: round trips).  A board that is late, or a simulator starved of CPU, fails these; every other
+#: clause judges what the device does, not when.  ``benchmarks/conformance_timing.py`` measures how
+#: often the simulated board meets each of these.
+TIMING_CLAUSES: frozenset[str] = frozenset(
+    [c.id for c in CLAUSES if c.id.split(".")[0] == "C7"] + ["C9.1", "C9.2"]
+)
 
 # ---------------------------------------------------------------- the suite
 
@@ -70,15 +81,26 @@ class SuiteBase:
 
     # -- recording checks ---------------------------------------------------
 
-    def check(self, name: str, clauses: Sequence[str], ok: bool, measured: str, problem: str = "") -> Check:
+    def check(
+        self,
+        name: str,
+        clauses: Sequence[str],
+        ok: bool,
+        measured: str,
+        problem: str = "",
+        values: Mapping[str, float] | None = None,
+    ) -> Check:
         """Record a judged check: PASS or FAIL, with what was measured and (failed) what was wrong.
 
-        Judge only on evidence from the device: when there is none, call ``not_run`` (or
-        ``enough``) instead, so an empty record never passes.
+        ``values``: the main figures of ``measured`` as numbers (``Check.values``); the timing checks
+        name theirs so that the larger value is the worse one.  Judge only on evidence from the
+        device: when there is none, call ``not_run`` (or ``enough``) instead, so an empty record
+        never passes.
         """
         status = Status.PASS if ok else Status.FAIL
+        problem = "" if ok else (problem or "failed")
         return self.report.add(
-            Check(name, tuple(clauses), status, measured, "" if ok else (problem or "failed"))
+            Check(name, tuple(clauses), status, measured, problem, values=dict(values or {}))
         )
 
     def not_run(self, name: str, clauses: Sequence[str], reason: str) -> None:

@@ -58,6 +58,7 @@ class ClockSyncChecks(SuiteBase):
                 f"device rx->tx median {statistics.median(reply):.0f} us, max {max(reply)} us "
                 f"(limit {PONG_REPLY_S * 1e6:.0f} us)",
                 f"pong sent {max(reply)} us after the ping's reception (or before it: min {min(reply)} us)",
+                {"max_us": max(reply)},
             )
         if fit is None:
             self.not_run("time sync", ("C9.1", "C9.2"), f"{len(ctx.samples)} ping/pong samples, 2 needed")
@@ -81,6 +82,7 @@ class ClockSyncChecks(SuiteBase):
             f"residual rms {fit.residual_rms_us:.1f} us, "
             f"round trip min {best:.0f} / median {statistics.median(kept_rt):.0f} us",
             f"residual rms {fit.residual_rms_us:.1f} us exceeds half the round trip + 50 us ({bound:.0f} us)",
+            {"residual_rms_us": fit.residual_rms_us, "residual_over_limit": fit.residual_rms_us / bound},
         )
         # The clock rate (C7.8) from the better half of the samples by round trip: C9.2's "twice the
         # smallest" filter may keep a handful of samples close in time, whose slope means nothing.
@@ -94,6 +96,7 @@ class ClockSyncChecks(SuiteBase):
             abs(drift) <= CLOCK_TOLERANCE_PPM + 3 * sigma,
             f"drift {drift:+.1f} ppm ± {sigma:.1f} from {n} samples (limit ±{CLOCK_TOLERANCE_PPM:g} ppm)",
             f"clock drift {drift:+.1f} ppm ± {sigma:.1f} beyond ±{CLOCK_TOLERANCE_PPM:g} ppm",
+            {"drift_abs_ppm": abs(drift), "drift_over_limit": abs(drift) / (CLOCK_TOLERANCE_PPM + 3 * sigma)},
         )
 
 

@@ -166,6 +166,7 @@ class RecordChecks(SuiteBase):
                 not back,
                 f"{len(s.rx)} frames over {span:.2f} s of device clock, {len(back)} steps back",
                 f"{len(back)} steps back, e.g. {back[:2]}",
+                {"steps_back": len(back)},
             )
         frames = s.of_type(MessageType.FEATURE_FRAME)
         name = "exposure time at most the header time"
@@ -177,6 +178,7 @@ class RecordChecks(SuiteBase):
                 not late,
                 f"{len(late)} of {len(frames)} frames with exposure_time_us after their header time",
                 f"{len(late)} frames, e.g. frame {late[0]['frame_id'] if late else ''}",
+                {"frames_exposed_after_sending": len(late)},
             )
 
     def _judge_answers(self) -> None:
@@ -253,7 +255,9 @@ class RecordChecks(SuiteBase):
             self.not_run(name, clauses, "no first-attempt ACK/NAK to time")
             return
         limit = limit_s * 1e6
-        over = [i for i, h in enumerate(host) if h > limit and (not dev or dev[i] > limit)]
+        # An answer is late when its host round trip and (with a clock fit) its device-side time are.
+        judged = [min(h, dev[i]) if dev else h for i, h in enumerate(host)]
+        over = [i for i, j in enumerate(judged) if j > limit]
         self.check(
             name,
             clauses,
@@ -264,6 +268,7 @@ class RecordChecks(SuiteBase):
             + f" (limit {limit_s * 1e3:g} ms)",
             f"{len(over)} answers later than {limit_s * 1e3:g} ms "
             f"(worst {max(host) / 1e3:.2f} ms round trip)",
+            {"max_ms": max(judged) / 1e3, "host_max_ms": max(host) / 1e3},
         )
 
     def _judge_features(self) -> None:

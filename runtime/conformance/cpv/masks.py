@@ -1,17 +1,78 @@
-"""Mask and reacquire in self-window mode (C6.7, C7.7): MASK_UPDATE applied from its frame on,
-REACQUIRE within MASK_LATENESS_FRAMES, judged on the device clock through the clock fit."""
+"""Mask and reacquire in self-window mode (C6.7, C7.7).
+
+Each command is judged twice on the frames watched after it.  C6.7: did it take effect at all,
+judged on the frames' flags alone (the mask applies from some frame on, never before
+applies_from_frame, and stays in force; REACQUIRE flags the frame it resets REACQUIRING and drops
+the mask).  C7.7: did it take effect in time (within MASK_LATENESS_FRAMES of the first frame
+exposed after its reception, the reception bounded on the device clock through the clock fit).
+A device that applies a command late, such as a simulator starved of CPU, fails C7.7 and not C6.7.
+A frame the judgement needs that never arrived (lost on the link, dropped by the device) leaves
+that judgement NOT_RUN, never FAIL.
+"""
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 from firmware_protocol import Features, MessageType, NakCode, SelfWindowMode, WindowFlags
 from firmware_protocol.clauses import MASK_LATENESS_FRAMES
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.session import _Rx, _Sent
+
+_MASKED = int(WindowFlags.MASKED)
+_REACQUIRING = int(WindowFlags.REACQUIRING)
+
+
+def _flags(r: _Rx) -> int:
+    """The flags of a feature frame's first window (the one the mask phase configures)."""
+    return int(r.msg["windows"][0]["flags"])
+
+
+class ReacquireEffect(NamedTuple):
+    """Where REACQUIRE took effect, as far as the frames received tell: on a frame in (``after``, ``by``].
+
+    ``after``: the last frame known to come before the effect (None: not known); ``by``: the first
+    frame known to show it (None: none received does); ``flagged``: ``by`` carries REACQUIRING;
+    ``masked_again``: frames MASKED after ``by`` (the mask was not dropped).
+    """
+
+    after: int | None
+    by: int | None
+    flagged: bool
+    masked_again: tuple[int, ...]
+
+
+def reacquire_effect(
+    prior: int | None, watched: Sequence[tuple[int, int]], *, masked: bool
+) -> ReacquireEffect:
+    """Where REACQUIRE took effect, from ``watched``: (frame_id, window flags) of the frames received after
+    it was sent, in order; ``prior`` is the last frame id received before (exposed before its reception).
+
+    With a mask in force (``masked``), the effect is the first frame without the mask: REACQUIRE drops it
+    for the very frame it resets, so every MASKED frame before that one comes before the effect.
+    Without one, the effect is the first REACQUIRING frame, and only an unbroken run of frame ids
+    after ``prior`` without the flag is known to come before it: a missing frame may have been the one.
+    """
+    if masked:
+        first = next((i for i, (_, fl) in enumerate(watched) if not fl & _MASKED), len(watched))
+        before = [fid for fid, _ in watched[:first]] + ([prior] if prior is not None else [])
+        after = max(before, default=None)
+        if first == len(watched):
+            return ReacquireEffect(after, None, False, ())
+        by, flags = watched[first]
+        again = tuple(fid for fid, fl in watched[first + 1 :] if fl & _MASKED)
+        return ReacquireEffect(after, by, bool(flags & _REACQUIRING), again)
+    after, unbroken = prior, prior is not None
+    for fid, flags in watched:
+        if flags & _REACQUIRING:
+            return ReacquireEffect(after, fid, True, ())
+        unbroken = unbroken and after is not None and fid == after + 1
+        if unbroken:
+            after = fid
+    return ReacquireEffect(after, None, False, ())
 
 
 class MaskChecks(SuiteBase):
@@ -69,6 +130,8 @@ class MaskChecks(SuiteBase):
                 "self-window streaming", clauses, False, "no frames", "no FEATURE_FRAME in self-window mode"
             )
             return
+        # The watches below end once the command shows its effect and enough frames followed, or after
+        # a generous second more: a device late to apply it is judged late (C7.7), not ineffective.
         if mode is SelfWindowMode.MODE_3D:
             ex = s.command(MessageType.MASK_UPDATE, **self._mask_fields(caps["max_windows"], 0))
             self._expect_nak("MASK_UPDATE bad window index", ("C6.7",), ex, NakCode.BAD_VALUE)
@@ -82,122 +145,223 @@ class MaskChecks(SuiteBase):
             sent = s.send(MessageType.MASK_UPDATE, **self._mask_fields(0, applies))
             send_i = len(s.rx)
             window = self._frames_until(
-                lambda fid: fid >= applies + MASK_LATENESS_FRAMES + 10, 1.0 + (lead + 20) * period, send_i
+                lambda fr: (
+                    fr[-1].msg["frame_id"] >= applies + MASK_LATENESS_FRAMES + 10
+                    and any(_flags(r) & _MASKED for r in fr if r.msg["windows"])
+                ),
+                1.0 + (lead + 20) * period,
+                send_i,
             )
-            self._judge_mask(sent, send_i, applies, window)
+            self._judge_mask(sent, applies, window)
             # REACQUIRE: REACQUIRING within 2 frames, and the mask is gone.
-            sent_r = s.send(MessageType.REACQUIRE, window=0)
-            r_i = len(s.rx)
             last = window[-1].msg["frame_id"] if window else applies
-            after = self._frames_until(lambda fid: fid >= last + 10, 0.5 + 20 * period, r_i)
-            self._judge_reacquire(sent_r, r_i, after, mask_applied=True)
+            self._reacquire(ack_i, last)
         else:
-            sent_r = s.send(MessageType.REACQUIRE, window=0)
-            r_i = len(s.rx)
-            last = frames[-1].msg["frame_id"]
-            after = self._frames_until(lambda fid: fid >= last + 10, 0.5 + 20 * period, r_i)
-            self._judge_reacquire(sent_r, r_i, after, mask_applied=False)
+            self._reacquire(ack_i, frames[-1].msg["frame_id"])
             self.not_testable(
                 "mask timing", ("C7.7",), "the device declares no 3D self-window mode (REACQUIRE tested)"
             )
         stop_i = self._stop("STOP in self-window mode")
         ctx.stream_segments.append((ack_i, stop_i))
 
-    def _frames_until(self, done: Callable[[int], bool], timeout: float, since: int) -> list[_Rx]:
+    def _reacquire(self, stream_i: int, last: int) -> None:
+        """Send REACQUIRE for window 0 while streaming (since rx index ``stream_i``), watch, judge.
+
+        ``last``: a frame id the watch goes 10 frames past.  A mask is in force when the last frame
+        received before REACQUIRE is MASKED (a device that ignored MASK_UPDATE has none to drop).
+        """
+        s = self.s
+        sent = s.send(MessageType.REACQUIRE, window=0)
+        since = len(s.rx)
+        before = [r for r in s.of_type(MessageType.FEATURE_FRAME, stream_i, since) if r.msg["windows"]]
+        masked = bool(before) and bool(_flags(before[-1]) & _MASKED)
+
+        def shown(r: _Rx) -> bool:
+            return bool(_flags(r) & _REACQUIRING or (masked and not _flags(r) & _MASKED))
+
+        frames = self._frames_until(
+            lambda fr: fr[-1].msg["frame_id"] >= last + 10 and any(shown(r) for r in fr if r.msg["windows"]),
+            1.0 + 20 * self._period_s(),
+            since,
+        )
+        prior = before[-1].msg["frame_id"] if before else None
+        self._judge_reacquire(sent, since, prior, frames, masked=masked)
+
+    def _frames_until(self, done: Callable[[list[_Rx]], bool], timeout: float, since: int) -> list[_Rx]:
+        """The FEATURE_FRAMEs recorded from rx index ``since`` on, once ``done`` holds (or ``timeout`` s)."""
         s = self.s
         end = time.monotonic() + timeout
         while True:
             frames = [r for r in s.rx[since:] if r.msg.type is MessageType.FEATURE_FRAME]
-            if (frames and done(frames[-1].msg["frame_id"])) or time.monotonic() >= end:
+            if (frames and done(frames)) or time.monotonic() >= end:
                 return frames
             s.pump(0.01)
 
-    def _device_time_of(self, host_us: float) -> float | None:
+    def _reception_bound_us(self, sent: _Sent) -> float | None:
+        """The latest device time ``sent`` can have been received: its host send time on the device clock
+        (the clock fit) plus the worst round trip measured; None without a clock fit."""
         fit = self._clock_fit()
-        return None if fit is None else fit.to_device(host_us)
+        if fit is None:
+            return None
+        return fit.to_device(sent.host_us) + max((smp.round_trip_us for smp in self.ctx.samples), default=0.0)
 
-    def _judge_mask(self, sent: _Sent, since: int, applies: int, frames: list[_Rx]) -> None:
-        clauses = ("C6.7", "C7.7")
-        if not frames:
-            self.check("MASK_UPDATE applied", clauses, False, "no frames after MASK_UPDATE", "no frames")
+    def _judge_mask(self, sent: _Sent, applies: int, frames: list[_Rx]) -> None:
+        watched = [(r.msg["frame_id"], bool(_flags(r) & _MASKED)) for r in frames if r.msg["windows"]]
+        if not watched:
+            self.check(
+                "MASK_UPDATE applied", ("C6.7", "C7.7"), False, "no frames after MASK_UPDATE", "no frames"
+            )
             return
-        # Reception bound on the device clock: host send time mapped, plus the worst round trip.
-        rx_dev = self._device_time_of(sent.host_us)
-        rt = max((smp.round_trip_us for smp in self.ctx.samples), default=0.0)
+        early = [fid for fid, m in watched if m and fid < applies]
+        first = next((i for i, (_, m) in enumerate(watched) if m), None)
+        first_masked = None if first is None else watched[first][0]
+        unmasked = [] if first is None else [fid for fid, m in watched[first + 1 :] if not m]
+        early_text = f"MASKED before applies_from_frame on {early[:3]}" if early else ""
+        self.check(
+            "MASK_UPDATE applied",
+            ("C6.7",),
+            not early and first_masked is not None and not unmasked,
+            f"applies_from {applies}, first MASKED frame {first_masked}, {len(watched)} frames watched, "
+            f"{len(unmasked)} not MASKED after it",
+            "; ".join(
+                p
+                for p in (
+                    early_text,
+                    f"never MASKED in {len(watched)} frames" if first_masked is None else "",
+                    f"the mask not kept: not MASKED on {unmasked[:3]}" if unmasked else "",
+                )
+                if p
+            ),
+        )
+        # C7.7's F: the larger of applies_from_frame and the first frame exposed after the reception.
         f_first = applies
-        if rx_dev is not None:
+        bound = self._reception_bound_us(sent)
+        if bound is not None:
             later = [
                 r.msg["frame_id"]
                 for r in frames
-                if r.msg["exposure_time_us"] - 0.5e6 * self._period_s() > rx_dev + rt
+                if r.msg["exposure_time_us"] - 0.5e6 * self._period_s() > bound
             ]
             if later:
                 f_first = max(applies, later[0])
         deadline = f_first + MASK_LATENESS_FRAMES
-        masked = [
-            (r.msg["frame_id"], bool(r.msg["windows"][0]["flags"] & WindowFlags.MASKED))
-            for r in frames
-            if r.msg["windows"]
-        ]
-        early = [fid for fid, m in masked if m and fid < applies]
-        missing = [fid for fid, m in masked if not m and fid >= deadline]
-        first_masked = next((fid for fid, m in masked if m), None)
-        ok = not early and not missing and first_masked is not None
+        missing = [fid for fid, m in watched if not m and fid >= deadline]
+        if not early and not missing and watched[-1][0] < deadline:
+            self.not_run("MASK_UPDATE timing", ("C7.7",), f"no frame from frame {deadline} on received")
+            return
         self.check(
-            "MASK_UPDATE applied",
-            clauses,
-            ok,
-            f"applies_from {applies}, first MASKED frame {first_masked} (latest allowed {deadline}), "
-            f"{len(masked)} frames watched",
-            (f"MASKED before applies_from_frame on {early[:3]}; " if early else "")
-            + (f"not MASKED from frame {deadline} on: {missing[:3]}…" if missing else "")
-            + ("; never MASKED" if first_masked is None else ""),
+            "MASK_UPDATE timing",
+            ("C7.7",),
+            not early and not missing,
+            f"applies_from {applies}, first MASKED frame {first_masked} (latest allowed {deadline})",
+            "; ".join(
+                p
+                for p in (
+                    early_text,
+                    f"not MASKED from frame {deadline} on: {missing[:3]}" if missing else "",
+                )
+                if p
+            ),
+            {} if first_masked is None else {"mask_lateness_frames": first_masked - f_first},
         )
 
-    def _judge_reacquire(self, sent: _Sent, since: int, frames: list[_Rx], *, mask_applied: bool) -> None:
-        clauses = ("C6.7", "C7.7")
-        rx_dev = self._device_time_of(sent.host_us)
-        rt = max((smp.round_trip_us for smp in self.ctx.samples), default=0.0)
-        ids = [r for r in frames if r.msg["windows"]]
-        if not ids:
-            self.check("REACQUIRE applied", clauses, False, "no frames after REACQUIRE", "no frames")
-            return
-        first_after = ids[0].msg["frame_id"]
-        if rx_dev is not None:
-            # The frame after the last one received that was exposed before the reception bound:
-            # counting from received frames would skip a REACQUIRING frame lost on the link.
-            bound = rx_dev + rt + 0.5e6 * self._period_s()
+    def _reacquire_deadline(self, sent: _Sent, since: int, first_after: int) -> int:
+        """The last frame REACQUIRE may take effect on (C7.7): MASK_LATENESS_FRAMES after the first frame
+        exposed after its reception.  That frame is the one after the last frame received that was exposed
+        before the reception bound (``first_after``, the first received after it was sent, without a clock
+        fit): counting from received frames would skip one lost on the link."""
+        bound = self._reception_bound_us(sent)
+        if bound is not None:
             before = [
                 r.msg["frame_id"]
                 for r in self.s.rx[max(0, since - 400) :]
-                if r.msg.type is MessageType.FEATURE_FRAME and r.msg["exposure_time_us"] <= bound
+                if r.msg.type is MessageType.FEATURE_FRAME
+                and r.msg["exposure_time_us"] <= bound + 0.5e6 * self._period_s()
             ]
             if before:
                 first_after = before[-1] + 1
-        deadline = first_after + MASK_LATENESS_FRAMES
-        reacq = [r.msg["frame_id"] for r in ids if r.msg["windows"][0]["flags"] & WindowFlags.REACQUIRING]
-        hit = next((fid for fid in reacq if fid <= deadline), None)
-        still_masked = [
-            r.msg["frame_id"]
-            for r in ids
-            if r.msg["frame_id"] > deadline and r.msg["windows"][0]["flags"] & WindowFlags.MASKED
-        ]
-        seen = {r.msg["frame_id"] for r in ids}
-        if hit is None and not set(range(first_after, deadline + 1)) <= seen:
-            # REACQUIRING marks one frame; the device dropped frames there (C7.9), so it may be unseen.
-            self.not_run(
-                "REACQUIRE applied",
-                clauses,
-                f"frames {first_after}..{deadline} not all received (dropped by the device): not judged",
-            )
+        return first_after + MASK_LATENESS_FRAMES
+
+    def _judge_reacquire(
+        self, sent: _Sent, since: int, prior: int | None, frames: list[_Rx], *, masked: bool
+    ) -> None:
+        """C6.7 and C7.7 for a REACQUIRE ``sent`` at rx index ``since``; ``prior``: the last frame id
+        received before it; ``frames``: the FEATURE_FRAMEs watched after it; ``masked``: a mask was in
+        force."""
+        watched = [(r.msg["frame_id"], _flags(r)) for r in frames if r.msg["windows"]]
+        if not watched:
+            self.check("REACQUIRE applied", ("C6.7", "C7.7"), False, "no frames after REACQUIRE", "no frames")
             return
-        ok = hit is not None and not still_masked
-        self.check(
-            "REACQUIRE applied",
-            clauses,
-            ok,
-            f"REACQUIRING on frame {reacq[0] if reacq else None} (latest allowed {deadline})"
-            + (", mask dropped" if mask_applied and not still_masked else ""),
-            ("no REACQUIRING by the deadline" if hit is None else "")
-            + (f" MASKED after REACQUIRE on {still_masked[:3]}" if still_masked else ""),
+        effect = reacquire_effect(prior, watched, masked=masked)
+        self._judge_reacquire_effect(effect, watched, masked=masked)
+        self._judge_reacquire_timing(effect, watched, self._reacquire_deadline(sent, since, watched[0][0]))
+
+    def _judge_reacquire_effect(
+        self, effect: ReacquireEffect, watched: Sequence[tuple[int, int]], *, masked: bool
+    ) -> None:
+        """C6.7: the frame REACQUIRE reset carries REACQUIRING, and the mask (if one was in force) is gone."""
+        name, clauses = "REACQUIRE applied", ("C6.7",)
+        span = f"frames {watched[0][0]}..{watched[-1][0]}"
+        # Every frame from the last one known before the effect up to the first that shows it (3D: the
+        # first without the mask) or to the end (no REACQUIRING seen) was received.
+        unbroken = effect.after is not None and (
+            effect.by == effect.after + 1 if masked else effect.after == watched[-1][0]
         )
+        if masked and effect.by is None:
+            self.check(
+                name, clauses, False, f"MASKED on every frame after REACQUIRE ({span})", "mask not dropped"
+            )
+        elif effect.masked_again:
+            again = list(effect.masked_again[:3])
+            self.check(
+                name,
+                clauses,
+                False,
+                f"mask dropped on frame {effect.by}, MASKED again on {again}",
+                "mask not dropped",
+            )
+        elif effect.flagged:
+            dropped = ", the mask dropped from it on" if masked else ""
+            self.check(name, clauses, True, f"REACQUIRING on frame {effect.by}{dropped} ({span} watched)")
+        elif unbroken:
+            where = f"frame {effect.by}, the first without the mask," if masked else f"no frame of {span}"
+            self.check(
+                name, clauses, False, f"{where} carries no REACQUIRING", f"{where} carries no REACQUIRING"
+            )
+        else:
+            start = "the frames" if effect.after is None else f"frames from {effect.after + 1}"
+            self.not_run(
+                name,
+                clauses,
+                f"{start} on, where REACQUIRE took effect, were not all received (lost on the link or "
+                "dropped by the device): its REACQUIRING flag is not judged",
+            )
+
+    def _judge_reacquire_timing(
+        self, effect: ReacquireEffect, watched: Sequence[tuple[int, int]], deadline: int
+    ) -> None:
+        """C7.7: REACQUIRE in effect by ``deadline`` (and no MASKED frame after it)."""
+        name, clauses = "REACQUIRE timing", ("C7.7",)
+        late_masked = [fid for fid, fl in watched if fid > deadline and fl & _MASKED]
+        measured = f"in effect by frame {effect.by} (latest allowed {deadline})"
+        # How many frames after the first one exposed after the reception it showed (at most 2 allowed).
+        values = (
+            {}
+            if effect.by is None
+            else {"reacquire_lateness_frames": effect.by - deadline + MASK_LATENESS_FRAMES}
+        )
+        if late_masked:
+            problem = f"MASKED after frame {deadline} on {late_masked[:3]}"
+            self.check(name, clauses, False, measured, problem, values)
+        elif effect.by is not None and effect.by <= deadline:
+            self.check(name, clauses, True, measured, values=values)
+        elif effect.after is not None and effect.after >= deadline:
+            self.check(name, clauses, False, measured, f"not in effect on frame {effect.after}", values)
+        else:
+            start = "the frames" if effect.after is None else f"frames {effect.after + 1}"
+            self.not_run(
+                name,
+                clauses,
+                f"{start}..{deadline} not all received (lost on the link or dropped by the device): "
+                "when REACQUIRE took effect is not known",
+            )

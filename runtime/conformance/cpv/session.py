@@ -68,6 +68,7 @@ class _Exchange:
     answer: _Rx | None
     attempts: int
     start: int = 0  # rx index when the first attempt was sent
+    first_us: int = 0  # host time (us) the first attempt was sent
 
     @property
     def latency_us(self) -> float | None:
@@ -188,10 +189,10 @@ class _Session:
             got = self.wait_for(lambda r: any(match(r, s) for s in tried), timeout, start)
             if got is not None:
                 which = next(s for s in tried if match(got, s))
-                ex = _Exchange(label, which, got, n, start)
+                ex = _Exchange(label, which, got, n, start, tried[0].host_us)
                 self.exchanges.append(ex)
                 return ex
-        ex = _Exchange(label, tried[0], None, attempts, start)
+        ex = _Exchange(label, tried[0], None, attempts, start, tried[0].host_us)
         self.exchanges.append(ex)
         return ex
 

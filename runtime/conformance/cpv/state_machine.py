@@ -111,6 +111,7 @@ class StateMachineChecks(SuiteBase):
             f"{len(lats)} answers, host round trip median {statistics.median(lats) / 1e3:.2f} ms, "
             f"max {worst / 1e3:.2f} ms (limit {limit_s * 1e3:g} ms)",
             f"an answer took {worst / 1e3:.2f} ms (the host round trip; limit {limit_s * 1e3:g} ms)",
+            {"max_ms": worst / 1e3},
         )
 
     # -- phase: IDLE state -------------------------------------------------
@@ -263,6 +264,7 @@ class StateMachineChecks(SuiteBase):
             not after,
             f"{len(after)} FEATURE_FRAMEs after STOP's ACK",
             f"{len(after)} FEATURE_FRAMEs followed STOP's ACK",
+            {"frames_after_ack": len(after)},
         )
         return ack_i
 

@@ -98,6 +98,7 @@ class StreamingChecks(SuiteBase):
                 dt <= limit_s * 1e6,
                 f"{dt / 1e3:.2f} ms after the ACK (device clock; limit {limit_s * 1e3:.3g} ms)",
                 f"first frame {dt / 1e3:.2f} ms after START's ACK",
+                {"first_frame_ms": dt / 1e3},
             )
         fid = first.msg["frame_id"]
         # Frame 0 may have been lost on the link (a seq gap before the first frame received): then
@@ -107,9 +108,11 @@ class StreamingChecks(SuiteBase):
         if fid != 0 and 0 < fid <= lost:
             self.check(name + ": frame ids from 0", ("C6.5",), True, f"first frame_id {fid}, {lost} lost")
             return
-        # Frames the device captured but dropped (C7.9) also leave a first id above 0, at most as many
-        # as periods passed between START's ACK and that frame's exposure.
-        captured = (first.msg["exposure_time_us"] - ex.answer.msg.device_time_us) / (self._period_s() * 1e6)
+        # Frames the device captured but dropped (C7.9) also leave a first id above 0: at most one per
+        # period between START's reception and that frame's exposure.  Both lie between the host
+        # sending START (its first attempt) and receiving the frame, so the host clock bounds them
+        # however late the device sent its ACK (a device busy elsewhere, a simulator on a loaded host).
+        captured = (first.host_us - ex.first_us) / (self._period_s() * 1e6)
         if 0 < fid <= math.floor(captured) + 1:
             self.check(
                 name + ": frame ids from 0",
@@ -198,8 +201,21 @@ class StreamingChecks(SuiteBase):
                 f"the device sent only {sent_frac:.1%} of the frames it captured "
                 f"(at least {MIN_DELIVERED_FRACTION:.0%} at the declared rate)"
             )
+        worst_mean = mean if worst_block is None else worst_block
+        values = {
+            "period_error_pct": 100 * max(abs(mean - nominal), abs(worst_mean - nominal)) / nominal,
+            "send_lag_max_us": max(lateness),
+            "undelivered_pct": 100 * (1 - sent_frac),
+        }
+        if dev:
+            values["jitter_max_us"] = max(dev)
         self.check(
-            "frame rate", ("C7.4",), ok_mean and ok_ids and ok_late and ok_sent, measured, "; ".join(problems)
+            "frame rate",
+            ("C7.4",),
+            ok_mean and ok_ids and ok_late and ok_sent,
+            measured,
+            "; ".join(problems),
+            values,
         )
         # C7.9: frames the device did not send are counted in STATUS.frames_dropped.
         sts = [
@@ -221,6 +237,7 @@ class StreamingChecks(SuiteBase):
                 abs(seen - counted) <= 3 + 0.02 * seen or (lost and counted >= seen),
                 f"{seen} frame ids skipped, STATUS.frames_dropped +{counted}",
                 f"{seen} frame ids skipped by the device but frames_dropped grew by {counted}",
+                {"count_mismatch": abs(seen - counted)},
             )
         else:
             self.not_run("dropped frames counted", ("C7.9",), f"{len(sts)} STATUS while streaming, 2 needed")
@@ -301,12 +318,16 @@ class StreamingChecks(SuiteBase):
         limit_s, limit_i = STATUS_PERIOD_STREAMING_S * 1e3, STATUS_PERIOD_IDLE_S * 1e3
         ok = bool(gaps_stream) and max(gaps_stream) <= limit_s and all(g <= limit_i for g in idle_gaps)
         measured = f"streaming: {_intervals(gaps_stream, limit_s)}; idle: {_intervals(idle_gaps, limit_i)}"
+        values = {"streaming_max_ms": max(gaps_stream)} if gaps_stream else {}
+        if idle_gaps:
+            values["idle_max_ms"] = max(idle_gaps)
         self.check(
             "STATUS heartbeat",
             ("C7.6",),
             ok,
             measured,
             "no STATUS interval measured while streaming" if not gaps_stream else measured,
+            values,
         )
 
 
