@@ -2,7 +2,10 @@
 
 Each board runs in a child process on a pty (``spawn_pty_device``), built by the factories below
 from string options: ``FaultyDevice`` keys (``corrupt=``, ``drop=``) wrap the sim firmware, the
-rest go to ``make_device``.  Faults are seeded; the assertions are on the set of failed clauses.
+rest go to ``make_device``.  Faults are seeded; the assertions are on the set of failed clauses:
+the expected ones, and of the rest only timing clauses, which a simulator starved of CPU may miss
+(tests/conformance_policy.py).  A timing fault (the slow link, the drifting clock) must still fail
+its clause.
 """
 
 from __future__ import annotations
@@ -11,10 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from runtime.conformance import ConformanceReport, format_table, run_cpv_conformance
+from runtime.conformance import ConformanceReport, run_cpv_conformance
 from sim_backends.cpv_firmware import SimCpvFirmware, make_device
 from sim_backends.links.faults import FaultyDevice
 from sim_backends.links.pty_server import spawn_pty_device
+from tests.conformance_policy import assert_fails_exactly
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = ("frame_rate=250", "seed=5")
@@ -64,7 +68,8 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         # A firmware that ignores MASK_UPDATE: only the mask clauses.
         ("tests.test_conformance_faults:mask_ignoring_sim", (), None, {"C6.7", "C7.7"}),
         # A link too slow for the declared rate: the device drops (and counts) frames: the rate
-        # clause (and at times C7.3, ALSO_MAY_FAIL).
+        # clause (and at times C7.3: a TIME_PONG can wait behind a feature frame already on the
+        # wire, ~8 ms at 12.5 kB/s, past C7.3's 5 ms).
         ("sim_backends.cpv_firmware:make_device", (), 12500.0, {"C7.4"}),
         # A device clock 0.2 % fast (an MCU left on an untrimmed RC oscillator): the clock clause. A
         # clock nearer the 100 ppm limit is out of spec too, but ~1 s of pings on a loaded host resolves
@@ -76,12 +81,4 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
 def test_injected_fault_fails_exactly_its_clauses(
     factory: str, args: tuple[str, ...], rate: float | None, expected: set[str]
 ) -> None:
-    report = _run(factory, *BASE, *args, rate=rate)
-    assert not report.fatal, format_table(report)
-    failed = set(report.failed_clauses())
-    assert expected <= failed <= expected | ALSO_MAY_FAIL.get(rate, set()), format_table(report)
-
-
-# On the slow link a TIME_PONG can wait behind a feature frame already on the wire (~8 ms at
-# 12.5 kB/s), and then it misses C7.3's 5 ms: the same fault seen by a second clause, in some runs.
-ALSO_MAY_FAIL = {12500.0: {"C7.3"}}
+    assert_fails_exactly(_run(factory, *BASE, *args, rate=rate), expected)
