@@ -18,7 +18,10 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
 6. a CAN head's host cost per cycle and its setpoint -> TPDO round trip, on
    the direct link, the virtual bus and over the slcan pty;
 7. what one SYNC costs the simulated drives by themselves (with a digest of
-   what they sent, to compare two builds' behaviour too).
+   what they sent, to compare two builds' behaviour too);
+8. how often the simulated CPV board meets each timing clause of the
+   conformance suite, and by how much, over a pty and the simulated USB
+   device (``benchmarks/conformance_timing.py`` runs more of them).
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -38,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import (
     can_cycle,
+    conformance_timing,
     drive_sync,
     loop_lateness,
     protocol_codec,
@@ -63,6 +67,7 @@ def main() -> int:
         "pty_latency": pty_latency.run(args.seconds),
         "can_cycle": can_cycle.run(),
         "drive_sync": drive_sync.run(),
+        "conformance_timing": conformance_timing.run(runs=5),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
@@ -77,6 +82,8 @@ def main() -> int:
     print()
     print(can_cycle.table(results["can_cycle"]))
     print(drive_sync.table(results["drive_sync"]))
+    print()
+    print(conformance_timing.table(results["conformance_timing"]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=_jsonable))
