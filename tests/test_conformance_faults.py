@@ -71,10 +71,11 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         # clause (and at times C7.3: a TIME_PONG can wait behind a feature frame already on the
         # wire, ~8 ms at 12.5 kB/s, past C7.3's 5 ms).
         ("sim_backends.cpv_firmware:make_device", (), 12500.0, {"C7.4"}),
-        # A device clock 0.2 % fast (an MCU left on an untrimmed RC oscillator): the clock clause. A
-        # clock nearer the 100 ppm limit is out of spec too, but ~1 s of pings on a loaded host resolves
-        # the rate only to ±60 ppm or so, and C7.8 fails a clock only beyond 100 ppm + 3 sigma.
-        ("sim_backends.cpv_firmware:make_device", ("drift_ppm=2000",), None, {"C7.8"}),
+        # A device clock 2 % fast (an MCU left on its untrimmed internal RC oscillator): the clock
+        # clause.  A clock nearer the 100 ppm limit is out of spec too, but C7.8 fails a clock only
+        # beyond 100 ppm + 3 sigma, and 0.6 s of pings from a loaded host resolve the rate only to
+        # ±1000 ppm at worst (3 of 30 runs beside two busy processes did not fail a 0.2 % clock).
+        ("sim_backends.cpv_firmware:make_device", ("drift_ppm=20000",), None, {"C7.8"}),
     ],
     ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift"],
 )
