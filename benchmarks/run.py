@@ -19,7 +19,10 @@ machine is shared and noisy (compare the ratios, not the absolute numbers):
    the direct link, the virtual bus and over the slcan pty;
 7. what one SYNC costs the simulated drives by themselves (with a digest of
    what they sent, to compare two builds' behaviour too);
-8. with ``--fuzz``, the fuzz campaign at its default length (minutes; its
+8. how often the simulated CPV board meets each timing clause of the
+   conformance suite, and by how much, over a pty and the simulated USB
+   device (``benchmarks/conformance_timing.py`` runs more of them);
+9. with ``--fuzz``, the fuzz campaign at its default length (minutes; its
    reproducers in benchmarks/results/fuzz; ``python -m benchmarks.fuzz``
    runs it alone, with its options).
 
@@ -41,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import (
     can_cycle,
+    conformance_timing,
     drive_sync,
     fuzz,
     loop_lateness,
@@ -68,6 +72,7 @@ def main() -> int:
         "pty_latency": pty_latency.run(args.seconds),
         "can_cycle": can_cycle.run(),
         "drive_sync": drive_sync.run(),
+        "conformance_timing": conformance_timing.run(runs=5),
     }
     print(loop_lateness.table(results["lateness"]))
     print()
@@ -82,6 +87,8 @@ def main() -> int:
     print()
     print(can_cycle.table(results["can_cycle"]))
     print(drive_sync.table(results["drive_sync"]))
+    print()
+    print(conformance_timing.table(results["conformance_timing"]))
     if args.fuzz:
         results["fuzz"] = fuzz.run_campaign(fuzz.default_counts(), fuzz.DEFAULT_SEED, fuzz.DEFAULT_OUT)
         print()
