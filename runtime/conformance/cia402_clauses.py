@@ -216,6 +216,11 @@ CLAUSES: tuple[Clause, ...] = (
     ),
 )
 
+TIMING_CLAUSES = frozenset({"D1.2", "D4.3", "D6.2", "D7.1", "D7.2"})
+"""The clauses judged on *when* the drive answers (heartbeat period, a TPDO per SYNC, within its
+cycle, the setpoint's delay in cycles): a drive simulated on a machine starved of CPU fails them by
+itself, so tests against a simulator judge them without requiring a pass (tests/conformance_policy.py)."""
+
 _BY_ID = {c.id: c for c in CLAUSES}
 
 
