@@ -32,8 +32,12 @@ blocked ``read`` return or raise ``LinkBrokenError`` within its timeout.
 from __future__ import annotations
 
 import errno
+import fcntl
 import logging
 import os
+import socket
+import struct
+import termios
 import threading
 from typing import Any, Protocol, runtime_checkable
 from urllib.parse import parse_qsl, urlencode
@@ -187,10 +191,15 @@ def _ftdi_check(port: str) -> None:
 
 
 class SerialLink:
-    """A ``ByteLink`` over a pyserial port (``serial_for_url``)."""
+    """A ``ByteLink`` over a pyserial port (``serial_for_url``).
+
+    A ``socket://`` port gets ``TCP_NODELAY`` and its reads take every byte
+    the socket holds, as a device node's do (pyserial's handler does neither).
+    """
 
     def __init__(self, address: DeviceAddress) -> None:
         import serial
+        from serial.urlhandler.protocol_socket import Serial as SocketPort
 
         self.name = address.text
         url, baud = split_serial_address(address)
@@ -216,6 +225,9 @@ class SerialLink:
             raise self._open_error(err) from err
         self._port = port
         self._timeout = 0.0
+        self._socket_port = isinstance(port, SocketPort)
+        if self._socket_port:
+            _send_at_once(port.fileno())
         if "://" not in url:
             self._low_latency()
             _ftdi_check(url)
@@ -269,7 +281,7 @@ class SerialLink:
         if self._closed:
             raise LinkBrokenError(f"{self.name}: link is closed")
         try:
-            waiting = self._port.in_waiting
+            waiting = self._waiting()
             if waiting:
                 return bytes(self._port.read(min(waiting, max_bytes)))
             # Setting the timeout costs a tcsetattr on posix ports: only when it changes.
@@ -280,12 +292,26 @@ class SerialLink:
             first = self._port.read(1)
             if not first:
                 return b""
-            more = self._port.in_waiting
+            more = self._waiting()
             if more and max_bytes > 1:
                 return bytes(first) + bytes(self._port.read(min(more, max_bytes - 1)))
             return bytes(first)
         except (serial.SerialException, OSError, TypeError, AttributeError) as err:
             raise LinkBrokenError(f"{self.name}: read failed: {err}") from err
+
+    def _waiting(self) -> int:
+        """Bytes received and not yet read.
+
+        pyserial's ``in_waiting`` is that count for a device node, but its
+        socket:// handler answers 1 whenever anything is there (a select, not
+        a count).  Taking ``in_waiting`` bytes then reads one byte per call,
+        too slow for a board streaming at 1 kHz: the host falls further
+        behind the longer it reads.  So a socket is asked for its count.
+        """
+        if not self._socket_port:
+            return int(self._port.in_waiting)
+        raw = fcntl.ioctl(self._port.fileno(), termios.FIONREAD, struct.pack("i", 0))
+        return int(struct.unpack("i", raw)[0])
 
     def close(self) -> None:
         """Close the port.  Idempotent; never raises."""
@@ -296,6 +322,22 @@ class SerialLink:
             self._port.close()
         except Exception as err:  # closing a vanished port may fail; it is gone either way
             log.debug("%s: close: %s", self.name, err)
+
+
+def _send_at_once(fd: int) -> None:
+    """Set TCP_NODELAY on the socket ``fd``: each write leaves at once, as on a serial line.
+
+    pyserial's socket:// handler leaves Nagle's algorithm on, which holds a
+    small write back while an earlier one is unacknowledged; a board that
+    does not answer the earlier command (MASK_UPDATE) acknowledges it only
+    after its delayed-ACK timer, some 40 ms on Linux.  Best effort: the
+    link works without it, only later.
+    """
+    try:
+        with socket.socket(fileno=os.dup(fd)) as sock:  # a second handle on the port's socket
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    except OSError as err:
+        log.debug("TCP_NODELAY not set on fd %d: %s", fd, err)
 
 
 # -- USB ------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import sys
 import threading
@@ -11,6 +12,7 @@ from collections.abc import Iterator
 import pytest
 import serial
 
+from drivers.cpv_link import SerialLink, open_link
 from sim_backends.links import EchoDevice, LinkSchedule, ScriptedDevice
 from sim_backends.links.pty_server import spawn_device_process
 from sim_backends.links.tcp_server import TcpServer
@@ -40,6 +42,49 @@ def test_echo_round_trip_both_ways() -> None:
     with TcpServer(EchoDevice) as server, open_host(server.url) as host:
         host.write(ALL_BYTES * 8)
         assert host.read(2048) == ALL_BYTES * 8
+
+
+def test_a_socket_link_read_takes_every_byte_that_has_arrived() -> None:
+    # The device hands the server all of it at once, and the server sends it in one write of
+    # well under a segment, so it arrives all at once: one read takes it (it once took one byte
+    # per read, pyserial's socket:// in_waiting being 0 or 1, not a count).
+    payload = bytes(range(1, 256)) * 4
+    with TcpServer(lambda: ScriptedDevice([(0.0, payload)])) as server:
+        link = open_link(f"serial://{server.url}")
+        try:
+            reads = []
+            deadline = time.monotonic() + 10.0
+            while sum(map(len, reads)) < len(payload) and time.monotonic() < deadline:
+                if chunk := link.read(4096, 0.5):
+                    reads.append(chunk)
+        finally:
+            link.close()
+    assert b"".join(reads) == payload
+    assert len(reads) == 1, [len(r) for r in reads]
+
+
+def test_a_socket_link_sends_each_write_at_once() -> None:
+    # TCP_NODELAY: Nagle's algorithm would hold a small write back for the board's delayed ACK
+    # (~40 ms) whenever the write before it drew no answer.
+    with TcpServer(EchoDevice) as server:
+        link = open_link(f"serial://{server.url}")
+        try:
+            assert isinstance(link, SerialLink)
+            with socket.socket(fileno=os.dup(link._port.fileno())) as sock:
+                assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+            link.write(b"still a link")
+            assert read_exactly(link, 12) == b"still a link"
+        finally:
+            link.close()
+
+
+def read_exactly(link: SerialLink, n: int, timeout: float = 10.0) -> bytes:
+    """``n`` bytes from ``link``, or fewer if they do not come within ``timeout`` s."""
+    data = bytearray()
+    deadline = time.monotonic() + timeout
+    while len(data) < n and time.monotonic() < deadline:
+        data += link.read(n - len(data), 0.5)
+    return bytes(data)
 
 
 def test_bandwidth_limit_is_honoured() -> None:
