@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -935,12 +936,34 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
+def request_priority(priority: int) -> bool:
+    """Run this thread (and threads it starts) at SCHED_FIFO ``priority``; False, with a warning, if refused.
+
+    A board streaming at 1 kHz must start each frame within 0.75 ms of its being ready (C7.4: one
+    period after exposure).  A process at normal priority beside CPU-bound ones is often woken
+    several ms late, and the board drops those frames; at a real-time priority it wakes on time.  It
+    needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least ``priority``; without, the board serves at
+    normal priority.  The board uses ~15 % of a CPU at 1 kHz, far below the kernel's RT throttling.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as err:  # AttributeError: no sched_setscheduler on this OS
+        print(
+            f"gazeloop sim cpv: warning: SCHED_FIFO priority {priority} not available ({err});"
+            " serving at normal priority",
+            file=sys.stderr,
+        )
+        return False
+    return True
+
+
 def serve(argv: list[str]) -> int:
     """``gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...] [--rate B/s | --baud N] ...``.
 
     Prints the device path (pty) or ``socket://HOST:PORT`` on one line, serves a fresh board per host
     session until SIGINT/SIGTERM (or stdin EOF with ``--stdin-eof-stops``), returns 0.  A bad option
-    prints one line ``gazeloop sim cpv: error: ...`` on stderr and returns 2.
+    prints one line ``gazeloop sim cpv: error: ...`` on stderr and returns 2.  ``--priority N``
+    serves at SCHED_FIFO priority N (``request_priority``).
     """
     parser = _Parser(prog="gazeloop sim cpv", description="Serve a simulated CPV board (SPEC.md v1).")
     where = parser.add_mutually_exclusive_group(required=True)
@@ -952,6 +975,12 @@ def serve(argv: list[str]) -> int:
     parser.add_argument("--rx-rate", type=float, help="host -> device link rate, bytes/s (unlimited)")
     parser.add_argument("--symlink", help="with --pty: keep a stable symlink to the pty here")
     parser.add_argument("--stdin-eof-stops", action="store_true", help="also stop when stdin closes")
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        help="serve at this SCHED_FIFO priority, 1-99 (0: normal scheduling); if refused, a warning",
+    )
     parser.add_argument("options", nargs="*", help="device options key=value: " + ", ".join(OPTIONS))
     try:
         ns = parser.parse_intermixed_args(argv)
@@ -965,6 +994,8 @@ def serve(argv: list[str]) -> int:
             port = int(port_text)
         if ns.baud is not None and ns.baud <= 0:
             raise _UsageError("--baud must be > 0")
+        if not 0 <= ns.priority <= 99:
+            raise _UsageError(f"--priority must be 0 (normal scheduling) or 1-99, got {ns.priority}")
     except (_UsageError, ValueError) as err:
         print(f"gazeloop sim cpv: error: {err}", file=sys.stderr)
         return 2
@@ -975,6 +1006,8 @@ def serve(argv: list[str]) -> int:
     def factory() -> SimCpvFirmware:
         return make_device(*options)
 
+    if ns.priority:
+        request_priority(ns.priority)
     try:
         if ns.pty:
             from sim_backends.links.pty_server import serve_pty

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import struct
 from dataclasses import replace
 from typing import Any
@@ -32,6 +33,7 @@ from sim_backends.cpv_firmware import (
     MOCK_MOUNTS,
     SimCpvFirmware,
     make_device,
+    request_priority,
     serve,
 )
 from sim_backends.links import ByteDevice
@@ -709,8 +711,34 @@ def test_make_device_options() -> None:
         assert "\n" not in str(err.value)
 
 
+def test_request_priority_asks_for_sched_fifo(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[tuple[int, int, int]] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, p: calls.append((pid, policy, p[0])))
+    assert request_priority(10)
+    assert calls == [(0, os.SCHED_FIFO, 10)]  # this thread: the one that serves
+
+
+def test_a_refused_priority_is_one_warning(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert not request_priority(10)
+    err = capsys.readouterr().err
+    assert err.startswith("gazeloop sim cpv: warning: SCHED_FIFO priority 10") and err.count("\n") == 1
+
+
 def test_serve_rejects_bad_options_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    for argv in (["--pty", "colour=red"], ["--tcp", "nohost"], [], ["--pty", "--tcp", "a:1"]):
+    for argv in (
+        ["--pty", "colour=red"],
+        ["--tcp", "nohost"],
+        [],
+        ["--pty", "--tcp", "a:1"],
+        ["--pty", "--priority", "100"],
+        ["--pty", "--priority", "-1"],
+    ):
         assert serve(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith("gazeloop sim cpv: error:") and err.count("\n") == 1, err
