@@ -266,6 +266,37 @@ def test_damaged_nak_rate_limit_counts_every_frame() -> None:
     assert host.dev.counters["rx_crc_errors"] == 11
 
 
+def test_how_the_link_splits_host_bytes_changes_nothing() -> None:
+    # A TCP or pty read may cut the host's stream anywhere: one call, byte by byte or at random
+    # points, the board sees the same frames, answers the same and counts the same damage.
+    def run(cuts: Any) -> tuple[list[tuple[int, str]], dict[str, int]]:
+        host = Host(make_device())
+        host.hello()
+        host.pump(0.002)
+        stream = b"".join(
+            (
+                host.frame("TIME_PING", host_time_us=1),
+                corrupt_crc(host.frame("STOP")),
+                b"\x00\x00",  # empty frames
+                b"\x01" * 400 + b"\x00",  # oversized
+                host.frame("TIME_PING", host_time_us=2),
+            )
+        )
+        points = [0, *cuts(len(stream)), len(stream)]
+        for a, b in itertools.pairwise(points):
+            host.send_bytes(stream[a:b])
+        answers = [(m.seq, m.name) for m in host.pump(0.005)]
+        return answers, {k: host.dev.counters[k] for k in ("rx_crc_errors", "rx_framing_errors", "naks_sent")}
+
+    rng = np.random.default_rng(7)
+    whole = run(lambda n: [])
+    assert whole[1] == {"rx_crc_errors": 1, "rx_framing_errors": 1, "naks_sent": 1}  # one NAK per ms
+    assert [name for _, name in whole[0]] == ["TIME_PONG", "NAK", "TIME_PONG"]
+    assert run(lambda n: range(1, n)) == whole
+    for _ in range(5):
+        assert run(lambda n: sorted(rng.choice(np.arange(1, n), size=8, replace=False).tolist())) == whole
+
+
 @pytest.mark.parametrize(
     ("wire_of", "code"),
     [
