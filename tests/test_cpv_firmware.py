@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import struct
 from dataclasses import replace
 from typing import Any
@@ -32,6 +33,7 @@ from sim_backends.cpv_firmware import (
     MOCK_MOUNTS,
     SimCpvFirmware,
     make_device,
+    request_priority,
     serve,
 )
 from sim_backends.links import ByteDevice
@@ -262,6 +264,37 @@ def test_damaged_nak_rate_limit_counts_every_frame() -> None:
     host.send_bytes(corrupt_crc(host.frame("STOP")))
     assert len(naks(host.pump(0.001))) == 1
     assert host.dev.counters["rx_crc_errors"] == 11
+
+
+def test_how_the_link_splits_host_bytes_changes_nothing() -> None:
+    # A TCP or pty read may cut the host's stream anywhere: one call, byte by byte or at random
+    # points, the board sees the same frames, answers the same and counts the same damage.
+    def run(cuts: Any) -> tuple[list[tuple[int, str]], dict[str, int]]:
+        host = Host(make_device())
+        host.hello()
+        host.pump(0.002)
+        stream = b"".join(
+            (
+                host.frame("TIME_PING", host_time_us=1),
+                corrupt_crc(host.frame("STOP")),
+                b"\x00\x00",  # empty frames
+                b"\x01" * 400 + b"\x00",  # oversized
+                host.frame("TIME_PING", host_time_us=2),
+            )
+        )
+        points = [0, *cuts(len(stream)), len(stream)]
+        for a, b in itertools.pairwise(points):
+            host.send_bytes(stream[a:b])
+        answers = [(m.seq, m.name) for m in host.pump(0.005)]
+        return answers, {k: host.dev.counters[k] for k in ("rx_crc_errors", "rx_framing_errors", "naks_sent")}
+
+    rng = np.random.default_rng(7)
+    whole = run(lambda n: [])
+    assert whole[1] == {"rx_crc_errors": 1, "rx_framing_errors": 1, "naks_sent": 1}  # one NAK per ms
+    assert [name for _, name in whole[0]] == ["TIME_PONG", "NAK", "TIME_PONG"]
+    assert run(lambda n: range(1, n)) == whole
+    for _ in range(5):
+        assert run(lambda n: sorted(rng.choice(np.arange(1, n), size=8, replace=False).tolist())) == whole
 
 
 @pytest.mark.parametrize(
@@ -709,8 +742,34 @@ def test_make_device_options() -> None:
         assert "\n" not in str(err.value)
 
 
+def test_request_priority_asks_for_sched_fifo(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[tuple[int, int, int]] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, p: calls.append((pid, policy, p[0])))
+    assert request_priority(10)
+    assert calls == [(0, os.SCHED_FIFO, 10)]  # this thread: the one that serves
+
+
+def test_a_refused_priority_is_one_warning(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert not request_priority(10)
+    err = capsys.readouterr().err
+    assert err.startswith("gazeloop sim cpv: warning: SCHED_FIFO priority 10") and err.count("\n") == 1
+
+
 def test_serve_rejects_bad_options_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    for argv in (["--pty", "colour=red"], ["--tcp", "nohost"], [], ["--pty", "--tcp", "a:1"]):
+    for argv in (
+        ["--pty", "colour=red"],
+        ["--tcp", "nohost"],
+        [],
+        ["--pty", "--tcp", "a:1"],
+        ["--pty", "--priority", "100"],
+        ["--pty", "--priority", "-1"],
+    ):
         assert serve(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith("gazeloop sim cpv: error:") and err.count("\n") == 1, err
