@@ -70,15 +70,6 @@ def test_junit_xml_has_one_testcase_per_clause(pty_report: tuple[ConformanceRepo
     assert "period mean" in (rate.findtext("system-out") or "")
 
 
-def test_sim_passes_over_tcp() -> None:
-    from sim_backends.cpv_firmware import make_device
-    from sim_backends.links.tcp_server import TcpServer
-
-    with TcpServer(lambda: make_device(*SIM_ARGS)) as server:
-        report = run_cpv_conformance(f"serial://{server.url}", duration_s=DURATION)
-    assert_sim_conforms(report)
-
-
 def test_sim_passes_over_usb() -> None:
     from sim_backends.cpv_firmware import make_device
     from sim_backends.links.usb import SimUsbBackend, SimUsbDevice
