@@ -3,7 +3,7 @@
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
     gazeloop config --mock | RIG.toml
-    gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...]
+    gazeloop sim cpv --pty | --tcp HOST:PORT [--priority N] [key=value ...]
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
     gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
     gazeloop devices [--no-probe]
