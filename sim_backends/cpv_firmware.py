@@ -87,6 +87,7 @@ from firmware_protocol.errors import (
     ProtocolError,
     TruncatedError,
 )
+from sim_backends.links._server import exit_status
 from sim_backends.noise import BoardNoise
 from sim_backends.render import FrameRenderer, ray_basis, sphere_shape
 from sim_backends.scene import Scene
@@ -1012,7 +1013,7 @@ def serve(argv: list[str]) -> int:
         if ns.pty:
             from sim_backends.links.pty_server import serve_pty
 
-            serve_pty(
+            stopped_by = serve_pty(
                 factory,
                 rate=tx_rate,
                 rx_rate=ns.rx_rate,
@@ -1022,13 +1023,13 @@ def serve(argv: list[str]) -> int:
         else:
             from sim_backends.links.tcp_server import serve_tcp
 
-            serve_tcp(
+            stopped_by = serve_tcp(
                 factory, host, port, rate=tx_rate, rx_rate=ns.rx_rate, stdin_eof_stops=ns.stdin_eof_stops
             )
     except OSError as err:  # e.g. the port is taken
         print(f"gazeloop sim cpv: error: {err}", file=sys.stderr)
         return 1
-    return 0
+    return exit_status(stopped_by)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from dataclasses import replace
 
 from sim_backends.cia402 import AxisPhysics, DriveRack, FaultSettings
 from sim_backends.cia402.direct_link import DirectLink
+from sim_backends.links._server import exit_status
 from sim_backends.links.slcan_pty import serve_slcan_pty
 
 DEFAULT_NODES = (1, 2, 3, 4)
@@ -137,11 +138,11 @@ def serve(argv: Sequence[str]) -> int:
         return int(exit_.code or 0)
 
     with _drives_on_a_direct_link(ns.nodes, faults) as link:
-        serve_slcan_pty(
+        stopped_by = serve_slcan_pty(
             bus=link.host,
             bus_pushes=link.push_to,
             symlink=ns.symlink,
             stdin_eof_stops=ns.stdin_eof_stops,
             malformed_every=ns.malformed_every,
         )
-    return 0
+    return exit_status(stopped_by)

@@ -120,4 +120,4 @@ def test_cli_serves_on_a_pty_in_a_child_process() -> None:
     with spawn_device_process(argv) as child, serial.serial_for_url(child.path, timeout=0.05) as port:
         assert child.path.startswith("/dev/")
         session(port.write, lambda: port.read(4096), frames_wanted=20)
-    assert child.returncode == 0  # SIGTERM: a clean exit
+    assert child.returncode == 143  # stopped by SIGTERM: 128 + 15, as every command reports it

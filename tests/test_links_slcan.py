@@ -448,7 +448,7 @@ def test_the_adapter_process_is_gone_after_stop() -> None:
             sent = frame(0x1, b"\x01")
             assert_echo(round_trip(host, sent), sent)
         pid, path = proc.pid, proc.path
-    assert proc.returncode == 0
+    assert proc.returncode == 143  # stopped by SIGTERM: 128 + 15, as every command reports it
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
     assert not os.path.exists(path)

@@ -28,7 +28,9 @@ def no_leaked_server_threads() -> Iterator[None]:
     assert not leaked, leaked
 
 
-def open_host(url: str, timeout: float = 2.0) -> serial.Serial:
+def open_host(url: str, timeout: float = 10.0) -> serial.Serial:
+    """A host port on ``url``; a read returns as soon as its bytes are in, or after ``timeout`` s
+    (generous: a loaded machine may starve the server for seconds)."""
     return serial.serial_for_url(url, timeout=timeout)
 
 
@@ -172,4 +174,4 @@ def test_the_tcp_command_line_in_a_child_process() -> None:
         with open_host(child.path) as host:
             host.write(b"tcp")
             assert host.read(3) == b"tcp"
-    assert child.returncode == 0
+    assert child.returncode == 143  # stopped by SIGTERM: 128 + 15, as every command reports it

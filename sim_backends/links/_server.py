@@ -206,6 +206,16 @@ class LinkServer:
         self.close()
 
 
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+"""What stops a device server by default: a supervisor, Ctrl-C, its terminal closing."""
+
+
+def exit_status(stopped_by: int | None) -> int:
+    """A server's exit status after a stop: 0 after stdin EOF (or a return of ``serve_forever``),
+    128 + the signal's number after a stop signal, as every gazeloop command reports a signal."""
+    return 0 if stopped_by is None else 128 + stopped_by
+
+
 def serve_until_stopped(
     server: LinkServer,
     address: Callable[[], str],
@@ -213,16 +223,23 @@ def serve_until_stopped(
     on_ready: Callable[[str], None] | None,
     stop_signals: Sequence[int],
     stdin_eof_stops: bool,
-) -> None:
+) -> int | None:
     """Serve in this thread until a stop signal (or stdin EOF), then close; the body of ``serve_*``.
 
     ``address()`` makes the transport reachable and returns what a host
     opens; it runs once the signal handlers are in place, so a signal that
     arrives while it runs still stops the server.  ``on_ready`` gets that
     address (default: print it on stdout, one line, flushed).  The previous
-    signal handlers are restored on return.
+    signal handlers are restored on return.  Returns the number of the signal
+    that stopped it, or None.
     """
-    previous = {sig: signal.signal(sig, lambda _sig, _frame: server.stop()) for sig in stop_signals}
+    stopped_by: list[int] = []
+
+    def stop(signum: int, _frame: object) -> None:
+        stopped_by.append(signum)
+        server.stop()
+
+    previous = {sig: signal.signal(sig, stop) for sig in stop_signals}
     try:
         where = address()
         if on_ready is None:
@@ -236,6 +253,7 @@ def serve_until_stopped(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         server.close()
+    return stopped_by[0] if stopped_by else None
 
 
 def add_rate_options(parser: argparse.ArgumentParser) -> None:
@@ -252,14 +270,15 @@ def run_cli(
     prog: str,
     description: str,
     add_options: Callable[[argparse.ArgumentParser], None],
-    serve: Callable[[DeviceFactory, argparse.Namespace, float | None], None],
+    serve: Callable[[DeviceFactory, argparse.Namespace, float | None], int | None],
 ) -> int:
     """A device server's command line: parse ``argv``, load the factory, serve; returns the exit status.
 
     ``add_options`` adds the transport's own options and calls
     ``add_rate_options`` among them (where it goes is where ``--help`` lists
     it); ``serve(factory, ns, tx_rate)`` serves until stopped, ``tx_rate``
-    being ``--rate`` or the rate ``--baud`` gives.
+    being ``--rate`` or the rate ``--baud`` gives, and returns the stop signal
+    (``exit_status``).
     """
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("factory", help="package.module:callable returning a ByteDevice")
@@ -273,8 +292,8 @@ def run_cli(
         parser.error(f"cannot load the factory: {err}")
     args = tuple(ns.args)
     try:
-        serve(lambda: factory(*args), ns, uart_rate(ns.baud) if ns.baud is not None else ns.rate)
+        stopped_by = serve(lambda: factory(*args), ns, uart_rate(ns.baud) if ns.baud is not None else ns.rate)
     except BrokenPipeError:
         # stdout closed under us before the address was printed: nobody to serve.
         return 1
-    return 0
+    return exit_status(stopped_by)

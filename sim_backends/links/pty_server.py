@@ -51,7 +51,14 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim_backends.links._server import LinkServer, add_rate_options, run_cli, serve_until_stopped
+from sim_backends.links._server import (
+    STOP_SIGNALS,
+    LinkServer,
+    add_rate_options,
+    exit_status,
+    run_cli,
+    serve_until_stopped,
+)
 from sim_backends.links._stream import SessionEnd
 from sim_backends.links.device import DeviceFactory
 from sim_backends.links.faults import LinkSchedule
@@ -184,9 +191,9 @@ def serve_pty(
     link: LinkSchedule | None = None,
     symlink: str | os.PathLike[str] | None = None,
     on_ready: Callable[[str], None] | None = None,
-    stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+    stop_signals: Sequence[int] = STOP_SIGNALS,
     stdin_eof_stops: bool = False,
-) -> None:
+) -> int | None:
     """Serve ``device_factory`` on a new pty in this thread until a stop signal; the CLI entry point.
 
     ``on_ready(path)`` is called once the pty exists (default: print the
@@ -194,10 +201,10 @@ def serve_pty(
     stop the server (the previous handlers are restored on return), so this
     must run in the main thread unless ``stop_signals`` is empty.  With
     ``stdin_eof_stops`` the server also stops when stdin reaches end of file.
-    Returns normally after a stop; errors of the server propagate.
+    Returns the stop signal's number (None after stdin EOF); errors of the server propagate.
     """
     server = PtyServer(device_factory, rate=rate, rx_rate=rx_rate, burst=burst, link=link, symlink=symlink)
-    serve_until_stopped(
+    return serve_until_stopped(
         server, server.open, on_ready=on_ready, stop_signals=stop_signals, stdin_eof_stops=stdin_eof_stops
     )
 
@@ -253,9 +260,9 @@ def spawn_device_process(
     The child gets a pipe as stdin, closed on exit (pass ``--stdin-eof-stops``
     to a pty server so it also dies with us).  On exit the child gets
     SIGTERM and ``timeout`` seconds to exit; if it does not, it is killed and
-    ``RuntimeError`` is raised.  If it exits with a non-zero status, or dies
-    before printing a path, ``RuntimeError`` carries its stderr.  No child
-    outlives the ``with`` block.
+    ``RuntimeError`` is raised.  If it exits with another status than a stop
+    by that SIGTERM (143, ``exit_status``), or dies before printing a path,
+    ``RuntimeError`` carries its stderr.  No child outlives the ``with`` block.
     """
     with tempfile.TemporaryFile() as stderr:
         proc = subprocess.Popen(
@@ -278,10 +285,9 @@ def spawn_device_process(
             yield DeviceProcess(path=line.decode().strip(), process=proc)
             body_ok = True
         finally:
-            if proc.poll() is None:
+            stopped = proc.poll() is None
+            if stopped:
                 proc.send_signal(signal.SIGTERM)
-            with contextlib.suppress(OSError):
-                proc.stdin.close()
             try:
                 proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -290,8 +296,10 @@ def spawn_device_process(
                 if body_ok:
                     raise RuntimeError(f"{argv[0]} ignored SIGTERM for {timeout} s and was killed") from None
             finally:
+                with contextlib.suppress(OSError):
+                    proc.stdin.close()
                 proc.stdout.close()
-        if proc.returncode != 0:
+        if proc.returncode != (exit_status(signal.SIGTERM) if stopped else 0):
             raise RuntimeError(f"{argv[0]} exited with status {proc.returncode}: {stderr_text()}")
 
 
@@ -328,8 +336,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_rate_options(parser)
         parser.add_argument("--symlink", help="keep a stable symlink to the pty here (printed instead)")
 
-    def serve(factory: DeviceFactory, ns: argparse.Namespace, tx_rate: float | None) -> None:
-        serve_pty(
+    def serve(factory: DeviceFactory, ns: argparse.Namespace, tx_rate: float | None) -> int | None:
+        return serve_pty(
             factory, rate=tx_rate, rx_rate=ns.rx_rate, symlink=ns.symlink, stdin_eof_stops=ns.stdin_eof_stops
         )
 

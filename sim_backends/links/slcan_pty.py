@@ -25,14 +25,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import cast
 
 import can
 
-from sim_backends.links._server import serve_until_stopped
+from sim_backends.links._server import STOP_SIGNALS, exit_status, serve_until_stopped
 from sim_backends.links.device import resolve_factory
 from sim_backends.links.faults import LinkSchedule
 from sim_backends.links.pty_server import DeviceProcess, spawn_device_process
@@ -47,12 +46,12 @@ def serve_slcan_pty(
     link: LinkSchedule | None = None,
     symlink: str | os.PathLike[str] | None = None,
     on_ready: Callable[[str], None] | None = None,
-    stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+    stop_signals: Sequence[int] = STOP_SIGNALS,
     stdin_eof_stops: bool = False,
     bus: can.BusABC | None = None,
     bus_pushes: Callable[[Callable[[can.Message], None] | None], None] | None = None,
     malformed_every: int = 0,
-) -> None:
+) -> int | None:
     """Serve an slcan adapter on a new pty, ``on_bus``'s nodes on its internal bus, until stopped.
 
     ``on_bus(bus)`` is entered before the pty exists and exited after it is
@@ -67,7 +66,8 @@ def serve_slcan_pty(
     instead of being read by a thread of the server's (called with None once the server is gone).
     ``malformed_every``: the adapter follows every N-th frame to the host with a malformed line
     (``SlcanAdapter``; 0: never).
-    Returns normally after a stop; errors of the server or the nodes propagate.
+    Returns the stop signal's number (None after stdin EOF); errors of the server or the nodes
+    propagate.
     """
     internal = contextlib.nullcontext(bus) if bus is not None else virtual_can(on_bus, channel=channel)
     pushed = bus_pushes is not None
@@ -83,7 +83,7 @@ def serve_slcan_pty(
         if bus_pushes is not None:
             bus_pushes(server.from_bus)
         try:
-            serve_until_stopped(
+            return serve_until_stopped(
                 server,
                 server.open,
                 on_ready=on_ready,
@@ -167,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cast(contextlib.AbstractContextManager[object], factory(bus, *args))
 
     try:
-        serve_slcan_pty(
+        stopped_by = serve_slcan_pty(
             on_bus,
             channel=ns.channel,
             tx_queue_frames=ns.tx_queue,
@@ -178,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         # stdout closed under us before the path was printed: nobody to serve.
         return 1
-    return 0
+    return exit_status(stopped_by)
 
 
 if __name__ == "__main__":

@@ -28,13 +28,18 @@ prints ``socket://HOST:PORT`` (one line) and serves until SIGTERM/SIGINT.
 from __future__ import annotations
 
 import argparse
-import signal
 import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
 
-from sim_backends.links._server import LinkServer, add_rate_options, run_cli, serve_until_stopped
+from sim_backends.links._server import (
+    STOP_SIGNALS,
+    LinkServer,
+    add_rate_options,
+    run_cli,
+    serve_until_stopped,
+)
 from sim_backends.links.device import DeviceFactory
 from sim_backends.links.faults import LinkSchedule
 
@@ -144,17 +149,17 @@ def serve_tcp(
     burst: int | None = None,
     link: LinkSchedule | None = None,
     on_ready: Callable[[str], None] | None = None,
-    stop_signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+    stop_signals: Sequence[int] = STOP_SIGNALS,
     stdin_eof_stops: bool = False,
-) -> None:
+) -> int | None:
     """Serve ``device_factory`` on ``host:port`` in this thread until a stop signal; the CLI entry point.
 
     ``on_ready(url)`` gets ``socket://HOST:PORT`` once listening (default:
     print it, one line, flushed).  Signals and ``stdin_eof_stops`` as for
-    ``serve_pty`` (main thread only unless ``stop_signals`` is empty).
+    ``serve_pty`` (main thread only unless ``stop_signals`` is empty); so is what it returns.
     """
     server = TcpServer(device_factory, host, port, rate=rate, rx_rate=rx_rate, burst=burst, link=link)
-    serve_until_stopped(
+    return serve_until_stopped(
         server,
         lambda: server.url,
         on_ready=on_ready,
@@ -171,8 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.add_argument("--port", type=int, default=0, help="port (0: pick a free one and print it)")
         add_rate_options(parser)
 
-    def serve(factory: DeviceFactory, ns: argparse.Namespace, tx_rate: float | None) -> None:
-        serve_tcp(
+    def serve(factory: DeviceFactory, ns: argparse.Namespace, tx_rate: float | None) -> int | None:
+        return serve_tcp(
             factory, ns.host, ns.port, rate=tx_rate, rx_rate=ns.rx_rate, stdin_eof_stops=ns.stdin_eof_stops
         )
 
