@@ -1,7 +1,7 @@
 """A simulated CPV vision board that speaks the wire protocol of ``firmware_protocol/SPEC.md`` byte for byte.
 
 ``SimCpvFirmware`` is a ``sim_backends.links.ByteDevice``: served by ``PtyServer``, ``TcpServer`` or
-``SimUsbDevice`` (issue 3, "a simulated board on real transports"), or driven in process.  It is the
+``SimUsbDevice`` (a simulated board on real transports), or driven in process.  It is the
 device side of SPEC.md: the state machine of §6 (AWAIT_HELLO -> IDLE -> CONFIGURED -> STREAMING,
 FAULT), the answers and NAKs of §6/§8, the timing of §7 and the mask and frontier semantics of
 C4.6 / tracking-math §9.  What it sees is the mock rig's scene (``Scene``) rendered by
@@ -962,7 +962,8 @@ def serve(argv: list[str]) -> int:
     """``gazeloop sim cpv --pty | --tcp HOST:PORT [key=value ...] [--rate B/s | --baud N] ...``.
 
     Prints the device path (pty) or ``socket://HOST:PORT`` on one line, serves a fresh board per host
-    session until SIGINT/SIGTERM (or stdin EOF with ``--stdin-eof-stops``), returns 0.  A bad option
+    session until SIGINT, SIGTERM or SIGHUP (returns 128 + its number) or stdin EOF with
+    ``--stdin-eof-stops`` (returns 0).  A bad option
     prints one line ``gazeloop sim cpv: error: ...`` on stderr and returns 2.  ``--priority N``
     serves at SCHED_FIFO priority N (``request_priority``).
     """

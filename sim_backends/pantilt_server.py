@@ -4,8 +4,8 @@
                          [--heartbeat-lost NODE] [--tpdo-drop NODE:P] [--tpdo-delay NODE:SYNCS]
                          [--bus-off NODE] [--seed N] [--malformed-every N]
 
-prints the pty's path (or ``--symlink``) on stdout, one line, then serves until Ctrl-C or
-SIGTERM.  Point the loop or the conformance suite at it with
+prints the pty's path (or ``--symlink``) on stdout, one line, then serves until Ctrl-C,
+SIGTERM or SIGHUP.  Point the loop or the conformance suite at it with
 ``can://slcan/<path>?bitrate=1000000``: the host goes through python-can's own slcan driver
 and a real serial link; the adapter process hosts one ``SimDrive`` per node on its internal
 bus (``sim_backends.links.slcan_pty``, ``sim_backends.cia402``).  The default nodes are the
@@ -13,7 +13,8 @@ mock rig's: left head 1 (pan) and 2 (tilt), right head 3 and 4.  The fault optio
 drive with that standing fault (``FaultSettings``), for trying a host's watchdogs.
 ``--malformed-every N`` makes the adapter follow every N-th frame to the host with a line that is
 no slcan frame (``sim_backends.links.slcan.MALFORMED_LINES``), for trying that a host drops them.
-Exit status 0 after a stop, 2 for bad options (one line on stderr).
+Exit status 128 + the signal's number after a stop signal (143 for SIGTERM), 0 after stdin EOF
+(``--stdin-eof-stops``), 2 for bad options (one line on stderr).
 """
 
 from __future__ import annotations

@@ -114,6 +114,9 @@ def pump_session(
             if data == b"":
                 return SessionEnd.HOST_CLOSED
             if data:
+                # The bytes arrived by now, not by the top of the loop: a server descheduled in
+                # between would stamp a ping's reception before the host sent it.
+                now = clock()
                 rx.consume(len(data), now)
                 device.receive(data, now)
                 progressed = True
