@@ -159,3 +159,37 @@ def test_sigterm_during_the_drive_conformance_suite_leaves_the_drives_stopped() 
         assert suite.returncode == 143, (out, err)
         assert "Traceback" not in err and err.strip().splitlines()[-1].endswith("stopped by SIGTERM"), err
         _assert_stopped(_read_drives(bench.path, "1,2"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "sig", "status"),
+    [
+        (["sim", "cpv", "--pty"], signal.SIGHUP, 129),
+        (["sim", "cpv", "--tcp", "127.0.0.1:0"], signal.SIGTERM, 143),
+        (["sim", "pantilt", "--slcan-pty", "--nodes", "1"], signal.SIGINT, 130),
+    ],
+    ids=["cpv pty SIGHUP", "cpv tcp SIGTERM", "pantilt SIGINT"],
+)
+def test_a_device_server_reports_the_signal_that_stopped_it(
+    argv: list[str], sig: signal.Signals, status: int
+) -> None:
+    server = subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", *argv],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert server.stdout is not None
+        address = server.stdout.readline()  # printed once it serves
+        assert address.strip(), server.communicate(timeout=60)
+        server.send_signal(sig)
+        _, err = server.communicate(timeout=60)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    assert server.returncode == status, err
+    assert "Traceback" not in err, err
