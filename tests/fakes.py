@@ -1,9 +1,10 @@
-"""Small recording doubles of the device interfaces, for scheduler tests."""
+"""Small recording doubles of the device interfaces (for scheduler tests) and of simulated link devices."""
 
 from __future__ import annotations
 
 from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.types import AxisLimits, AxisState, BoardRequest, FeatureFrame, HeadSetpoint, HeadState
+from sim_backends.links import ScriptedDevice
 
 LIMITS = AxisLimits(-1.0, 1.0, 10.0, 1000.0)
 Log = list[tuple[str, str, float]]
@@ -62,3 +63,15 @@ class RecordingHead(_Recording, PanTiltHead):
     def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self.log.append(("write", self.label, time))
         self.setpoints.append(setpoint)
+
+
+class AfterTheHostSpeaks(ScriptedDevice):
+    """A ``ScriptedDevice`` whose script starts when the host's first byte arrives.
+
+    pyserial's open discards whatever has arrived before it returns (``reset_input_buffer``: a
+    socket:// port reads it away, a device node is flushed), so a device that spoke as soon as
+    the session began lost its first bytes whenever a loaded machine made the host's open slow.
+    """
+
+    def transmit(self, now: float, budget: int) -> bytes:
+        return super().transmit(now, budget) if self.received else b""

@@ -306,7 +306,12 @@ def test_one_drain_with_recv_0_takes_every_waiting_frame(bus: can.BusABC) -> Non
     # the acknowledgements, or a loop draining the bus once a cycle would fall behind.
     for i in range(10):
         bus.send(can.Message(arbitration_id=0x400, data=bytes([i]), is_extended_id=False))
-    time.sleep(0.3)  # the echoes are in the pty well before this (round trip ~0.4 ms)
+    # Wait (polling, with a deadline) until the ten acknowledgements "z\r" and the ten echoes
+    # "t4001NN\r" are all in the pty, so the drain below sees every frame waiting at once.
+    waiting = 10 * (len(b"z\r") + len(b"t4001NN\r"))
+    deadline = time.monotonic() + 10.0
+    while bus.serialPortOrig.in_waiting < waiting and time.monotonic() < deadline:
+        time.sleep(0.001)
     drained = []
     while (msg := bus.recv(0.0)) is not None:
         drained.append(msg.data[0])

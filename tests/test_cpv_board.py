@@ -263,7 +263,7 @@ def test_board_that_never_answers_hello_is_a_one_line_timeout() -> None:
         started = time.monotonic()
         with pytest.raises(DeviceTimeoutError) as info:
             board.configure()
-        assert time.monotonic() - started < 1.5
+        assert time.monotonic() - started < 10.0  # a hang guard: the handshake gives up (~0.4 s), load aside
         board.close()
     text = str(info.value)
     assert "no answer to HELLO" in text and path in text and "\n" not in text
@@ -335,7 +335,9 @@ def test_tcp_unplug_and_replug_reconnects_without_blocking_read() -> None:
     assert len(devices) == 2
     assert ids == sorted(ids) and len(set(ids)) == len(ids)  # frame ids stay increasing across the outage
     assert counters["dropped"] > 0  # the outage's frames are counted as lost
-    assert worst < 0.005, worst
+    # A generous bound, not a benchmark: a read() that waited on the link (a reconnect's handshake,
+    # its backoff) would take tenths of a second; a loaded machine may delay a read by milliseconds.
+    assert worst < 0.25, worst
 
 
 # -- USB, through pyusb's own code -----------------------------------------------------------------

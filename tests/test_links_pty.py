@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 import serial
 
-from sim_backends.links import EchoDevice, FaultyDevice, LinkSchedule, ScriptedDevice
+from sim_backends.links import EchoDevice, FaultyDevice, LinkSchedule
 from sim_backends.links.pty_server import PtyServer, spawn_pty_device
+from tests.fakes import AfterTheHostSpeaks
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pty behaviour checked on Linux")
 
@@ -60,9 +61,10 @@ def test_the_slave_is_raw_for_a_plain_open() -> None:
 
 def test_bandwidth_limit_is_honoured() -> None:
     n, rate = 20_000, 200_000.0  # 0.1 s on the wire
-    with PtyServer(lambda: ScriptedDevice([(0.0, b"\x55" * n)]), rate=rate) as server:
+    with PtyServer(lambda: AfterTheHostSpeaks([(0.0, b"\x55" * n)]), rate=rate) as server:
         start = time.monotonic()  # before the open: the session (and its bucket) start after it
         with open_host(server.path) as host:
+            host.write(b"?")
             data = host.read(n)
         elapsed = time.monotonic() - start
     assert data == b"\x55" * n

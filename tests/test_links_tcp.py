@@ -13,9 +13,10 @@ import pytest
 import serial
 
 from drivers.cpv_link import SerialLink, open_link
-from sim_backends.links import EchoDevice, LinkSchedule, ScriptedDevice
+from sim_backends.links import EchoDevice, LinkSchedule
 from sim_backends.links.pty_server import spawn_device_process
 from sim_backends.links.tcp_server import TcpServer
+from tests.fakes import AfterTheHostSpeaks
 
 ALL_BYTES = bytes(range(256))
 
@@ -51,9 +52,10 @@ def test_a_socket_link_read_takes_every_byte_that_has_arrived() -> None:
     # well under a segment, so it arrives all at once: one read takes it (it once took one byte
     # per read, pyserial's socket:// in_waiting being 0 or 1, not a count).
     payload = bytes(range(1, 256)) * 4
-    with TcpServer(lambda: ScriptedDevice([(0.0, payload)])) as server:
+    with TcpServer(lambda: AfterTheHostSpeaks([(0.0, payload)])) as server:
         link = open_link(f"serial://{server.url}")
         try:
+            link.write(b"?")
             reads = []
             deadline = time.monotonic() + 10.0
             while sum(map(len, reads)) < len(payload) and time.monotonic() < deadline:
@@ -91,9 +93,10 @@ def read_exactly(link: SerialLink, n: int, timeout: float = 10.0) -> bytes:
 
 def test_bandwidth_limit_is_honoured() -> None:
     n, rate = 20_000, 200_000.0
-    with TcpServer(lambda: ScriptedDevice([(0.0, b"\xaa" * n)]), rate=rate) as server:
+    with TcpServer(lambda: AfterTheHostSpeaks([(0.0, b"\xaa" * n)]), rate=rate) as server:
         start = time.monotonic()  # before connecting: the session's bucket starts after the accept
         with open_host(server.url) as host:
+            host.write(b"?")
             data = host.read(n)
             elapsed = time.monotonic() - start
     assert data == b"\xaa" * n
