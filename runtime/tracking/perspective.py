@@ -16,7 +16,7 @@ For a spheroid with unit axis ``a``, ``S^-1 = b_s^2 I + (a_s^2 - b_s^2) a a^T``.
 it from the measured centroids and solves once more: one fixed-point step.
 ``self_corrected_estimate`` does it with the pair's own first estimate, so the result is a
 function of the two views' moments alone; ``corrected_covariance_steps`` propagates the moments'
-covariance through that whole function (central differences: the correction has no
+covariance through that whole function (forward differences: the correction has no
 closed-form Jacobian worth its code).
 """
 

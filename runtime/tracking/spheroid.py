@@ -125,7 +125,7 @@ def estimate_spheroid(
     * a depth is not positive: the rays meet behind a camera (wrong
       association, bad calibration);
     * the interpretation planes coincide, ``hypot(n_2, a_2) < min_plane_sin``
-      (section 5's "a2 ~= 0"; ``a_2`` alone vanishing is *not* degenerate:
+      (section 5: ``hypot(n_2, a_2) ~= 0``, not ``a_2 ~= 0``; ``a_2`` alone vanishing is *not* degenerate:
       it means the axis lies along camera 1's line of sight and
       ``theta_y1 = +-pi/2`` comes out right): the axis lies in the common
       plane, e.g. parallel cameras, or an axis in the epipolar plane;
