@@ -28,9 +28,10 @@ map to it through the clock fit (``ClockFit.to_host``).  The run's clock is
 learnt from the ``read(time, ...)`` calls (``drivers.run_time``: the smallest
 ``monotonic() - time``, the only clock read on the loop's path), and every
 frame's ``exposure_time = host_exposure - run_offset``.  The fit is
-offset-only until its samples span ``DRIFT_MIN_SPAN_S`` (a drift estimated
-from a 10 ms burst would be noise); after that it fits offset and drift over
-the last 64 samples.  It is refreshed by pings at 10 Hz for the first seconds
+offset-only until the samples its round-trip filter keeps span
+``DRIFT_MIN_SPAN_S`` (a drift estimated from a 3 ms burst is its jitter:
+0.2-1.3 % was seen, frames placed 10-70 ms off); after that it fits offset
+and drift over the last 64 samples.  It is refreshed by pings at 10 Hz for the first seconds
 of a session and at 1 Hz after that.
 
 Reconnect.  When the link breaks (a read or write raises ``LinkBrokenError``,
@@ -217,21 +218,9 @@ def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
     BoardOptions.from_address(address, context)
 
 
-def _offset_only(samples: list[SyncSample]) -> ClockFit:
-    """C9.2's fit with the rate fixed at 1 (same round-trip filter)."""
-    best = min(s.round_trip_us for s in samples)
-    kept = [s for s in samples if s.round_trip_us <= 2 * max(best, 1.0)]
-    offset = sum(s.device_mid_us - s.host_mid_us for s in kept) / len(kept)
-    ss = sum((s.device_mid_us - s.host_mid_us - offset) ** 2 for s in kept)
-    return ClockFit(offset, 1.0, (ss / len(kept)) ** 0.5, len(kept))
-
-
 def fit_samples(samples: list[SyncSample]) -> ClockFit:
-    """The clock fit the driver uses: offset only over a short span, offset and drift over a long one."""
-    span = max(s.host_mid_us for s in samples) - min(s.host_mid_us for s in samples)
-    if span < DRIFT_MIN_SPAN_S * 1e6:
-        return _offset_only(samples)
-    return fit_clock(samples)
+    """The clock fit the driver uses: offset only until the samples the fit keeps span ``DRIFT_MIN_SPAN_S``."""
+    return fit_clock(samples, min_span_us=DRIFT_MIN_SPAN_S * 1e6)
 
 
 def window_features(msg: Message) -> tuple[WindowFeatures, ...]:

@@ -52,12 +52,16 @@ def sync_sample(host_send_us: int, host_recv_us: int, device_rx_us: int, device_
     )
 
 
-def fit_clock(samples: Sequence[SyncSample]) -> ClockFit:
+def fit_clock(samples: Sequence[SyncSample], *, min_span_us: float = 0.0) -> ClockFit:
     """Least-squares line ``device_mid = offset + rate * host_mid`` over ``samples`` (C9.2).
 
     Samples whose round trip exceeds twice the smallest are left out (a
-    delayed pong has an unknown split of its delay).  With one sample left
-    the rate is taken as 1.  Raises ``ValueError`` on no samples.
+    delayed pong has an unknown split of its delay).  The rate is fitted only
+    when the samples kept span at least ``min_span_us`` of host time and are
+    two or more; otherwise it is taken as 1 and only the offset is fitted: a
+    rate fitted over a short span is that span's jitter divided by it (20 us
+    over a 3 ms burst is 0.7 %, or 7 ms of error a second later).  Raises
+    ``ValueError`` on no samples.
     """
     if not samples:
         raise ValueError("no time-sync samples")
@@ -67,7 +71,8 @@ def fit_clock(samples: Sequence[SyncSample]) -> ClockFit:
     hm = sum(s.host_mid_us for s in kept) / n
     dm = sum(s.device_mid_us for s in kept) / n
     sxx = sum((s.host_mid_us - hm) ** 2 for s in kept)
-    if n < 2 or sxx == 0.0:
+    span = max(s.host_mid_us for s in kept) - min(s.host_mid_us for s in kept)
+    if n < 2 or sxx == 0.0 or span < min_span_us:
         rate = 1.0
     else:
         rate = sum((s.host_mid_us - hm) * (s.device_mid_us - dm) for s in kept) / sxx

@@ -6,6 +6,7 @@ import random
 
 import pytest
 
+from drivers.cpv_board import fit_samples
 from firmware_protocol.timesync import fit_clock, sync_sample
 
 
@@ -34,3 +35,28 @@ def test_one_sample_gives_rate_one_and_no_samples_is_an_error() -> None:
     assert fit.rate == 1 and fit.to_device(1100) == 5100
     with pytest.raises(ValueError):
         fit_clock([])
+
+
+def test_a_short_burst_kept_alone_gives_an_offset_and_no_rate() -> None:
+    """A quiet handshake burst, then pings delayed by a busy link: only the burst passes the filter.
+
+    Its 3 ms span gave the driver rates 0.2-1.3 % off (frames placed tens of ms wrong a second
+    later); the span of what was kept, not of everything offered, decides whether a rate is fitted.
+    """
+    rng = random.Random(2)
+    samples = []
+    for i in range(10):  # the burst: 300 us apart, 230-320 us round trips, 20 us of asymmetry
+        host = 10_000_000 + 300 * i
+        up = 115 + rng.random() * 45
+        samples.append(
+            sync_sample(host, host + 2 * up, round(host + up - 40 + rng.random() * 20), round(host + up))
+        )
+    for i in range(1, 21):  # 2 s of pings at 10 Hz whose pongs waited behind frames
+        host = 10_000_000 + 100_000 * i
+        samples.append(sync_sample(host, host + 3000, host + 1500, host + 1500))
+    fit = fit_clock(samples, min_span_us=2e6)
+    assert fit.rate == 1 and fit.samples_used == 10
+    assert fit.to_host(12_000_000) == pytest.approx(12_000_000, abs=60)
+    assert fit_samples(samples) == fit
+    blind = fit_clock(samples)  # no span required: the burst's jitter becomes a rate
+    assert abs(blind.to_host(12_000_000) - 12_000_000) > 300
