@@ -219,7 +219,7 @@ def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
 
 
 def fit_samples(samples: list[SyncSample]) -> ClockFit:
-    """The clock fit the driver uses: offset only until the samples the fit keeps span ``DRIFT_MIN_SPAN_S``."""
+    """The driver's clock fit: offset only until the samples the fit keeps span ``DRIFT_MIN_SPAN_S``."""
     return fit_clock(samples, min_span_us=DRIFT_MIN_SPAN_S * 1e6)
 
 
