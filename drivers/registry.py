@@ -11,6 +11,8 @@ An address is URL-like, ``scheme://rest?key=value&...``:
 * ``usb://VID:PID[/SERIAL]``, ``can://slcan//dev/ttyACM1?bitrate=1000000``
 * ``opencv://0``, ``opencv:///path/video.mp4``: a camera or video file as a software board
   (the chip's algorithm on the host, ``drivers.opencv_board``)
+* ``replay://runs/a.mcap#left``: view ``left``'s board or head as a recording holds it
+  (``sim_backends.replay``, ``gazeloop replay``)
 
 The registry maps a scheme to ``("module", "factory")`` strings and imports
 the module only when an address with that scheme is opened (as python-can
@@ -49,6 +51,8 @@ BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     "usb": ("drivers.cpv_board", "open_cpv_board"),
     # the mock rig's board as simulated firmware in its own process, behind a real transport
     "sim+pty": ("sim_backends.transported", "open_transported_board"),
+    # a recording played back (runtime.replay)
+    "replay": ("sim_backends.replay", "open_replay_board"),
     # any OpenCV camera or video file, thresholded and self-windowed on the host
     "opencv": ("drivers.opencv_board", "open_opencv_board"),
 }
@@ -57,6 +61,7 @@ HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "can": ("drivers.cia402.head", "open_can_head"),
     # the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the real driver
     "sim+can": ("sim_backends.can_heads", "open_sim_can_head"),
+    "replay": ("sim_backends.replay", "open_replay_head"),
 }
 
 
@@ -67,12 +72,14 @@ BOARD_CHECKS: dict[str, tuple[str, str]] = {
     "serial": ("drivers.cpv_board", "check_cpv_board"),
     "usb": ("drivers.cpv_board", "check_cpv_board"),
     "sim+pty": ("sim_backends.transported", "check_transported_board"),
+    "replay": ("sim_backends.replay", "check_replay"),
     "opencv": ("drivers.opencv_board", "check_opencv_board"),
 }
 HEAD_CHECKS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "check_sim_head"),
     "can": ("drivers.cia402.address", "check_can_head"),
     "sim+can": ("sim_backends.can_heads", "check_sim_can_head"),
+    "replay": ("sim_backends.replay", "check_replay"),
 }
 
 REALTIME_SCHEMES: dict[str, str] = {

@@ -2,6 +2,8 @@
 
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
+                                    [--record FILE.mcap]
+    gazeloop replay FILE.mcap [--rig RIG.toml] [--json]
     gazeloop config --mock | RIG.toml
     gazeloop sim cpv --pty | --tcp HOST:PORT [--priority N] [key=value ...]
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
@@ -27,6 +29,7 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from drivers.errors import ConfigurationError, GazeloopError
@@ -65,6 +68,14 @@ def _parser() -> argparse.ArgumentParser:
         "--self-window", choices=SELF_WINDOW_MODES, help="override the rig's tracking.self_window"
     )
     run.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    run.add_argument(
+        "--record", type=output_file, metavar="FILE.mcap", help="record the run (docs/recording.md)"
+    )
+
+    play = sub.add_parser("replay", help="play a recording back through the loop (docs/recording.md)")
+    play.add_argument("recording", help="a recording of `gazeloop run --record` (MCAP)")
+    play.add_argument("--rig", help="replay with this rig file instead of the recorded one (re-tuning)")
+    play.add_argument("--json", action="store_true", help="print exactly one JSON object")
 
     config = sub.add_parser("config", help="print the mock rig as a rig file, or check a rig file")
     what = config.add_mutually_exclusive_group(required=True)
@@ -132,7 +143,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rig = with_overrides(
             _load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window
         )
-        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream()))
+        record = None if args.record is None else Path(args.record)
+        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream(), record))
     except (GazeloopError, stop.StopRequested) as err:
         if args.json:  # still exactly one JSON object; main() prints the line and picks the status
             interrupted = err.signal.name if isinstance(err, stop.StopRequested) else None
@@ -146,6 +158,43 @@ def _cmd_run(args: argparse.Namespace) -> int:
         stop.print_to_stderr(f"gazeloop: stopped by {interrupted.name}; devices stopped")
         return stop.exit_status_of(interrupted)
     return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from runtime.replay import replay
+
+    result = replay(Path(args.recording), None if args.rig is None else Path(args.rig))
+    _emit(json.dumps(result.summary) if args.json else _replay_text(result.summary))
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _replay_text(s: dict[str, Any]) -> str:
+    r = s["replay"]
+    e = r["estimates"]
+    lines = [
+        _summary_text(s),
+        f"recorded digest   {r['recorded_digest']} ({'the same' if r['digest_matches'] else 'differs'})",
+    ]
+    for change in r["changed_settings"]:
+        lines.append(f"changed           {change}")
+    if r["changed_settings"] or not r["digest_matches"]:
+
+        def fmt(key: str, scale: float, unit: str) -> str:
+            value = e[f"{key}_rms"]
+            return (
+                "n/a"
+                if value is None
+                else f"{value * scale:.4g} {unit} RMS, {e[f'{key}_max'] * scale:.4g} max"
+            )
+
+        lines += [
+            f"estimates against the recording: {e['compared']} cycles compared,"
+            f" {e['only_recorded']} only recorded, {e['only_replayed']} only replayed",
+            f"  position        {fmt('position_m', 1e3, 'mm')}",
+            f"  semi-axes       {fmt('semi_axes_m', 1e3, 'mm')}",
+            f"  axis            {fmt('axis_deg', 1.0, 'deg')}",
+        ]
+    return "\n".join(lines)
 
 
 def _emit(text: str) -> None:
@@ -267,6 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.device_args = extra
     commands = {
         "run": _cmd_run,
+        "replay": _cmd_replay,
         "config": _cmd_config,
         "sim": _cmd_sim,
         "conformance": _cmd_conformance,

@@ -21,6 +21,8 @@ line too (``RigConfig.source``).
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -61,6 +63,17 @@ class LoopSettings(Settings):
     @property
     def period_ns(self) -> int:
         return round(1e9 / self.rate_hz)
+
+
+@dataclass(frozen=True)
+class RecordSettings(Settings):
+    path: str = field(
+        default="",
+        metadata=doc(
+            "record every run to this MCAP file (relative to the rig file's folder; '' = no recording,"
+            " `gazeloop run --record FILE` sets it too)"
+        ),
+    )
 
 
 @dataclass(frozen=True)
@@ -368,6 +381,9 @@ class RigConfig(Settings):
     sim: SimSettings = field(
         default_factory=SimSettings, metadata=doc("the simulated world behind sim:// devices")
     )
+    record: RecordSettings = field(
+        default_factory=RecordSettings, metadata=doc("recording runs (docs/recording.md)")
+    )
     stereo_calibration: str = field(
         default="",
         metadata=doc(
@@ -545,10 +561,19 @@ def load_rig(path: str | Path) -> RigConfig:
     return parse_rig(read_text_file(path, "rig"), str(path), base_dir=path.parent)
 
 
-def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = None) -> RigConfig:
+def parse_rig(
+    text: str,
+    source_name: str = "<rig>",
+    base_dir: Path | None = None,
+    files: Mapping[str, str] | None = None,
+) -> RigConfig:
     """Validate rig-file ``text``; ``source_name`` names it in errors.  Calibration files are
-    found relative to ``base_dir`` (the rig file's folder), read and checked here."""
+    found relative to ``base_dir`` (the rig file's folder), read and checked here.  ``files``
+    maps key paths (``view[0].camera.calibration``) to files that replace what the text names
+    (a replay's copies of a recording's calibration files)."""
     table = parse_toml(text, source_name)
+    for key, file in (files or {}).items():
+        _set_key(table, key, file)
     source = Source(source_name, text)
     rig = load(RigConfig, _with_calibration_paths(table, base_dir), source=source, given={"source": source})
     try:
@@ -558,14 +583,26 @@ def parse_rig(text: str, source_name: str = "<rig>", base_dir: Path | None = Non
     return rig
 
 
+def _set_key(table: dict[str, Any], key: str, value: str) -> None:
+    """``table``'s entry at key path ``key`` (``a.b[1].c``) set to ``value``, where it exists."""
+    node: Any = table
+    *parents, last = re.split(r"\.|(?=\[)", key)
+    for part in parents:
+        node = node[int(part[1:-1])] if part.startswith("[") else node.get(part, {})
+    if isinstance(node, dict):
+        node[last] = value
+
+
 def _with_calibration_paths(table: dict[str, Any], base_dir: Path | None) -> dict[str, Any]:
-    """``table`` with every calibration file's path (where it is a string) made relative to ``base_dir``."""
+    """``table`` with every file's path (calibrations, the recording; where it is a string) made
+    relative to ``base_dir``."""
 
     def resolved(parent: Any, key: str) -> None:
         if isinstance(parent, dict) and isinstance(parent.get(key), str):
             parent[key] = resolve_path(parent[key], base_dir)
 
     resolved(table, "stereo_calibration")
+    resolved(table.get("record"), "path")
     for view in table.get("view", []) if isinstance(table.get("view"), list) else []:
         if isinstance(view, dict):
             resolved(view.get("camera"), "calibration")

@@ -46,6 +46,7 @@ class Source:
 
     def __init__(self, name: str, text: str) -> None:
         self.name = name
+        self.text = text  # the file as written (a recording keeps it)
         self.lines: dict[str, int] = {}  # path of a table or key -> its 1-based line
         arrays: dict[str, int] = {}  # array-of-tables path -> index of its latest element
         table = ""

@@ -18,6 +18,8 @@ cycle, little-endian, views in rig-file order::
     estimate   uint8 has_estimate; if 1: 10 x float64: time, x, y, z (rig frame),
                ray gap, a_s, b_s, axis (3, camera-1 frame)
 
+The same bytes are what a recording's writer receives of each cycle (``runtime.recording``).
+
 ``TruthMetrics`` compares against a simulator's ground truth, when there is one.
 """
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -36,7 +39,7 @@ from runtime.scheduler import Cycle
 _CYCLE = struct.Struct("<qd")
 _FRAME = struct.Struct("<BqdH")
 _WINDOW = struct.Struct("<6qI4i")
-_NO_FRONTIER = (-1, -1, -1, -1)
+NO_FRONTIER = (-1, -1, -1, -1)  # a window without frontier points
 _VIEW_OUT = struct.Struct("<5d2dB")
 _NO_FRAME = b"\x00"
 _MASK = struct.Struct("<B8dB")
@@ -45,56 +48,66 @@ _ESTIMATE = struct.Struct("<B10d")
 _NO_ESTIMATE = b"\x00"
 
 
-class DigestRecorder:
-    """sha256 over every cycle in the canonical form of the module docstring."""
+def pack_cycle(cycle: Cycle, view_names: tuple[str, ...]) -> bytes:
+    """``cycle`` in the canonical form of the module docstring (``runtime.recording.stream``
+    unpacks it)."""
+    parts = [_CYCLE.pack(cycle.index, cycle.time)]
+    add = parts.append
+    for name in view_names:
+        frame = cycle.frames[name]
+        if frame is None:
+            add(_NO_FRAME)
+        else:
+            add(_FRAME.pack(1, frame.frame_id, frame.exposure_time, len(frame.windows)))
+            for window in frame.windows:
+                add(_WINDOW.pack(*window.moments, int(window.flags), *(window.frontier or NO_FRONTIER)))
+        s = cycle.head_states[name]
+        sp = cycle.setpoints[name]
+        request = cycle.requests[name]
+        add(
+            _VIEW_OUT.pack(
+                s.stamp, s.pan.position, s.pan.velocity, s.tilt.position, s.tilt.velocity, sp.pan, sp.tilt,
+                request.reacquire,
+            )
+        )  # fmt: skip
+        mask = request.mask
+        add(
+            _NO_MASK
+            if mask is None
+            else _MASK.pack(1, *mask.epipole, *mask.line1, *mask.line2, mask.dilation_px)
+        )
+    estimate = cycle.estimate
+    if estimate is None:
+        add(_NO_ESTIMATE)
+    else:
+        shape = estimate.spheroid
+        add(
+            _ESTIMATE.pack(
+                1, estimate.time, *estimate.position, shape.ray_gap, *shape.semi_axes, *shape.axis_cam1
+            )
+        )
+    return b"".join(parts)
 
-    def __init__(self, view_names: tuple[str, ...]) -> None:
+
+class DigestRecorder:
+    """sha256 over every cycle in the canonical form of the module docstring.
+
+    ``sinks`` get each cycle's canonical bytes too (a recording takes them from here rather than
+    packing the cycle twice).
+    """
+
+    def __init__(
+        self, view_names: tuple[str, ...], sinks: Sequence[Callable[[Cycle, bytes], None]] = ()
+    ) -> None:
         self.view_names = view_names
+        self.sinks = tuple(sinks)
         self._hash = hashlib.sha256()
 
     def record(self, cycle: Cycle) -> None:
-        update = self._hash.update
-        update(_CYCLE.pack(cycle.index, cycle.time))
-        for name in self.view_names:
-            frame = cycle.frames[name]
-            if frame is None:
-                update(_NO_FRAME)
-            else:
-                update(_FRAME.pack(1, frame.frame_id, frame.exposure_time, len(frame.windows)))
-                for window in frame.windows:
-                    update(
-                        _WINDOW.pack(*window.moments, int(window.flags), *(window.frontier or _NO_FRONTIER))
-                    )
-            s = cycle.head_states[name]
-            sp = cycle.setpoints[name]
-            request = cycle.requests[name]
-            update(
-                _VIEW_OUT.pack(
-                    s.stamp,
-                    s.pan.position,
-                    s.pan.velocity,
-                    s.tilt.position,
-                    s.tilt.velocity,
-                    sp.pan,
-                    sp.tilt,
-                    request.reacquire,
-                )
-            )
-            mask = request.mask
-            if mask is None:
-                update(_NO_MASK)
-            else:
-                update(_MASK.pack(1, *mask.epipole, *mask.line1, *mask.line2, mask.dilation_px))
-        estimate = cycle.estimate
-        if estimate is None:
-            update(_NO_ESTIMATE)
-        else:
-            shape = estimate.spheroid
-            update(
-                _ESTIMATE.pack(
-                    1, estimate.time, *estimate.position, shape.ray_gap, *shape.semi_axes, *shape.axis_cam1
-                )
-            )
+        packed = pack_cycle(cycle, self.view_names)
+        self._hash.update(packed)
+        for sink in self.sinks:
+            sink(cycle, packed)
 
     def hexdigest(self) -> str:
         return self._hash.hexdigest()

@@ -9,6 +9,7 @@ One cycle, at nominal time ``t = index * period``::
     write   head.write(t, period, setpoint)         every head
             board.write(t, period, request)         every board
     record  recorder.record(cycle)                  digest, metrics, logs
+    timed   observer.timed(index, lateness, ...)    the cycle's timing (a recording)
 
 A task with divisor ``n`` and offset ``k`` runs in the cycles where
 ``index % n == k``.  Components only ever see ``t`` and ``period``; the
@@ -69,6 +70,12 @@ class Recorder(Protocol):
     def record(self, cycle: Cycle) -> None: ...
 
 
+class TimingObserver(Protocol):
+    def timed(self, index: int, lateness_ns: int, compute_ns: int, cycle_ns: int, missed: bool) -> None:
+        """Cycle ``index`` is done: how late it woke, its compute, its work, whether it missed."""
+        ...
+
+
 @dataclass(frozen=True)
 class Task:
     """A step function run every ``divisor`` cycles, at ``index % divisor == offset``."""
@@ -112,6 +119,7 @@ class Scheduler:
         tasks: Sequence[Task],
         recorders: Sequence[Recorder] = (),
         overrun: OverrunPolicy = OverrunPolicy.SKIP,
+        observers: Sequence[TimingObserver] = (),
     ) -> None:
         if period_ns <= 0:
             raise ValueError("period_ns must be positive")
@@ -121,6 +129,7 @@ class Scheduler:
         self.heads = dict(heads)
         self.tasks = tuple(tasks)
         self.recorders = tuple(recorders)
+        self.observers = tuple(observers)
         self.overrun = OverrunPolicy(overrun)
         self.cycle = Cycle(period=period_ns * 1e-9)
         self.timings: RunTimings | None = None
@@ -143,6 +152,7 @@ class Scheduler:
         heads = tuple(self.heads.items())
         tasks = self.tasks
         recorders = self.recorders
+        observers = self.observers
         clock = self.clock
         perf = time.perf_counter_ns
         catch_up = self.overrun is OverrunPolicy.CATCH_UP
@@ -177,9 +187,12 @@ class Scheduler:
                 add_lateness(woke - deadline)
                 add_compute(c1 - c0)
                 add_cycle(w1 - w0)
-                index += 1
                 end = clock.now_ns()
-                if end > deadline + period_ns:
+                late = end > deadline + period_ns
+                for observer in observers:
+                    observer.timed(index, woke - deadline, c1 - c0, w1 - w0, late)
+                index += 1
+                if late:
                     missed += 1
                     if not catch_up:
                         next_index = -(-end // period_ns)  # first cycle whose start is still ahead

@@ -14,7 +14,8 @@ import math
 import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TextIO
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
 
 from drivers.errors import GazeloopError
 from drivers.interfaces import Device, GroundTruthSource, PanTiltHead, VisionBoard
@@ -22,6 +23,7 @@ from drivers.registry import open_board, open_head
 from runtime import stop
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config import RigConfig
+from runtime.exit_status import one_line
 from runtime.pipeline import TrackingTask
 from runtime.realtime import realtime_process
 from runtime.record import DigestRecorder, TruthMetrics
@@ -29,6 +31,9 @@ from runtime.scheduler import Cycle, OverrunPolicy, Recorder, Scheduler, Task
 from runtime.timing_stats import DurationHistogram
 from runtime.uncertainty_metrics import UncertaintyMetrics
 from runtime.verdict import verdict
+
+if TYPE_CHECKING:
+    from runtime.recording.tap import RecordingTap
 
 log = logging.getLogger("gazeloop.session")
 
@@ -38,6 +43,7 @@ class RunOptions:
     duration_s: float = 10.0
     seed: int = 0
     progress: TextIO | None = None  # where to draw a progress line, or None
+    record: Path | None = None  # record the run to this MCAP file (else the rig's [record] path, if any)
 
 
 @dataclass
@@ -66,22 +72,41 @@ def _build_loop(
     heads: dict[str, PanTiltHead],
     progress: ProgressLine | None,
     extra: Sequence[Recorder] = (),
+    recording: RecordingTap | None = None,
 ) -> _Loop:
     tracking = TrackingTask(rig, rig.loop.period_ns * 1e-9)
-    digest = DigestRecorder(tuple(v.name for v in rig.view))
-    truth = next((b for b in boards.values() if isinstance(b, GroundTruthSource)), None)
+    digest = DigestRecorder(tuple(v.name for v in rig.view), () if recording is None else (recording.cycle,))
+    truth: GroundTruthSource | None = next(
+        (b for b in boards.values() if isinstance(b, GroundTruthSource)), None
+    )
+    if recording is not None:
+        if truth is not None:
+            truth = recording.watch_truth(truth)  # every answer recorded: a replay gives the same figures
+        recording.counters = lambda: _counters(tracking, boards, heads)
     metrics = TruthMetrics(truth, tracking) if truth is not None else None
     uncertainty = UncertaintyMetrics(truth) if truth is not None else None
     recorders = [r for r in (digest, metrics, uncertainty, progress) if r is not None] + list(extra)
     tasks = [Task("tracking", tracking.step)]
+    observers = () if recording is None else (recording,)
     scheduler = Scheduler(
-        clock, rig.loop.period_ns, boards, heads, tasks, recorders, OverrunPolicy(rig.loop.overrun)
+        clock, rig.loop.period_ns, boards, heads, tasks, recorders, OverrunPolicy(rig.loop.overrun), observers
     )
     return _Loop(scheduler, tracking, digest, metrics, uncertainty)
 
 
-def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] = ()) -> RunResult:
+def run_rig(
+    rig: RigConfig,
+    options: RunOptions,
+    recorders: Sequence[Recorder] = (),
+    clock: Clock | None = None,
+    shared: dict[str, Any] | None = None,
+) -> RunResult:
     """Run ``rig`` for ``options.duration_s``; ``recorders`` see every finished cycle too.
+
+    ``clock`` replaces the one the rig names and ``shared`` seeds the state the devices share
+    (``DeviceContext.shared``): a replay's clock and reader (``runtime.replay``).  With
+    ``options.record`` or the rig's ``[record] path`` the run is recorded (``runtime.recording``);
+    the summary's ``recording`` says how that went.
 
     ``rig`` was checked when it was built (``RigConfig``: addresses, clock,
     CAN buses).  Raises ``GazeloopError`` when the run cannot start (a device
@@ -90,37 +115,75 @@ def run_rig(rig: RigConfig, options: RunOptions, recorders: Sequence[Recorder] =
     with the figures of the cycles that ran.
     """
     n_cycles = max(1, round(options.duration_s * rig.loop.rate_hz))
-    clock = _make_clock(rig)
+    clock = _make_clock(rig) if clock is None else clock
     progress = None
     if options.progress is not None:
         progress = ProgressLine(options.progress, rig.loop.rate_hz, n_cycles)
     # A stop signal (runtime.stop) cuts the start short, ends the loop after the cycle it
     # arrives in, and never cuts the shutdown short; the summary says it was stopped.
     with stop.deferred():
-        with active_devices(rig, options.seed) as (boards, heads):
-            loop = _build_loop(rig, clock, boards, heads, progress, recorders)
-            error = None
-            with _realtime_if(clock, rig) as applied:
-                try:
-                    loop.scheduler.run(n_cycles, should_stop=stop.is_requested)
-                except GazeloopError as err:
-                    error = str(err)
-            if options.progress is not None:
-                options.progress.write("\n")
-        summary = _summary(rig, options, loop, boards, heads, applied)
-        interrupted = stop.requested()
-    summary["interrupted"] = None if interrupted is None else interrupted.name
-    if error is not None:
-        summary["ok"], summary["error"] = False, error
-    elif interrupted is not None:
-        summary["ok"] = False
-        summary["error"] = f"stopped by {interrupted.name} after {summary['cycles']} cycles"
+        recording = _start_recording(rig, options)
+        summary: dict[str, Any] = {"ok": False, "error": "the run did not start"}
+        try:
+            with active_devices(rig, options.seed, shared) as (boards, heads):
+                loop = _build_loop(rig, clock, boards, heads, progress, recorders, recording)
+                error = None
+                with _realtime_if(clock, rig) as applied:
+                    try:
+                        loop.scheduler.run(n_cycles, should_stop=stop.is_requested)
+                    except GazeloopError as err:
+                        error = str(err)
+                if options.progress is not None:
+                    options.progress.write("\n")
+            summary = _summary(rig, options, loop, boards, heads, applied)
+            interrupted = stop.requested()
+            summary["interrupted"] = None if interrupted is None else interrupted.name
+            if error is not None:
+                summary["ok"], summary["error"] = False, error
+            elif interrupted is not None:
+                summary["ok"] = False
+                summary["error"] = f"stopped by {interrupted.name} after {summary['cycles']} cycles"
+        except BaseException as err:
+            summary["error"] = one_line(str(err)) or type(err).__name__
+            raise
+        finally:
+            if recording is not None:
+                summary["recording"] = recording.close(summary)
     return RunResult(bool(summary["ok"]), summary)
+
+
+def _start_recording(rig: RigConfig, options: RunOptions) -> RecordingTap | None:
+    """The run's recording (``--record``, else the rig's ``[record] path``), its files and
+    metadata queued; None when the run is not recorded."""
+    path = options.record or (Path(rig.record.path) if rig.record.path else None)
+    if path is None:
+        return None
+    # Imported here: a run that is not recorded never loads the recording's libraries.
+    from runtime.recording import metadata
+    from runtime.recording.tap import RecordingTap
+
+    recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz)
+    recording.metadata("run", metadata.run_metadata(rig, options.seed, options.duration_s))
+    recording.metadata("versions", metadata.versions())
+    for name, media_type, data in metadata.attachments(rig):
+        recording.attach(name, media_type, data)
+    return recording
+
+
+def _counters(
+    tracking: TrackingTask, boards: dict[str, VisionBoard], heads: dict[str, PanTiltHead]
+) -> dict[str, dict[str, int]]:
+    """Every counter of a run by device (``tracking``, ``board.VIEW``, ``head.VIEW``)."""
+    return {
+        "tracking": tracking.counters(),
+        **{f"board.{n}": b.counters() for n, b in boards.items()},
+        **{f"head.{n}": h.counters() for n, h in heads.items()},
+    }
 
 
 @contextlib.contextmanager
 def active_devices(
-    rig: RigConfig, seed: int
+    rig: RigConfig, seed: int, shared: dict[str, Any] | None = None
 ) -> Iterator[tuple[dict[str, VisionBoard], dict[str, PanTiltHead]]]:
     """Open, configure and activate every device of ``rig``; yield (boards, heads) by view name.
 
@@ -129,7 +192,7 @@ def active_devices(
     does not keep the others active, and a stop signal cuts short only the
     start (``runtime.stop``).
     """
-    shared: dict[str, Any] = {}
+    shared = {} if shared is None else shared
     boards: dict[str, VisionBoard] = {}
     heads: dict[str, PanTiltHead] = {}
     opened: list[Device] = []
@@ -242,11 +305,7 @@ def _summary(
         **truth,
         "digest": loop.digest.hexdigest(),
         "realtime_settings": applied,
-        "counters": {
-            "tracking": counters,
-            **{f"board.{n}": b.counters() for n, b in boards.items()},
-            **{f"head.{n}": h.counters() for n, h in heads.items()},
-        },
+        "counters": _counters(tracking, boards, heads) | {"tracking": counters},
     }
 
 

@@ -277,7 +277,7 @@ BAD_RIGS: dict[str, tuple[str, str, int, str]] = {
         "board = ",
         0,
         "view[0].board = \"warp://board/left\": no vision board backend for 'warp://board/left':"
-        " unknown scheme 'warp' (known: opencv://, serial://, sim://, sim+pty://, usb://)",
+        " unknown scheme 'warp' (known: opencv://, replay://, serial://, sim://, sim+pty://, usb://)",
     ),
     "a baud that is no number": (
         _edit(LAB, "board = ", 'board = "serial:///dev/x?baud=abc"'),

@@ -38,7 +38,7 @@ def test_malformed_addresses_are_configuration_errors(text: str) -> None:
 def test_unknown_scheme_names_the_known_ones() -> None:
     with pytest.raises(
         BackendUnavailableError,
-        match=r"unknown scheme 'tcp' \(known: opencv://, serial://, sim://, sim\+pty://, usb://\)",
+        match=r"unknown scheme 'tcp' \(known: opencv://, replay://, serial://, sim://, sim\+pty://, usb://\)",
     ):
         open_board("tcp://localhost:1", _context())
 

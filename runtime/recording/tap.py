@@ -1,0 +1,243 @@
+"""The loop's side of a recording: every cycle into a pipe to the writer process, never waiting.
+
+``RecordingTap`` gets each cycle's canonical bytes from the digest (``DigestRecorder`` sinks),
+each cycle's timing from the scheduler (``timed``), the simulator's ground truth through
+``watch_truth``, the gazeloop loggers' warnings and the devices' counters, and appends them to a
+buffer as stream records (``runtime.recording.stream``).  Every ``FLUSH_CYCLES`` cycles the
+buffer goes to the writer's pipe with one non-blocking write: when the writer falls behind, the
+pipe fills and the bytes wait in the buffer; past ``MAX_PENDING_BYTES`` whole cycles are
+dropped, counted, and reported in the summary (``dropped_cycles``).  Nothing here blocks the
+loop: the writer does the encoding and the disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from drivers.errors import ConfigurationError
+from drivers.interfaces import GroundTruthSource
+from drivers.types import TargetTruth
+from runtime.recording import stream
+from runtime.scheduler import Cycle
+
+FLUSH_CYCLES = 10
+"""Cycles per pipe write: ~10 ms of data at 1 kHz, the most a killed run loses on the loop's side."""
+MAX_PENDING_BYTES = 16 << 20
+"""Bytes held for a writer that fell behind (~10 s of a 1 kHz rig) before cycles are dropped."""
+COUNTERS_EVERY_S = 0.1
+"""How often the devices' and the tracker's counters are recorded (``/diagnostics``)."""
+TRUTH_EVERY_S = 0.01
+"""How often the simulator's truth is recorded at the cycle's time (besides every time it is asked)."""
+WRITER_EXIT_S = 30.0
+"""How long closing waits for the writer to finish the file."""
+_PIPE_BYTES = 1 << 20
+_F_SETPIPE_SZ = 1031  # fcntl.F_SETPIPE_SZ, named only from Python 3.10 on some platforms
+
+log = logging.getLogger("gazeloop.recording")
+
+
+class RecordingTap:
+    """One recording: starts the writer process on ``path`` and feeds it.
+
+    Contract: ``start`` once, then per cycle ``cycle`` (a digest sink) and ``timed``, then
+    ``close`` once with the run's summary; ``close`` returns the recording's own summary.
+    """
+
+    def __init__(self, path: Path, view_names: tuple[str, ...], rate_hz: float) -> None:
+        self.path = path
+        self.view_names = view_names
+        self.counters: Callable[[], Mapping[str, Mapping[str, Any]]] | None = None
+        self._buffer = bytearray()
+        self._pending = bytearray()
+        self._counters_every = max(1, round(COUNTERS_EVERY_S * rate_hz))
+        self._truth_every = max(1, round(TRUTH_EVERY_S * rate_hz))
+        self._truth: GroundTruthSource | None = None
+        self._last_uncertainty: object = None
+        self._time = 0.0
+        self.cycles = 0
+        self.dropped_cycles = 0
+        self._broken: str | None = None
+        self._handler = _EventHandler(self)
+        self._process = _start_writer(path)
+        self._fd = self._process.stdin.fileno()  # type: ignore[union-attr]
+        os.set_blocking(self._fd, False)
+        with contextlib.suppress(OSError):  # a bigger pipe rides out longer writer stalls
+            fcntl.fcntl(self._fd, _F_SETPIPE_SZ, _PIPE_BYTES)
+        self._buffer += stream.json_record(b"H", {"views": list(view_names), "rate_hz": rate_hz})
+        logging.getLogger("gazeloop").addHandler(self._handler)
+
+    # ---- before the loop
+
+    def metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._buffer += stream.json_record(b"M", {"name": name, "data": dict(data)})
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        self._buffer += stream.attachment_record(name, media_type, data)
+
+    def watch_truth(self, source: GroundTruthSource) -> GroundTruthSource:
+        """``source`` with every answer recorded (the metrics' queries, replayed exactly)."""
+        self._truth = _RecordedTruth(source, self)
+        return self._truth
+
+    # ---- every cycle (loop thread)
+
+    def cycle(self, cycle: Cycle, packed: bytes) -> None:
+        """A ``DigestRecorder`` sink: the cycle's canonical bytes and its estimate's extras."""
+        if self._pending_bytes() > MAX_PENDING_BYTES:
+            self.dropped_cycles += 1
+            return
+        self._time = cycle.time
+        add = self._buffer.extend
+        add(stream.record(b"C", packed))
+        estimate = cycle.estimate
+        if estimate is not None:
+            shape = estimate.shape
+            (u1, v1), (u2, v2) = estimate.centroids_px
+            u = estimate.uncertainty
+            if u is None:
+                cov: tuple[float, ...] = (0.0,) * 13
+            else:
+                cov = (u.time, *u.position, *u.covariance.position.ravel().tolist())
+            add(
+                stream.record(
+                    b"X",
+                    stream.EXTRA.pack(
+                        *shape.axis_rig, *shape.semi_axes, shape.samples, u1, v1, u2, v2, u is not None, *cov
+                    ),
+                )
+            )
+        if self._truth is not None and cycle.index % self._truth_every == 0:
+            self._truth.target_truth(cycle.time)
+        if self.counters is not None and cycle.index % self._counters_every == 0:
+            self._buffer += stream.json_record(b"D", {"time": cycle.time, "counters": self.counters()})
+        self.cycles += 1
+
+    def timed(self, index: int, lateness_ns: int, compute_ns: int, cycle_ns: int, missed: bool) -> None:
+        """A scheduler observer: the cycle's timing, once its work is done."""
+        self._buffer += stream.record(
+            b"T", stream.TIMING.pack(index, lateness_ns, compute_ns, cycle_ns, missed)
+        )
+        if missed:
+            self.event(logging.WARNING, "gazeloop.scheduler", f"cycle {index} missed its deadline")
+        if index % FLUSH_CYCLES == 0:
+            self._flush()
+
+    def event(self, level: int, name: str, message: str) -> None:
+        self._buffer += stream.json_record(
+            b"E", {"time": self._time, "level": level, "name": name, "msg": message}
+        )
+
+    def truth(self, time: float, value: TargetTruth) -> None:
+        self._buffer += stream.record(
+            b"Q", stream.TRUTH.pack(time, *value.position, *value.axis, *value.semi_axes)
+        )
+
+    # ---- after the loop
+
+    def close(self, summary: Mapping[str, Any]) -> dict[str, Any]:
+        """Send the summary, let the writer finish the file; the recording's figures."""
+        logging.getLogger("gazeloop").removeHandler(self._handler)
+        self._buffer += stream.json_record(b"S", summary)
+        self._flush()
+        result: dict[str, Any] = {}
+        try:
+            if self._broken is None:
+                os.set_blocking(self._fd, True)
+                self._write_all(self._pending + self._buffer)
+        except OSError as err:
+            self._broken = f"the writer stopped reading: {err.strerror}"
+        finally:
+            self._pending.clear()
+            self._buffer.clear()
+        try:
+            out, _ = self._process.communicate(timeout=WRITER_EXIT_S)  # closes the pipe: end of input
+            result = json.loads(out.decode().strip().splitlines()[-1]) if out.strip() else {}
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.communicate()
+            result = {"error": f"the writer did not finish within {WRITER_EXIT_S:.0f} s"}
+        except ValueError:
+            result = {"error": "the writer's report was not JSON"}
+        error = result.get("error") or self._broken
+        if error is None and self._process.returncode != 0:
+            error = f"the writer exited with status {self._process.returncode}"
+        return {
+            "path": str(self.path),
+            "cycles": self.cycles,
+            "dropped_cycles": self.dropped_cycles,
+            "messages": result.get("messages", 0),
+            "write_errors": result.get("write_errors", 0),
+            "error": error,
+        }
+
+    # ---- the pipe
+
+    def _pending_bytes(self) -> int:
+        return len(self._pending) + len(self._buffer)
+
+    def _flush(self) -> None:
+        if self._broken is not None:
+            self._buffer.clear()
+            return
+        self._pending += self._buffer
+        self._buffer.clear()
+        try:
+            written = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            return  # the pipe is full: the bytes wait for the next flush
+        except OSError as err:
+            self._broken = f"the writer stopped reading: {err.strerror}"
+            self._pending.clear()
+            return
+        del self._pending[:written]
+
+    def _write_all(self, data: bytes | bytearray) -> None:
+        view = memoryview(data)
+        while view:
+            written = os.write(self._fd, view)
+            view = view[written:]
+
+
+class _RecordedTruth:
+    """A ground-truth source whose every answer is also recorded."""
+
+    def __init__(self, source: GroundTruthSource, tap: RecordingTap) -> None:
+        self.source = source
+        self.tap = tap
+
+    def target_truth(self, time: float) -> TargetTruth:
+        value = self.source.target_truth(time)
+        self.tap.truth(time, value)
+        return value
+
+
+class _EventHandler(logging.Handler):
+    """gazeloop's warnings and errors, recorded as events."""
+
+    def __init__(self, tap: RecordingTap) -> None:
+        super().__init__(logging.WARNING)
+        self.tap = tap
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.tap.event(record.levelno, record.name, record.getMessage())
+
+
+def _start_writer(path: Path) -> subprocess.Popen[bytes]:
+    folder = path.parent
+    if path.is_dir() or not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise ConfigurationError(f"{path}: cannot record there (not a writable file path)")
+    return subprocess.Popen(
+        [sys.executable, "-m", "runtime.recording.writer", str(path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        cwd=os.getcwd(),
+    )
