@@ -4,6 +4,7 @@
                                     [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
                                     [--record FILE.mcap]
     gazeloop replay FILE.mcap [--rig RIG.toml] [--json]
+    gazeloop record info FILE.mcap [--json] | recover FILE.mcap -o FIXED.mcap
     gazeloop config --mock | RIG.toml
     gazeloop sim cpv --pty | --tcp HOST:PORT [--priority N] [key=value ...]
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
@@ -76,6 +77,15 @@ def _parser() -> argparse.ArgumentParser:
     play.add_argument("recording", help="a recording of `gazeloop run --record` (MCAP)")
     play.add_argument("--rig", help="replay with this rig file instead of the recorded one (re-tuning)")
     play.add_argument("--json", action="store_true", help="print exactly one JSON object")
+
+    record = sub.add_parser("record", help="look into or repair a recording")
+    record_sub = record.add_subparsers(dest="record_command", required=True, metavar="WHAT")
+    info = record_sub.add_parser("info", help="duration, channels, message counts, drops, digest")
+    info.add_argument("recording", help="a recording (MCAP)")
+    info.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    fix = record_sub.add_parser("recover", help="a finished, indexed copy of an unfinished recording")
+    fix.add_argument("recording", help="an unfinished recording (its run was killed)")
+    fix.add_argument("-o", "--output", type=output_file, required=True, help="the finished copy")
 
     config = sub.add_parser("config", help="print the mock rig as a rig file, or check a rig file")
     what = config.add_mutually_exclusive_group(required=True)
@@ -166,6 +176,24 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     result = replay(Path(args.recording), None if args.rig is None else Path(args.rig))
     _emit(json.dumps(result.summary) if args.json else _replay_text(result.summary))
     return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    if args.record_command == "info":
+        from runtime.recording.info import format_info, recording_info
+
+        found = recording_info(Path(args.recording))
+        _emit(json.dumps(found) if args.json else format_info(found))
+        return EXIT_OK
+    from runtime.recording.recover import recover
+
+    kept = recover(Path(args.recording), Path(args.output))
+    stopped = f"; the damaged end: {kept['stopped_at']}" if kept["stopped_at"] else ""
+    _emit(
+        f"{args.output}: {kept['messages']} messages on {kept['channels']} channels up to"
+        f" {kept['last_log_time_s']:.3f} s, {kept['attachments']} files, {kept['metadata']} metadata{stopped}"
+    )
+    return EXIT_OK
 
 
 def _replay_text(s: dict[str, Any]) -> str:
@@ -317,6 +345,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     commands = {
         "run": _cmd_run,
         "replay": _cmd_replay,
+        "record": _cmd_record,
         "config": _cmd_config,
         "sim": _cmd_sim,
         "conformance": _cmd_conformance,

@@ -23,6 +23,8 @@ from drivers.types import FeatureFrame, HeadState, TargetTruth
 from runtime.recording import cdr
 from runtime.recording.topics import view_topic
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
 
 class Recording:
     """A finished recording, open for reading.  ``ConfigurationError`` (one line) when the file
@@ -34,17 +36,20 @@ class Recording:
             self._file: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed by close()
         except OSError as err:
             raise ConfigurationError(f"{path}: cannot read the recording: {err.strerror}") from None
+        if self._file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            self.close()
+            raise ConfigurationError(f"{path}: not an MCAP recording")
+        self._file.seek(0)
         try:
             self._reader: McapReader = make_reader(self._file)
             summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError) as err:
-            self.close()
-            raise ConfigurationError(f"{path}: not an MCAP recording ({err})") from None
+        except (McapError, ValueError, EOFError, OSError):  # OSError: too short to seek in
+            summary = None
         if summary is None or summary.statistics is None:
             self.close()
             raise ConfigurationError(
-                f"{path}: the recording was not finished; `gazeloop record recover {path} -o FIXED.mcap`"
-                " makes a finished copy"
+                f"{path}: the recording was not finished (its run was killed?);"
+                f" `gazeloop record recover {path} -o FIXED.mcap` makes a finished copy"
             )
         self.summary: Summary = summary
         self.metadata = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}

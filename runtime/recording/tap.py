@@ -17,8 +17,10 @@ import fcntl
 import json
 import logging
 import os
+import select
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -38,7 +40,7 @@ COUNTERS_EVERY_S = 0.1
 TRUTH_EVERY_S = 0.01
 """How often the simulator's truth is recorded at the cycle's time (besides every time it is asked)."""
 WRITER_EXIT_S = 30.0
-"""How long closing waits for the writer to finish the file."""
+"""How long closing waits for the writer to take the last bytes and finish the file."""
 _PIPE_BYTES = 1 << 20
 _F_SETPIPE_SZ = 1031  # fcntl.F_SETPIPE_SZ, named only from Python 3.10 on some platforms
 
@@ -146,20 +148,15 @@ class RecordingTap:
     def close(self, summary: Mapping[str, Any]) -> dict[str, Any]:
         """Send the summary, let the writer finish the file; the recording's figures."""
         logging.getLogger("gazeloop").removeHandler(self._handler)
-        self._buffer += stream.json_record(b"S", summary)
+        own = {"cycles": self.cycles, "dropped_cycles": self.dropped_cycles}
+        self._buffer += stream.json_record(b"S", {**summary, "recording": own})
         self._flush()
         result: dict[str, Any] = {}
+        deadline = time.monotonic() + WRITER_EXIT_S
+        self._drain(deadline)
         try:
-            if self._broken is None:
-                os.set_blocking(self._fd, True)
-                self._write_all(self._pending + self._buffer)
-        except OSError as err:
-            self._broken = f"the writer stopped reading: {err.strerror}"
-        finally:
-            self._pending.clear()
-            self._buffer.clear()
-        try:
-            out, _ = self._process.communicate(timeout=WRITER_EXIT_S)  # closes the pipe: end of input
+            # closes the pipe (end of input), then waits for the writer to finish the file
+            out, _ = self._process.communicate(timeout=max(0.1, deadline - time.monotonic()))
             result = json.loads(out.decode().strip().splitlines()[-1]) if out.strip() else {}
         except subprocess.TimeoutExpired:
             self._process.kill()
@@ -200,11 +197,24 @@ class RecordingTap:
             return
         del self._pending[:written]
 
-    def _write_all(self, data: bytes | bytearray) -> None:
-        view = memoryview(data)
-        while view:
-            written = os.write(self._fd, view)
-            view = view[written:]
+    def _drain(self, deadline: float) -> None:
+        """Everything still held, to the writer, until ``deadline`` (monotonic s): after the
+        loop, so waiting is allowed, but never for a writer that stopped reading."""
+        self._pending += self._buffer
+        self._buffer.clear()
+        while self._pending and self._broken is None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self._broken = f"the writer did not take the last {len(self._pending)} bytes in time"
+                break
+            select.select([], [self._fd], [], remaining)
+            try:
+                del self._pending[: os.write(self._fd, self._pending)]
+            except BlockingIOError:
+                continue
+            except OSError as err:
+                self._broken = f"the writer stopped reading: {err.strerror}"
+        self._pending.clear()
 
 
 class _RecordedTruth:
