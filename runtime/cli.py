@@ -336,6 +336,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status (``runtime.exit_status``)."""
     logging.basicConfig(level=logging.WARNING, format="gazeloop: %(levelname)s: %(message)s")
+    for handler in logging.getLogger().handlers:  # a recording takes INFO records too; stderr stays WARNING
+        handler.setLevel(logging.WARNING)
     parser = _parser()
     # `sim cpv` and `conformance` take their own options (their --help included), parsed by them.
     args, extra = parser.parse_known_args(argv)

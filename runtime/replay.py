@@ -34,15 +34,15 @@ class ReplayClock(VirtualClock):
     """The virtual clock, except that after a cycle the recorded run skipped cycles after, it
     reports the time the recorded run reached, so the scheduler skips the same ones."""
 
-    def __init__(self, period_ns: int, gaps: dict[int, int]) -> None:
+    def __init__(self, period_ns: int, inputs: CycleInputs) -> None:
         super().__init__()
         self.period_ns = period_ns
-        self.gaps = gaps
+        self.inputs = inputs
 
     def now_ns(self) -> int:
+        following = self.inputs.next_index()  # asked after the cycle: the one it loaded is done
         index = self._now // self.period_ns
-        following = self.gaps.get(index)
-        if following is None:
+        if following is None or following <= index + 1:
             return self._now
         return (following - 1) * self.period_ns + 1  # past the deadline: the scheduler resumes at `following`
 
@@ -159,7 +159,6 @@ def replay(path: Path, rig_path: Path | None = None) -> RunResult:
         original = recorded_rig(recording, Path(folder))
         rig = original if rig_path is None else load_rig(rig_path)
         check_replayable(rig, recording, str(rig_path or path))
-        gaps = recording.cycle_gaps()
         last = recording.last_cycle()
         recorded = recording.recorded_summary()
         seed = int(recording.metadata["run"]["seed"])
@@ -169,7 +168,7 @@ def replay(path: Path, rig_path: Path | None = None) -> RunResult:
         replay_rig(rig, path),
         RunOptions(duration_s=(last + 1) / rig.loop.rate_hz, seed=seed),
         recorders=[changes],
-        clock=ReplayClock(rig.loop.period_ns, gaps),
+        clock=ReplayClock(rig.loop.period_ns, inputs),
         shared={SHARED_KEY: {path.resolve(): inputs}},
     )
     summary = result.summary

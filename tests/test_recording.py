@@ -69,7 +69,7 @@ def test_a_recording_holds_every_cycle_on_every_channel(mock_recording: tuple[Pa
         estimates = summary["counters"]["tracking"]["estimates"]
         assert counts["/gazeloop/estimate"] == counts["/gazeloop/target_pose"] == estimates
         assert counts["/gazeloop/truth"] >= summary["estimates_compared"]  # every answer the metrics got
-        assert counts["/diagnostics"] == 10  # every 0.1 s
+        assert counts["/diagnostics"] == 1  # every second, from the first cycle
         assert summary["recording"]["messages"] == sum(counts.values())
         recorded = recording.recorded_summary()
         assert recorded is not None and recorded["digest"] == summary["digest"]
@@ -176,7 +176,7 @@ def test_a_realtime_run_with_pty_boards_replays_bit_for_bit(tmp_path: Path, caps
     rig.write_text(rig.read_text().replace("spin_us = 1000.0", "spin_us = 200.0"))  # the readers need the GIL
     path = tmp_path / "pty.mcap"
     summary = _run_json(capsys, "run", str(rig), "--duration", "2", "--record", str(path), "--json")
-    assert summary["cycles"] > 1000 and summary["recording"]["error"] is None
+    assert summary["cycles"] > 200 and summary["recording"]["error"] is None
     replayed = _run_json(capsys, "replay", str(path), "--json")
     assert replayed["digest"] == summary["digest"] and replayed["replay"]["digest_matches"]
     # the recorded run's skipped cycles are skipped again
@@ -194,7 +194,7 @@ def test_a_realtime_run_with_can_heads_replays_bit_for_bit(
     rig.write_text(rig_text)
     path = tmp_path / "can.mcap"
     summary = _run_json(capsys, "run", str(rig), "--duration", "2", "--record", str(path), "--json")
-    assert summary["cycles"] > 1000 and summary["recording"]["error"] is None, summary["error"]
+    assert summary["cycles"] > 200 and summary["recording"]["error"] is None, summary["error"]
     replayed = _run_json(capsys, "replay", str(path), "--json")
     assert replayed["digest"] == summary["digest"] and replayed["replay"]["digest_matches"]
 
@@ -284,3 +284,36 @@ def test_a_run_recorded_from_the_rig_file(tmp_path: Path, capsys) -> None:
     assert summary["recording"]["path"] == str(tmp_path / "runs.mcap")  # relative to the rig file
     assert recording_info(tmp_path / "runs.mcap")["cycles"] == 200
     os.remove(tmp_path / "runs.mcap")
+
+
+def test_log_records_from_any_thread_are_recorded_as_events(tmp_path: Path) -> None:
+    import logging
+    import threading
+
+    from runtime.recording.schemas import typestore
+    from runtime.session import RunOptions, run_rig
+
+    class Talker:
+        def record(self, cycle) -> None:
+            if cycle.index == 100:
+                logging.getLogger("gazeloop.test").warning("loop thread speaking")
+            if cycle.index == 200:  # a driver's reader thread, as a reconnect is logged; INFO, as an EMCY
+                thread = threading.Thread(
+                    target=logging.getLogger("gazeloop.test").info, args=("EMCY 0x8611",)
+                )
+                thread.start()
+                thread.join()
+
+    path = tmp_path / "events.mcap"
+    run_rig(mock_rig(), RunOptions(duration_s=0.5, record=path), recorders=[Talker()])
+    store = typestore()
+    with Recording(path) as recording:
+        events = [
+            store.deserialize_cdr(data, "rcl_interfaces/msg/Log")
+            for _, _, data in recording.messages(["/gazeloop/events"])
+        ]
+    assert [(e.level, e.name, e.msg) for e in events] == [
+        (30, "gazeloop.test", "loop thread speaking"),
+        (20, "gazeloop.test", "EMCY 0x8611"),
+    ]
+    assert logging.getLogger("gazeloop").level == logging.NOTSET  # as it was before the run

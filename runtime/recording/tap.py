@@ -21,6 +21,7 @@ import select
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -35,8 +36,8 @@ FLUSH_CYCLES = 10
 """Cycles per pipe write: ~10 ms of data at 1 kHz, the most a killed run loses on the loop's side."""
 MAX_PENDING_BYTES = 16 << 20
 """Bytes held for a writer that fell behind (~10 s of a 1 kHz rig) before cycles are dropped."""
-COUNTERS_EVERY_S = 0.1
-"""How often the devices' and the tracker's counters are recorded (``/diagnostics``)."""
+COUNTERS_EVERY_S = 1.0
+"""How often the devices' and the tracker's counters are recorded (``/diagnostics``): ~0.15 ms each time."""
 TRUTH_EVERY_S = 0.01
 """How often the simulator's truth is recorded at the cycle's time (besides every time it is asked)."""
 WRITER_EXIT_S = 30.0
@@ -68,14 +69,20 @@ class RecordingTap:
         self.cycles = 0
         self.dropped_cycles = 0
         self._broken: str | None = None
+        self._events: deque[bytes] = deque()  # from any thread; moved into the buffer by the loop's
         self._handler = _EventHandler(self)
+        self._logger = logging.getLogger("gazeloop")
+        self._logger_level = self._logger.level
         self._process = _start_writer(path)
         self._fd = self._process.stdin.fileno()  # type: ignore[union-attr]
         os.set_blocking(self._fd, False)
         with contextlib.suppress(OSError):  # a bigger pipe rides out longer writer stalls
             fcntl.fcntl(self._fd, _F_SETPIPE_SZ, _PIPE_BYTES)
         self._buffer += stream.json_record(b"H", {"views": list(view_names), "rate_hz": rate_hz})
-        logging.getLogger("gazeloop").addHandler(self._handler)
+        # INFO too (a drive's EMCY is logged at INFO): the CLI's own handler still prints WARNING up
+        self._logger.addHandler(self._handler)
+        if self._logger.getEffectiveLevel() > logging.INFO:
+            self._logger.setLevel(logging.INFO)
 
     # ---- before the loop
 
@@ -147,7 +154,10 @@ class RecordingTap:
 
     def close(self, summary: Mapping[str, Any]) -> dict[str, Any]:
         """Send the summary, let the writer finish the file; the recording's figures."""
-        logging.getLogger("gazeloop").removeHandler(self._handler)
+        self._logger.removeHandler(self._handler)
+        self._logger.setLevel(self._logger_level)
+        if summary.get("error"):
+            self.event(logging.ERROR, "gazeloop.session", f"the run failed: {summary['error']}")
         own = {"cycles": self.cycles, "dropped_cycles": self.dropped_cycles}
         self._buffer += stream.json_record(b"S", {**summary, "recording": own})
         self._flush()
@@ -182,6 +192,8 @@ class RecordingTap:
         return len(self._pending) + len(self._buffer)
 
     def _flush(self) -> None:
+        while self._events:
+            self._buffer += self._events.popleft()
         if self._broken is not None:
             self._buffer.clear()
             return
@@ -200,6 +212,8 @@ class RecordingTap:
     def _drain(self, deadline: float) -> None:
         """Everything still held, to the writer, until ``deadline`` (monotonic s): after the
         loop, so waiting is allowed, but never for a writer that stopped reading."""
+        while self._events:
+            self._buffer += self._events.popleft()
         self._pending += self._buffer
         self._buffer.clear()
         while self._pending and self._broken is None:
@@ -231,10 +245,10 @@ class _RecordedTruth:
 
 
 class _EventHandler(logging.Handler):
-    """gazeloop's warnings and errors, recorded as events."""
+    """gazeloop's log records from INFO up (reconnects, EMCY, faults, warnings), recorded as events."""
 
     def __init__(self, tap: RecordingTap) -> None:
-        super().__init__(logging.WARNING)
+        super().__init__(logging.INFO)
         self.tap = tap
 
     def emit(self, record: logging.LogRecord) -> None:

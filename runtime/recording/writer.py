@@ -7,9 +7,10 @@ message), and prints one JSON line: messages written, write errors, error.  The 
 finished chunk at least every ``FLUSH_S`` of recorded time, so a recording whose processes are
 all killed loses at most that much (plus what the loop had not yet sent).
 
-It ignores SIGINT, SIGTERM and SIGHUP: a Ctrl-C or a service manager's stop reaches the whole
-process group, and the run, stopping, still sends its last cycles and its summary.  End of
-input (the run closed the pipe, or died) is what ends it.
+It runs at a lower priority than the loop (nice 10) and polls its input rather than blocking
+on it (``_read_when_there``).  It ignores SIGINT, SIGTERM and SIGHUP: a Ctrl-C or a service
+manager's stop reaches the whole process group, and the run, stopping, still sends its last
+cycles and its summary.  End of input (the run closed the pipe, or died) is what ends it.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import json
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,9 @@ FLUSH_S = 0.05
 """Recorded time between finished chunks: the most a recording killed with SIGKILL loses here."""
 CHUNK_BYTES = 256 * 1024
 READ_BYTES = 1 << 20
+NICENESS = 10
+POLL_S = 0.01
+"""How often the writer looks for new bytes: adds at most this to what a crash loses."""
 
 
 class McapSink:
@@ -134,9 +139,26 @@ class CycleWriter:
             raise ValueError(f"unknown record kind {kind!r}")
 
 
+def _read_when_there(fd: int) -> bytes:
+    """The next bytes on ``fd`` (non-blocking), polling every ``POLL_S``; empty at end of input.
+
+    Polling, not a blocking read: a process blocked on a pipe is woken by each write as a
+    "synchronous" wakeup, which Linux tends to run on the writer's CPU, where it preempts the
+    loop for milliseconds (missed deadlines: 246-506 in 5 s against 10-53 without recording).
+    A sleeping poller is woken by its own timer, on an idle CPU when there is one.
+    """
+    while True:
+        try:
+            return os.read(fd, READ_BYTES)
+        except BlockingIOError:
+            time.sleep(POLL_S)
+
+
 def main(argv: list[str]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
+    # Below the loop: on a CPU both want, the loop comes first (a backlog only waits in the pipe).
+    os.nice(NICENESS)
     report: dict[str, Any] = {"messages": 0, "write_errors": 0, "error": None}
     try:
         typestore()  # load the types before the first record
@@ -148,8 +170,9 @@ def main(argv: list[str]) -> int:
     writer = CycleWriter(sink)
     records = stream.Records()
     fd = sys.stdin.fileno()
+    os.set_blocking(fd, False)
     try:
-        while data := os.read(fd, READ_BYTES):
+        while data := _read_when_there(fd):
             for kind, payload in records.feed(data):
                 writer.handle(kind, payload)
         if records.pending:
