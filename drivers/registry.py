@@ -12,7 +12,7 @@ An address is URL-like, ``scheme://rest?key=value&...``:
 * ``opencv://0``, ``opencv:///path/video.mp4``: a camera or video file as a software board
   (the chip's algorithm on the host, ``drivers.opencv_board``)
 * ``replay://runs/a.mcap#left``: view ``left``'s board or head as a recording holds it
-  (``sim_backends.replay``, ``gazeloop replay``)
+  (``runtime.recording.devices``, ``gazeloop replay``)
 
 The registry maps a scheme to ``("module", "factory")`` strings and imports
 the module only when an address with that scheme is opened (as python-can
@@ -52,7 +52,7 @@ BOARD_BACKENDS: dict[str, tuple[str, str]] = {
     # the mock rig's board as simulated firmware in its own process, behind a real transport
     "sim+pty": ("sim_backends.transported", "open_transported_board"),
     # a recording played back (runtime.replay)
-    "replay": ("sim_backends.replay", "open_replay_board"),
+    "replay": ("runtime.recording.devices", "open_replay_board"),
     # any OpenCV camera or video file, thresholded and self-windowed on the host
     "opencv": ("drivers.opencv_board", "open_opencv_board"),
 }
@@ -61,7 +61,7 @@ HEAD_BACKENDS: dict[str, tuple[str, str]] = {
     "can": ("drivers.cia402.head", "open_can_head"),
     # the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the real driver
     "sim+can": ("sim_backends.can_heads", "open_sim_can_head"),
-    "replay": ("sim_backends.replay", "open_replay_head"),
+    "replay": ("runtime.recording.devices", "open_replay_head"),
 }
 
 
@@ -72,14 +72,14 @@ BOARD_CHECKS: dict[str, tuple[str, str]] = {
     "serial": ("drivers.cpv_board", "check_cpv_board"),
     "usb": ("drivers.cpv_board", "check_cpv_board"),
     "sim+pty": ("sim_backends.transported", "check_transported_board"),
-    "replay": ("sim_backends.replay", "check_replay"),
+    "replay": ("runtime.recording.devices", "check_replay"),
     "opencv": ("drivers.opencv_board", "check_opencv_board"),
 }
 HEAD_CHECKS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backends.devices", "check_sim_head"),
     "can": ("drivers.cia402.address", "check_can_head"),
     "sim+can": ("sim_backends.can_heads", "check_sim_can_head"),
-    "replay": ("sim_backends.replay", "check_replay"),
+    "replay": ("runtime.recording.devices", "check_replay"),
 }
 
 REALTIME_SCHEMES: dict[str, str] = {

@@ -1,7 +1,7 @@
 """``gazeloop replay FILE.mcap [--rig RIG.toml]``: a recorded run, played back through the loop.
 
 The rig (the recording's own, or ``--rig``) is run with every board and head replaced by its
-``replay://FILE#VIEW`` backend (``sim_backends.replay``) on the replay's clock, which runs the
+``replay://FILE#VIEW`` backend (``runtime.recording.devices``) on the replay's clock, which runs the
 cycles the recording holds and skips those the recorded run skipped.  With the recorded rig
 the digest is the recorded one, bit for bit: the loop is a function of its inputs.  With a
 changed rig (tracking parameters, self-window mode, calibration files) the summary's
@@ -23,11 +23,11 @@ from typing import Any
 from drivers.errors import ConfigurationError
 from runtime.clock import VirtualClock
 from runtime.config import RigConfig, load_rig, parse_rig
+from runtime.recording.devices import SHARED_KEY
 from runtime.recording.metadata import CALIBRATION_PREFIX, RIG_ATTACHMENT
 from runtime.recording.reader import CycleInputs, Recording
 from runtime.scheduler import Cycle
 from runtime.session import RunOptions, RunResult, run_rig
-from sim_backends.replay import SHARED_KEY
 
 
 class ReplayClock(VirtualClock):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks import can_cycle, drive_sync, loop_lateness, pty_latency, stages, virtual_speed
+from benchmarks import can_cycle, drive_sync, loop_lateness, pty_latency, recording, stages, virtual_speed
 
 
 def test_benchmarks_produce_their_tables() -> None:
@@ -39,3 +39,10 @@ def test_drive_sync_benchmark_reports_a_cost_and_a_digest_that_repeats() -> None
     assert first["syncs"] == 200 and len(str(first["digest"])) == 16
     assert first["digest"] == second["digest"]  # the drives' frames are a function of what they got
     assert "per SYNC" in drive_sync.table(first)  # the times themselves are not asserted
+
+
+def test_recording_benchmark_records_replays_and_compares() -> None:
+    result = recording.run(duration_s=0.3, pairs=1)
+    assert result["replay"]["digests_equal"]  # not a timing: the replay is the recorded run
+    assert result["loop_share"]["dropped_cycles"] == 0 and len(result["realtime"]["runs"]) == 2
+    assert "loop's share per cycle" in recording.table(result)
