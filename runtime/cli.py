@@ -173,7 +173,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from runtime.replay import replay
 
-    result = replay(Path(args.recording), None if args.rig is None else Path(args.rig))
+    result = replay(Path(args.recording), None if args.rig is None else Path(args.rig), progress_stream())
     _emit(json.dumps(result.summary) if args.json else _replay_text(result.summary))
     return EXIT_OK if result.ok else EXIT_FAILED
 

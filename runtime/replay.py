@@ -18,7 +18,7 @@ import math
 import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from drivers.errors import ConfigurationError
 from runtime.clock import VirtualClock
@@ -153,40 +153,42 @@ def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: value}
 
 
-def replay(path: Path, rig_path: Path | None = None) -> RunResult:
-    """Replay the recording at ``path`` (with the rig at ``rig_path`` instead of its own)."""
+def replay(path: Path, rig_path: Path | None = None, progress: TextIO | None = None) -> RunResult:
+    """Replay the recording at ``path`` (with the rig at ``rig_path`` instead of its own),
+    drawing a progress line on ``progress`` if given."""
+    # the recording's calibration files are copied into `folder`, read while the run starts
     with tempfile.TemporaryDirectory(prefix="gazeloop-replay-") as folder, Recording(path) as recording:
         original = recorded_rig(recording, Path(folder))
         rig = original if rig_path is None else load_rig(rig_path)
         check_replayable(rig, recording, str(rig_path or path))
-        last = recording.last_cycle()
         recorded = recording.recorded_summary()
-        seed = int(recording.metadata["run"]["seed"])
-    inputs = CycleInputs(Recording(path))  # one reader for every replay device and the comparison
-    changes = EstimateChanges(inputs)
-    result = run_rig(
-        replay_rig(rig, path),
-        RunOptions(duration_s=(last + 1) / rig.loop.rate_hz, seed=seed),
-        recorders=[changes],
-        clock=ReplayClock(rig.loop.period_ns, inputs),
-        shared={SHARED_KEY: {path.resolve(): inputs}},
-    )
+        inputs = CycleInputs(recording)  # one reader for every replay device and the comparison
+        changes = EstimateChanges(inputs)
+        result = run_rig(
+            replay_rig(rig, path),
+            RunOptions(
+                duration_s=(recording.last_cycle() + 1) / rig.loop.rate_hz,
+                seed=int(recording.metadata["run"]["seed"]),
+                progress=progress,
+            ),
+            recorders=[changes],
+            clock=ReplayClock(rig.loop.period_ns, inputs),
+            shared={SHARED_KEY: {path.resolve(): inputs}},
+        )
     summary = result.summary
     recorded_digest = None if recorded is None else recorded.get("digest")
-    same_rig = rig_path is None or not changed_settings(original, rig)
+    changed = [] if rig_path is None else changed_settings(original, rig)
     summary["replay"] = {
         "recording": str(path),
         "recorded_digest": recorded_digest,
         "digest_matches": recorded_digest == summary["digest"],
-        "changed_settings": [] if rig_path is None else changed_settings(original, rig),
+        "changed_settings": changed,
         "recorded_error": None if recorded is None else recorded.get("error"),
         "estimates": changes.summary(),
     }
-    ok = result.ok
-    if same_rig and recorded_digest is not None and recorded_digest != summary["digest"]:
-        ok = False
+    if not changed and recorded_digest is not None and recorded_digest != summary["digest"]:
         summary["ok"] = False
         summary["error"] = (
             f"the replay's digest {summary['digest'][:12]} is not the recording's {recorded_digest[:12]}"
         )
-    return RunResult(ok, summary)
+    return RunResult(bool(summary["ok"]), summary)

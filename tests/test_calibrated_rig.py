@@ -146,3 +146,31 @@ def test_bad_calibration_references_are_one_line_errors(tmp_path: Path) -> None:
     write_calibration(tmp_path / "distorted.json", distorted)
     with pytest.raises(ConfigurationError, match="does not undistort"):
         load_rig(_rig_with(tmp_path, left="distorted.json"))
+
+
+def test_a_recording_carries_its_calibration_files_and_replays_without_them(
+    calibrated_rig: Path, tmp_path: Path, capsys
+) -> None:
+    import json
+    import shutil
+
+    folder = tmp_path / "lab"
+    shutil.copytree(calibrated_rig.parent, folder)
+    recording = tmp_path / "calibrated.mcap"
+    assert (
+        main(["run", str(folder / "rig.toml"), "--duration", "0.5", "--record", str(recording), "--json"])
+        == 0
+    )
+    digest = json.loads(capsys.readouterr().out)["digest"]
+    shutil.rmtree(folder)  # the lab's files are gone: the recording's copies are what replays
+    assert main(["replay", str(recording), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    assert replayed["digest"] == digest and replayed["replay"]["digest_matches"]
+    from runtime.recording.reader import Recording
+
+    with Recording(recording) as r:
+        assert {n for n in r.attachments() if n.startswith("calibration/")} == {
+            "calibration/stereo_calibration",
+            "calibration/view[0].camera.calibration",
+            "calibration/view[1].camera.calibration",
+        }

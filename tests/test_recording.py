@@ -207,8 +207,12 @@ from runtime.config import mock_rig
 from runtime.session import RunOptions, run_rig
 
 class Killer:
+    ran = 0
+
     def record(self, cycle):
+        self.ran += 1
         if cycle.index >= {at}:  # the first cycle from {at} on (a real-time run may skip one)
+            Path(sys.argv[1] + ".ran").write_text(str(self.ran))
             time.sleep(1.0)  # the writer takes what was sent before the lights go out
             os.killpg(0, signal.SIGKILL) if {group} else os.kill(os.getpid(), signal.SIGKILL)
 
@@ -218,7 +222,8 @@ run_rig(rig, RunOptions(duration_s=10, record=Path(sys.argv[1])), recorders=[Kil
 """
 
 
-def _killed_run(path: Path, *, at: int, group: bool) -> None:
+def _killed_run(path: Path, *, at: int, group: bool) -> int:
+    """A real-time mock run recording to ``path``, killed at cycle ``at``; the cycles it ran."""
     proc = subprocess.run(
         [sys.executable, "-c", _KILLER.format(at=at, group=group), str(path)],
         cwd=ROOT,
@@ -227,19 +232,19 @@ def _killed_run(path: Path, *, at: int, group: bool) -> None:
         timeout=120,
     )
     assert proc.returncode == -signal.SIGKILL, proc.stderr
+    return int(Path(f"{path}.ran").read_text())
 
 
 def test_a_recording_killed_with_sigkill_is_recovered_but_for_its_last_100_ms(tmp_path: Path, capsys) -> None:
     path = tmp_path / "killed.mcap"
-    _killed_run(path, at=1500, group=True)  # the loop and the writer die together
+    ran = _killed_run(path, at=1500, group=True)  # the loop and the writer die together
     assert main(["record", "info", str(path)]) == 2
     assert "gazeloop record recover" in capsys.readouterr().err
     fixed = tmp_path / "fixed.mcap"
     assert main(["record", "recover", str(path), "-o", str(fixed)]) == 0
     assert " messages on " in capsys.readouterr().out
     kept = recording_info(fixed)
-    with Recording(fixed) as recording:
-        assert recording.last_cycle() >= 1500 - 100 and not kept["finished"]  # cycle 1500 ran at 1.5 s
+    assert ran - 100 <= kept["cycles"] < ran and not kept["finished"]  # 100 cycles: 100 ms at 1 kHz
     with AnyReader([fixed]) as bag:
         assert sum(1 for _ in bag.messages()) == sum(c["messages"] for c in kept["channels"].values())
     assert recover(fixed, tmp_path / "again.mcap")["stopped_at"] is None  # a finished file has no damage
@@ -247,10 +252,11 @@ def test_a_recording_killed_with_sigkill_is_recovered_but_for_its_last_100_ms(tm
 
 def test_the_writer_finishes_the_file_when_the_run_dies_alone(tmp_path: Path) -> None:
     path = tmp_path / "orphan.mcap"
-    _killed_run(path, at=800, group=False)  # only the loop's process: the writer sees its input end
+    ran = _killed_run(path, at=800, group=False)  # only the loop's process: the writer sees its input end
     with Recording(path) as recording:  # finished and indexed without repair
         assert recording.recorded_summary() is None
-        assert 800 - 10 <= recording.last_cycle() < 800 + 20  # all but the loop's unsent cycles
+        # all but the loop's unsent cycles: at most 10, and the one it was killed in
+        assert ran - 11 <= recording.message_counts()["/gazeloop/timing"] < ran
 
 
 def test_a_writer_that_stops_reading_costs_cycles_counted_never_a_wait(

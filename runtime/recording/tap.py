@@ -68,6 +68,7 @@ class RecordingTap:
         self._time = 0.0
         self.cycles = 0
         self.dropped_cycles = 0
+        self._unflushed = 0
         self._broken: str | None = None
         self._events: deque[bytes] = deque()  # from any thread; moved into the buffer by the loop's
         self._handler = _EventHandler(self)
@@ -137,7 +138,9 @@ class RecordingTap:
         )
         if missed:
             self.event(logging.WARNING, "gazeloop.scheduler", f"cycle {index} missed its deadline")
-        if index % FLUSH_CYCLES == 0:
+        self._unflushed += 1
+        if self._unflushed >= FLUSH_CYCLES:  # counted, not by index: a real-time run skips indices
+            self._unflushed = 0
             self._flush()
 
     def event(self, level: int, name: str, message: str) -> None:
