@@ -12,6 +12,7 @@
     gazeloop devices [--no-probe]
     gazeloop protocol c-header [-o FILE]
     gazeloop report accuracy [--seeds N] [--duration S] [--json]
+    gazeloop report run FILE.mcap -o REPORT.html
     gazeloop calibrate intrinsics|stereo|hand-eye|pivot ... [-o FILE] | --mock
     gazeloop next-view --mock [--seed N] [--grid-deg STEP] [--span-deg SPAN] [--move both|each]
 
@@ -123,7 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     add_calibrate_parser(sub)
     add_next_view_parser(sub)
 
-    report = sub.add_parser("report", help="measured reports on the mock rig")
+    report = sub.add_parser("report", help="measured reports: accuracy on the mock rig, a recorded run")
     kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
     accuracy = kind.add_parser(
         "accuracy", help="the seed's Table 2, the occlusion scenario, uncertainty and sensitivity"
@@ -141,6 +142,9 @@ def _parser() -> argparse.ArgumentParser:
         help="seconds per run (2; at most 3600)",
     )
     accuracy.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    page = kind.add_parser("run", help="one HTML page of plots of a recorded run (docs/run-report.md)")
+    page.add_argument("recording", help="a recording of `gazeloop run --record` (MCAP)")
+    page.add_argument("-o", "--output", type=output_file, required=True, help="the HTML file to write")
     return parser
 
 
@@ -320,6 +324,15 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    if args.report == "run":
+        from runtime.run_report import write_run_report
+
+        made = write_run_report(Path(args.recording), Path(args.output), progress_stream())
+        _emit(
+            f"{made['output']}: {made['cycles_recorded']} cycles, {len(made['plots'])} plots,"
+            f" {made['bytes']} bytes"
+        )
+        return EXIT_OK
     from runtime.accuracy_report import ReportSettings, accuracy_report, format_report, settings_with
 
     rig = mock_rig() if args.rig is None else load_rig(args.rig)
