@@ -69,7 +69,7 @@ def test_a_recording_holds_every_cycle_on_every_channel(mock_recording: tuple[Pa
         estimates = summary["counters"]["tracking"]["estimates"]
         assert counts["/gazeloop/estimate"] == counts["/gazeloop/target_pose"] == estimates
         assert counts["/gazeloop/truth"] >= summary["estimates_compared"]  # every answer the metrics got
-        assert counts["/diagnostics"] == 1  # every second, from the first cycle
+        assert counts["/diagnostics"] == 2  # every second from the first cycle, and the final counts
         assert summary["recording"]["messages"] == sum(counts.values())
         recorded = recording.recorded_summary()
         assert recorded is not None and recorded["digest"] == summary["digest"]

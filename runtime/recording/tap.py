@@ -161,6 +161,8 @@ class RecordingTap:
         self._logger.setLevel(self._logger_level)
         if summary.get("error"):
             self.event(logging.ERROR, "gazeloop.session", f"the run failed: {summary['error']}")
+        if self.counters is not None:  # the final counts, as the summary has them
+            self._buffer += stream.json_record(b"D", {"time": self._time, "counters": self.counters()})
         own = {"cycles": self.cycles, "dropped_cycles": self.dropped_cycles}
         self._buffer += stream.json_record(b"S", {**summary, "recording": own})
         self._flush()

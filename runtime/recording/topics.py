@@ -17,7 +17,7 @@ topic                                 type                                 when
 ``/gazeloop/truth_pose``              geometry_msgs/msg/PoseStamped        each truth asked
 ``/gazeloop/timing``                  gazeloop_msgs/msg/CycleTiming        every cycle
 ``/gazeloop/events``                  rcl_interfaces/msg/Log               each event
-``/diagnostics``                      diagnostic_msgs/msg/DiagnosticArray  every 1 s
+``/diagnostics``                      diagnostic_msgs/msg/DiagnosticArray  1 s, end
 ====================================  ===================================  ==============
 """
 
