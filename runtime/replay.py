@@ -32,17 +32,21 @@ from runtime.session import RunOptions, RunResult, run_rig
 
 class ReplayClock(VirtualClock):
     """The virtual clock, except that after a cycle the recorded run skipped cycles after, it
-    reports the time the recorded run reached, so the scheduler skips the same ones."""
+    reports the time the recorded run reached, so the scheduler skips the same ones; ``end`` is
+    the index the recorded run stopped before (its last cycles may have been skipped too)."""
 
-    def __init__(self, period_ns: int, inputs: CycleInputs) -> None:
+    def __init__(self, period_ns: int, inputs: CycleInputs, end: int) -> None:
         super().__init__()
         self.period_ns = period_ns
         self.inputs = inputs
+        self.end = end
 
     def now_ns(self) -> int:
         following = self.inputs.next_index()  # asked after the cycle: the one it loaded is done
+        if following is None:
+            following = self.end
         index = self._now // self.period_ns
-        if following is None or following <= index + 1:
+        if following <= index + 1:
             return self._now
         return (following - 1) * self.period_ns + 1  # past the deadline: the scheduler resumes at `following`
 
@@ -164,15 +168,18 @@ def replay(path: Path, rig_path: Path | None = None, progress: TextIO | None = N
         recorded = recording.recorded_summary()
         inputs = CycleInputs(recording)  # one reader for every replay device and the comparison
         changes = EstimateChanges(inputs)
+        end = recording.last_cycle() + 1
+        if recorded is not None:  # the cycles it ran and those it skipped, the last ones included
+            end = max(end, recorded["cycles"] + recorded["skipped_cycles"])
         result = run_rig(
             replay_rig(rig, path),
             RunOptions(
-                duration_s=(recording.last_cycle() + 1) / rig.loop.rate_hz,
+                duration_s=end / rig.loop.rate_hz,
                 seed=int(recording.metadata["run"]["seed"]),
                 progress=progress,
             ),
             recorders=[changes],
-            clock=ReplayClock(rig.loop.period_ns, inputs),
+            clock=ReplayClock(rig.loop.period_ns, inputs, end),
             shared={SHARED_KEY: {path.resolve(): inputs}},
         )
     summary = result.summary

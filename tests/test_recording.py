@@ -323,3 +323,33 @@ def test_log_records_from_any_thread_are_recorded_as_events(tmp_path: Path) -> N
         (20, "gazeloop.test", "EMCY 0x8611"),
     ]
     assert logging.getLogger("gazeloop").level == logging.NOTSET  # as it was before the run
+
+
+def test_the_replay_clock_skips_what_the_recorded_run_skipped_its_last_cycles_included() -> None:
+    from runtime.replay import ReplayClock
+    from runtime.scheduler import Scheduler
+
+    recorded = [0, 1, 2, 5, 6]  # 3, 4 skipped after a stall; 7 and 8 at the end
+
+    class Inputs:  # what CycleInputs tells the clock: the next cycle the recording holds
+        def __init__(self) -> None:
+            self.loaded = -1
+
+        def next_index(self) -> int | None:
+            return next((i for i in recorded if i > self.loaded), None)
+
+    inputs = Inputs()
+
+    class Load:  # as a replay device's read does, cycle by cycle
+        def record(self, cycle) -> None:
+            inputs.loaded = cycle.index
+
+    ran: list[int] = []
+
+    class Ran:
+        def record(self, cycle) -> None:
+            ran.append(cycle.index)
+
+    scheduler = Scheduler(ReplayClock(1_000_000, inputs, end=9), 1_000_000, {}, {}, [], [Load(), Ran()])
+    timings = scheduler.run(9)
+    assert ran == recorded and timings.skipped_cycles == 4 and timings.missed_deadlines == 2
