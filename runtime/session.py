@@ -163,6 +163,7 @@ def _start_recording(rig: RigConfig, options: RunOptions) -> RecordingTap | None
     from runtime.recording.tap import RecordingTap
 
     recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz)
+    recording.wait_ready()
     recording.metadata("run", metadata.run_metadata(rig, options.seed, options.duration_s))
     recording.metadata("versions", metadata.versions())
     for name, media_type, data in metadata.attachments(rig):

@@ -266,7 +266,7 @@ def test_a_writer_that_stops_reading_costs_cycles_counted_never_a_wait(
 
     monkeypatch.setattr(tap, "MAX_PENDING_BYTES", 64 * 1024)
     monkeypatch.setattr(tap, "WRITER_EXIT_S", 2.0)
-    stuck = [sys.executable, "-c", "import time; time.sleep(60)"]
+    stuck = [sys.executable, "-c", "import time; print('ready', flush=True); time.sleep(60)"]
     monkeypatch.setattr(
         tap,
         "_start_writer",

@@ -35,6 +35,8 @@ from drivers.types import (
 )
 from runtime.record import NO_FRONTIER
 
+READY = "ready"
+"""The line the writer prints on its standard output once it can take records."""
 _RECORD = struct.Struct("<BI")
 EXTRA = struct.Struct("<5dI4dB13d")  # filtered axis (3), semi-axes (2), samples, centroids (4), covariance
 TIMING = struct.Struct("<qqqq?")

@@ -40,6 +40,8 @@ COUNTERS_EVERY_S = 1.0
 """How often the devices' and the tracker's counters are recorded (``/diagnostics``): ~0.15 ms each time."""
 TRUTH_EVERY_S = 0.01
 """How often the simulator's truth is recorded at the cycle's time (besides every time it is asked)."""
+WRITER_READY_S = 60.0
+"""How long the start waits for the writer process (a loaded machine imports slowly)."""
 WRITER_EXIT_S = 30.0
 """How long closing waits for the writer to take the last bytes and finish the file."""
 _PIPE_BYTES = 1 << 20
@@ -86,6 +88,26 @@ class RecordingTap:
             self._logger.setLevel(logging.INFO)
 
     # ---- before the loop
+
+    def wait_ready(self, timeout_s: float = WRITER_READY_S) -> None:
+        """Wait until the writer has started (its imports cost ~1 s of CPU, which a loop already
+        running would share); ``ConfigurationError`` if it failed to, with its reason."""
+        stdout = self._process.stdout
+        assert stdout is not None
+        ready, _, _ = select.select([stdout], [], [], timeout_s)
+        line = stdout.readline().decode().strip() if ready else ""
+        if line == stream.READY:
+            return
+        self._process.kill()
+        out, _ = self._process.communicate()
+        text = (line + "\n" + out.decode()).strip().splitlines()
+        try:
+            why = json.loads(text[-1]).get("error") if text else None
+        except ValueError:
+            why = None
+        raise ConfigurationError(
+            f"{self.path}: the recording could not start: {why or 'the writer did not start'}"
+        )
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._buffer += stream.json_record(b"M", {"name": name, "data": dict(data)})

@@ -167,6 +167,7 @@ def main(argv: list[str]) -> int:
         report["error"] = f"cannot write {argv[0]}: {err}"
         print(json.dumps(report), flush=True)
         return 1
+    print(stream.READY, flush=True)  # the run starts its loop after this: the imports above take ~1 s of CPU
     writer = CycleWriter(sink)
     records = stream.Records()
     fd = sys.stdin.fileno()
