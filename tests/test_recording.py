@@ -353,3 +353,11 @@ def test_the_replay_clock_skips_what_the_recorded_run_skipped_its_last_cycles_in
     scheduler = Scheduler(ReplayClock(1_000_000, inputs, end=9), 1_000_000, {}, {}, [], [Load(), Ran()])
     timings = scheduler.run(9)
     assert ran == recorded and timings.skipped_cycles == 4 and timings.missed_deadlines == 2
+
+
+def test_a_recording_that_cannot_start_is_one_line_before_any_device_opens(capsys) -> None:
+    # /proc passes the command line's check (a folder root may write in) but takes no new file
+    assert main(["run", "--mock", "--duration", "0.1", "--record", "/proc/gazeloop.mcap"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("gazeloop: error: /proc/gazeloop.mcap: the recording could not start: cannot write")
+    assert "\n" not in err
