@@ -87,6 +87,13 @@ def output_file(text: str) -> str:
 
     Checked when the command line is parsed, so a bad path fails before the work, not after it.
     """
+    try:
+        return _writable_file(text)
+    except OSError as err:  # e.g. a name too long for the file system
+        raise argparse.ArgumentTypeError(f"{text[:80]!r}...: {err.strerror}") from None
+
+
+def _writable_file(text: str) -> str:
     path = Path(text)
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file")

@@ -355,9 +355,27 @@ def test_the_replay_clock_skips_what_the_recorded_run_skipped_its_last_cycles_in
     assert ran == recorded and timings.skipped_cycles == 4 and timings.missed_deadlines == 2
 
 
-def test_a_recording_that_cannot_start_is_one_line_before_any_device_opens(capsys) -> None:
-    # /proc passes the command line's check (a folder root may write in) but takes no new file
-    assert main(["run", "--mock", "--duration", "0.1", "--record", "/proc/gazeloop.mcap"]) == 2
+def test_a_recording_that_cannot_start_is_one_line_before_any_device_opens(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    from runtime.recording import tap
+
+    failing = [sys.executable, "-c", 'print(\'{"error": "cannot write it: disk on fire"}\')']
+    monkeypatch.setattr(
+        tap,
+        "_start_writer",
+        lambda path: subprocess.Popen(failing, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
+    )
+    path = tmp_path / "x.mcap"
+    assert main(["run", "--mock", "--duration", "0.1", "--record", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("gazeloop: error: /proc/gazeloop.mcap: the recording could not start: cannot write")
-    assert "\n" not in err
+    assert err == f"gazeloop: error: {path}: the recording could not start: cannot write it: disk on fire"
+
+
+def test_a_path_the_file_system_refuses_is_one_line(tmp_path: Path, capsys) -> None:
+    too_long = tmp_path / ("x" * 300 + ".mcap")
+    with pytest.raises(SystemExit) as stopped:  # refused with the command line, before any work
+        main(["run", "--mock", "--duration", "0.1", "--record", str(too_long)])
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("File name too long (see gazeloop run --help)") and "\n" not in err, err
