@@ -2,7 +2,7 @@
 
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
-                                    [--record FILE.mcap]
+                                    [--record FILE.mcap] [--live [HOST:PORT]]
     gazeloop replay FILE.mcap [--rig RIG.toml] [--json]
     gazeloop record info FILE.mcap [--json] | recover FILE.mcap -o FIXED.mcap
     gazeloop config --mock | RIG.toml
@@ -41,6 +41,7 @@ from runtime.calibration.cli import add_calibrate_parser, run_calibrate
 from runtime.cli_types import (
     OneLineParser,
     duration_s,
+    host_port,
     integer_at_least,
     output_file,
     positive_float_at_most,
@@ -72,6 +73,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print exactly one JSON object")
     run.add_argument(
         "--record", type=output_file, metavar="FILE.mcap", help="record the run (docs/recording.md)"
+    )
+    run.add_argument(
+        "--live",
+        nargs="?",
+        const="127.0.0.1:8765",
+        type=host_port,
+        metavar="HOST:PORT",
+        help="serve a live Foxglove view (127.0.0.1:8765; docs/live.md)",
     )
 
     play = sub.add_parser("replay", help="play a recording back through the loop (docs/recording.md)")
@@ -158,7 +167,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             _load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window
         )
         record = None if args.record is None else Path(args.record)
-        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream(), record))
+        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream(), record, args.live))
     except (GazeloopError, stop.StopRequested) as err:
         if args.json:  # still exactly one JSON object; main() prints the line and picks the status
             interrupted = err.signal.name if isinstance(err, stop.StopRequested) else None

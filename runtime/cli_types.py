@@ -113,3 +113,11 @@ MAX_DURATION_S = 1e8
 seed = integer_at_least(0, 2**64 - 1)
 positive_int = integer_at_least(1)
 duration_s = positive_float_at_most(MAX_DURATION_S, " s")
+
+
+def host_port(text: str) -> str:
+    """``HOST:PORT`` with a port in 0..65535 (0: any free one)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (a port 0..65535)")
+    return text

@@ -77,6 +77,17 @@ class RecordSettings(Settings):
 
 
 @dataclass(frozen=True)
+class LiveSettings(Settings):
+    address: str = field(
+        default="",
+        metadata=doc(
+            "serve a live Foxglove view of every run on HOST:PORT ('' = none; `gazeloop run --live`"
+            " sets 127.0.0.1:8765); another host than 127.0.0.1 lets anyone on its network watch"
+        ),
+    )
+
+
+@dataclass(frozen=True)
 class RealtimeSettings(Settings):
     """How a real-time run asks the OS for timeliness (see docs/realtime.md for the measurements).
 
@@ -384,6 +395,7 @@ class RigConfig(Settings):
     record: RecordSettings = field(
         default_factory=RecordSettings, metadata=doc("recording runs (docs/recording.md)")
     )
+    live: LiveSettings = field(default_factory=LiveSettings, metadata=doc("the live view (docs/live.md)"))
     stereo_calibration: str = field(
         default="",
         metadata=doc(

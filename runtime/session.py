@@ -44,6 +44,7 @@ class RunOptions:
     seed: int = 0
     progress: TextIO | None = None  # where to draw a progress line, or None
     record: Path | None = None  # record the run to this MCAP file (else the rig's [record] path, if any)
+    live: str | None = None  # serve a live view on HOST:PORT (else the rig's [live] address, if any)
 
 
 @dataclass
@@ -148,7 +149,17 @@ def run_rig(
             raise
         finally:
             if recording is not None:
-                summary["recording"] = recording.close(summary)
+                outcome = recording.close(summary)
+                live_port, live_messages = outcome.pop("live_port"), outcome.pop("live_messages")
+                if recording.path is not None:
+                    summary["recording"] = outcome
+                if recording.live is not None:
+                    summary["live"] = {
+                        "address": recording.live,
+                        "port": live_port,
+                        "messages": live_messages,
+                        "error": outcome["error"],
+                    }
     return RunResult(bool(summary["ok"]), summary)
 
 
@@ -156,14 +167,18 @@ def _start_recording(rig: RigConfig, options: RunOptions) -> RecordingTap | None
     """The run's recording (``--record``, else the rig's ``[record] path``), its files and
     metadata queued; None when the run is not recorded."""
     path = options.record or (Path(rig.record.path) if rig.record.path else None)
-    if path is None:
+    live = options.live or rig.live.address or None
+    if path is None and live is None:
         return None
     # Imported here: a run that is not recorded never loads the recording's libraries.
     from runtime.recording import metadata
     from runtime.recording.tap import RecordingTap
 
-    recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz)
+    recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz, live)
     recording.wait_ready()
+    if live is not None:  # for a person to connect to (a port of 0 was any free one)
+        host = live.rpartition(":")[0]
+        print(f"gazeloop: live view on ws://{host}:{recording.live_port} (docs/live.md)", file=sys.stderr)
     recording.metadata("run", metadata.run_metadata(rig, options.seed, options.duration_s))
     recording.metadata("versions", metadata.versions())
     for name, media_type, data in metadata.attachments(rig):

@@ -270,7 +270,7 @@ def test_a_writer_that_stops_reading_costs_cycles_counted_never_a_wait(
     monkeypatch.setattr(
         tap,
         "_start_writer",
-        lambda path: subprocess.Popen(stuck, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
+        lambda path, live, views: subprocess.Popen(stuck, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
     )
     summary = _run_json(
         capsys, "run", "--mock", "--duration", "3", "--record", str(tmp_path / "x.mcap"), "--json"
@@ -364,12 +364,12 @@ def test_a_recording_that_cannot_start_is_one_line_before_any_device_opens(
     monkeypatch.setattr(
         tap,
         "_start_writer",
-        lambda path: subprocess.Popen(failing, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
+        lambda path, live, views: subprocess.Popen(failing, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
     )
     path = tmp_path / "x.mcap"
     assert main(["run", "--mock", "--duration", "0.1", "--record", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"gazeloop: error: {path}: the recording could not start: cannot write it: disk on fire"
+    assert err == f"gazeloop: error: {path}: could not start: cannot write it: disk on fire"
 
 
 def test_a_path_the_file_system_refuses_is_one_line(tmp_path: Path, capsys) -> None:

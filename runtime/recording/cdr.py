@@ -243,7 +243,7 @@ class PoseEncoder:
         axis: Sequence[float],
         position_covariance: Sequence[float] | None = None,
     ) -> bytes:
-        values = [*position, *_x_onto(axis)]
+        values = [*position, *x_onto(axis)]
         if self.covariance:
             cov = [0.0] * 36
             for i in range(3):
@@ -257,7 +257,7 @@ class PoseEncoder:
         return self.header.pack(time) + self._body.pack(*values)
 
 
-def _x_onto(axis: Sequence[float]) -> tuple[float, float, float, float]:
+def x_onto(axis: Sequence[float]) -> tuple[float, float, float, float]:
     """Quaternion (x, y, z, w) of the shortest rotation taking (1, 0, 0) onto unit ``axis``."""
     ax, ay, az = axis
     w = 1.0 + ax

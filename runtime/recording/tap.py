@@ -57,8 +57,13 @@ class RecordingTap:
     ``close`` once with the run's summary; ``close`` returns the recording's own summary.
     """
 
-    def __init__(self, path: Path, view_names: tuple[str, ...], rate_hz: float) -> None:
+    def __init__(
+        self, path: Path | None, view_names: tuple[str, ...], rate_hz: float, live: str | None = None
+    ) -> None:
         self.path = path
+        self.live = live
+        self.live_port: int | None = None  # the port the live view serves on, once ready
+        self._name = str(path) if path is not None else f"the live view on {live}"
         self.view_names = view_names
         self.counters: Callable[[], Mapping[str, Mapping[str, Any]]] | None = None
         self._buffer = bytearray()
@@ -76,7 +81,7 @@ class RecordingTap:
         self._handler = _EventHandler(self)
         self._logger = logging.getLogger("gazeloop")
         self._logger_level = self._logger.level
-        self._process = _start_writer(path)
+        self._process = _start_writer(path, live, view_names)
         self._fd = self._process.stdin.fileno()  # type: ignore[union-attr]
         os.set_blocking(self._fd, False)
         with contextlib.suppress(OSError):  # a bigger pipe rides out longer writer stalls
@@ -91,12 +96,15 @@ class RecordingTap:
 
     def wait_ready(self, timeout_s: float = WRITER_READY_S) -> None:
         """Wait until the writer has started (its imports cost ~1 s of CPU, which a loop already
-        running would share); ``ConfigurationError`` if it failed to, with its reason."""
+        running would share); ``ConfigurationError`` if it failed to, with its reason.  Its
+        ``ready`` line may carry JSON: ``live_port``, the live view's port."""
         stdout = self._process.stdout
         assert stdout is not None
         ready, _, _ = select.select([stdout], [], [], timeout_s)
         line = stdout.readline().decode().strip() if ready else ""
-        if line == stream.READY:
+        word, _, started = line.partition(" ")
+        if word == stream.READY:
+            self.live_port = json.loads(started or "{}").get("live_port")
             return
         self._process.kill()
         out, _ = self._process.communicate()
@@ -105,9 +113,7 @@ class RecordingTap:
             why = json.loads(text[-1]).get("error") if text else None
         except ValueError:
             why = None
-        raise ConfigurationError(
-            f"{self.path}: the recording could not start: {why or 'the writer did not start'}"
-        )
+        raise ConfigurationError(f"{self._name}: could not start: {why or 'the writer did not start'}")
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._buffer += stream.json_record(b"M", {"name": name, "data": dict(data)})
@@ -205,11 +211,13 @@ class RecordingTap:
         if error is None and self._process.returncode != 0:
             error = f"the writer exited with status {self._process.returncode}"
         return {
-            "path": str(self.path),
+            "path": None if self.path is None else str(self.path),
             "cycles": self.cycles,
             "dropped_cycles": self.dropped_cycles,
             "messages": result.get("messages", 0),
             "write_errors": result.get("write_errors", 0),
+            "live_port": result.get("live_port"),
+            "live_messages": result.get("live_messages", 0),
             "error": error,
         }
 
@@ -282,12 +290,17 @@ class _EventHandler(logging.Handler):
         self.tap.event(record.levelno, record.name, record.getMessage())
 
 
-def _start_writer(path: Path) -> subprocess.Popen[bytes]:
-    folder = path.parent
-    if path.is_dir() or not folder.is_dir() or not os.access(folder, os.W_OK):
-        raise ConfigurationError(f"{path}: cannot record there (not a writable file path)")
+def _start_writer(path: Path | None, live: str | None, views: tuple[str, ...]) -> subprocess.Popen[bytes]:
+    argv = [sys.executable, "-m", "runtime.recording.writer", "--views", ",".join(views)]
+    if path is not None:
+        folder = path.parent
+        if path.is_dir() or not folder.is_dir() or not os.access(folder, os.W_OK):
+            raise ConfigurationError(f"{path}: cannot record there (not a writable file path)")
+        argv += ["--mcap", str(path)]
+    if live is not None:
+        argv += ["--live", live]
     return subprocess.Popen(
-        [sys.executable, "-m", "runtime.recording.writer", str(path)],
+        argv,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         cwd=os.getcwd(),

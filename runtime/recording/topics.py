@@ -59,7 +59,21 @@ def joint_names(views: tuple[str, ...]) -> list[str]:
 class Topics:
     """The channels of one recording; ``channel(topic, typename)`` makes a writer for a topic."""
 
-    def __init__(self, views: tuple[str, ...], channel: Callable[[str, str], Write]) -> None:
+    OPTIONAL = (
+        ("/gazeloop/estimate", ESTIMATE),
+        ("/gazeloop/target_pose", POSE_COV),
+        ("/gazeloop/truth", TRUTH),
+        ("/gazeloop/truth_pose", POSE),
+        ("/gazeloop/events", LOG),
+        ("/diagnostics", DIAGNOSTICS),
+    )
+    """Channels a run may never use (no estimate, no simulator): a recording makes them on first
+    use; a live view at once (a client subscribing to a channel the server is still adding is
+    refused)."""
+
+    def __init__(
+        self, views: tuple[str, ...], channel: Callable[[str, str], Write], *, all_at_once: bool = False
+    ) -> None:
         self.views = views
         self._channel = channel
         self._per_view = [
@@ -84,6 +98,9 @@ class Topics:
         self._pose_encoder = cdr.PoseEncoder(RIG_FRAME, covariance=False)
         self._truth_encoder = cdr.TargetTruthEncoder(RIG_FRAME)
         self._lazy: dict[str, Write] = {}
+        if all_at_once:
+            for topic, typename in self.OPTIONAL:
+                self._lazily(topic, typename)
         self.time = 0.0
         self._time_ns = 0
 

@@ -15,14 +15,15 @@ cycles and its summary.  End of input (the run closed the pipe, or died) is what
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -44,6 +45,8 @@ POLL_S = 0.01
 class McapSink:
     """Channels by topic on one foxglove context writing one MCAP file."""
 
+    all_at_once = False  # a channel a run never used is not in its recording
+
     def __init__(self, path: Path) -> None:
         self.context = foxglove.Context()
         options = MCAPWriteOptions(
@@ -57,6 +60,7 @@ class McapSink:
             str(path), allow_overwrite=True, context=self.context, writer_options=options
         )
         self._channels: dict[str, foxglove.Channel] = {}
+        self._last_flush = 0.0
         self.messages = 0
         self.write_errors = 0
 
@@ -84,57 +88,100 @@ class McapSink:
     def attach(self, name: str, media_type: str, data: bytes, time_ns: int) -> None:
         self.writer.attach(log_time=time_ns, create_time=time_ns, name=name, media_type=media_type, data=data)
 
-    def flush(self) -> None:
-        self.writer.flush()
+    def cycle(self, record: stream.CycleRecord) -> None:
+        if record.time - self._last_flush >= FLUSH_S:  # a finished chunk: what a crash keeps
+            self._last_flush = record.time
+            self.writer.flush()
+
+    def estimate(self, record: stream.CycleRecord, extra: tuple[Any, ...]) -> None:
+        pass  # the channels have it
+
+    def truth(self, time: float, truth: TargetTruth) -> None:
+        pass  # the channels have it
 
     def close(self) -> None:
         self.writer.close()
 
+    def start(self) -> None:
+        pass  # writing since it was opened
+
+    def report(self) -> dict[str, Any]:
+        return {"messages": self.messages, "write_errors": self.write_errors}
+
+
+class Sink(Protocol):
+    """Where the writer's messages go: a recording (``McapSink``) or a live view
+    (``runtime.recording.live.LiveSink``).  ``channel`` makes a topic's writer; the rest are
+    told what each record held."""
+
+    all_at_once: bool  # make every channel before the first record (``Topics``)
+
+    def channel(self, topic: str, typename: str) -> Callable[[bytes, int], None]: ...
+    def metadata(self, name: str, data: dict[str, str]) -> None: ...
+    def attach(self, name: str, media_type: str, data: bytes, time_ns: int) -> None: ...
+    def cycle(self, record: stream.CycleRecord) -> None: ...
+    def estimate(self, record: stream.CycleRecord, extra: tuple[Any, ...]) -> None: ...
+    def truth(self, time: float, truth: TargetTruth) -> None: ...
+    def close(self) -> None: ...
+    def start(self) -> None: ...
+    def report(self) -> dict[str, Any]: ...
+
 
 class CycleWriter:
-    """Turns stream records into messages on a sink's channels."""
+    """Turns stream records into messages on every sink's channels."""
 
-    def __init__(self, sink: McapSink) -> None:
-        self.sink = sink
-        self.topics: Topics | None = None
-        self.last_time = 0.0
-        self._last_flush = 0.0
+    def __init__(self, sinks: Sequence[Sink], views: tuple[str, ...]) -> None:
+        self.sinks = tuple(sinks)
+        self.views = views
+        self.topics = [Topics(views, sink.channel, all_at_once=sink.all_at_once) for sink in self.sinks]
         self._cycle: stream.CycleRecord | None = None
 
     def handle(self, kind: str, payload: bytes) -> None:
         if kind == "H":
-            header = json.loads(payload)
-            self.topics = Topics(tuple(header["views"]), self.sink.channel)
-        elif self.topics is None:
-            raise ValueError("the stream did not start with its header")
+            if tuple(json.loads(payload)["views"]) != self.views:
+                raise ValueError("the stream's views are not the writer's")
         elif kind == "C":
-            self._cycle = stream.unpack_cycle(payload, len(self.topics.views))
-            self.topics.write_cycle(self._cycle)
-            self.last_time = self._cycle.time
-            if self.last_time - self._last_flush >= FLUSH_S:
-                self._last_flush = self.last_time
-                self.sink.flush()
+            self._cycle = cycle = stream.unpack_cycle(payload, len(self.topics[0].views))
+            for topics in self.topics:
+                topics.write_cycle(cycle)
+            for sink in self.sinks:
+                sink.cycle(cycle)
         elif kind == "X":
-            if self._cycle is not None and self._cycle.estimate is not None:
-                self.topics.write_estimate(self._cycle, stream.EXTRA.unpack(payload))
+            cycle = self._cycle
+            if cycle is not None and cycle.estimate is not None:
+                extra = stream.EXTRA.unpack(payload)
+                for topics in self.topics:
+                    topics.write_estimate(cycle, extra)
+                for sink in self.sinks:
+                    sink.estimate(cycle, extra)
         elif kind == "T":
-            self.topics.write_timing(*stream.TIMING.unpack(payload))
+            for topics in self.topics:
+                topics.write_timing(*stream.TIMING.unpack(payload))
         elif kind == "Q":
             v = stream.TRUTH.unpack(payload)
-            self.topics.write_truth(v[0], TargetTruth(v[1:4], v[4:7], v[7:9]))
+            truth = TargetTruth(v[1:4], v[4:7], v[7:9])
+            for topics in self.topics:
+                topics.write_truth(v[0], truth)
+            for sink in self.sinks:
+                sink.truth(v[0], truth)
         elif kind == "E":
-            self.topics.write_event(json.loads(payload))
+            for topics in self.topics:
+                topics.write_event(json.loads(payload))
         elif kind == "D":
-            self.topics.write_counters(json.loads(payload))
+            for topics in self.topics:
+                topics.write_counters(json.loads(payload))
         elif kind == "M":
             value = json.loads(payload)
-            self.sink.metadata(value["name"], value["data"])
+            for sink in self.sinks:
+                sink.metadata(value["name"], value["data"])
         elif kind == "A":
             name, media, data = stream.parse_attachment(payload)
-            self.sink.attach(name, media, data, 0)
+            for sink in self.sinks:
+                sink.attach(name, media, data, 0)
         elif kind == "S":
             summary = json.loads(payload)
-            self.sink.metadata("summary", {"json": json.dumps(summary), "digest": str(summary.get("digest"))})
+            for sink in self.sinks:
+                sink.metadata("summary", {"json": json.dumps(summary), "digest": str(summary.get("digest"))})
         else:
             raise ValueError(f"unknown record kind {kind!r}")
 
@@ -154,7 +201,30 @@ def _read_when_there(fd: int) -> bytes:
             time.sleep(POLL_S)
 
 
+def _sinks(args: argparse.Namespace, views: tuple[str, ...]) -> list[Sink]:
+    sinks: list[Sink] = []
+    if args.mcap is not None:
+        try:
+            sinks.append(McapSink(Path(args.mcap)))
+        except Exception as err:  # the Rust writer's own message: a path it cannot create
+            raise OSError(f"cannot write {args.mcap}: {err}") from None
+    if args.live is not None:
+        from runtime.recording.live import LiveSink
+
+        host, _, port = args.live.rpartition(":")
+        try:
+            sinks.append(LiveSink(host, int(port), views))
+        except Exception as err:
+            raise OSError(f"cannot serve the live view on {args.live}: {err}") from None
+    return sinks
+
+
 def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m runtime.recording.writer")
+    parser.add_argument("--mcap", help="record to this MCAP file")
+    parser.add_argument("--live", metavar="HOST:PORT", help="serve the Foxglove WebSocket protocol here")
+    parser.add_argument("--views", required=True, help="the rig's view names, comma-separated")
+    args = parser.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     # Below the loop: on a CPU both want, the loop comes first (a backlog only waits in the pipe).
@@ -162,13 +232,25 @@ def main(argv: list[str]) -> int:
     report: dict[str, Any] = {"messages": 0, "write_errors": 0, "error": None}
     try:
         typestore()  # load the types before the first record
-        sink = McapSink(Path(argv[0]))
+        views = tuple(args.views.split(","))
+        sinks = _sinks(args, views)
     except Exception as err:
-        report["error"] = f"cannot write {argv[0]}: {err}"
+        report["error"] = str(err)
         print(json.dumps(report), flush=True)
         return 1
-    print(stream.READY, flush=True)  # the run starts its loop after this: the imports above take ~1 s of CPU
-    writer = CycleWriter(sink)
+    try:
+        writer = CycleWriter(sinks, views)  # every sink's channels, before a live server starts
+        for sink in sinks:
+            sink.start()
+    except Exception as err:
+        report["error"] = f"cannot serve: {err}"
+        print(json.dumps(report), flush=True)
+        return 1
+    # the run starts its loop after this line: the imports above take ~1 s of CPU
+    ready: dict[str, Any] = {}
+    for sink in sinks:
+        ready.update(sink.report())
+    print(stream.READY, json.dumps(ready), flush=True)
     records = stream.Records()
     fd = sys.stdin.fileno()
     os.set_blocking(fd, False)
@@ -181,11 +263,13 @@ def main(argv: list[str]) -> int:
     except Exception as err:  # one line for the run's summary, never a traceback
         report["error"] = f"recording failed: {type(err).__name__}: {err}"
     finally:
-        try:
-            sink.close()
-        except Exception as err:
-            report["error"] = report["error"] or f"closing {argv[0]} failed: {err}"
-    report["messages"], report["write_errors"] = sink.messages, sink.write_errors
+        for sink in sinks:
+            try:
+                sink.close()
+            except Exception as err:
+                report["error"] = report["error"] or f"closing failed: {err}"
+    for sink in sinks:
+        report.update(sink.report())
     print(json.dumps(report), flush=True)
     return 0 if report["error"] is None else 1
 
