@@ -933,7 +933,9 @@ class _UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> Any:  # one line, no usage block (the brief's CLI contract)
+    def error(
+        self, message: str
+    ) -> Any:  # one line, no usage block (the CLI's contract: errors are one line)
         raise _UsageError(message)
 
 

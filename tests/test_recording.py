@@ -206,6 +206,22 @@ from pathlib import Path
 from runtime.config import mock_rig
 from runtime.session import RunOptions, run_rig
 
+def drained(deadline_s=120.0):
+    # until no pipe this process writes holds unread bytes (FIONREAD), however slow the writer
+    import fcntl, struct, termios
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        waiting = 0
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                if os.readlink(f"/proc/self/fd/{{fd}}").startswith("pipe:"):
+                    waiting += struct.unpack("i", fcntl.ioctl(int(fd), termios.FIONREAD, bytes(4)))[0]
+            except OSError:
+                pass
+        if not waiting:
+            return
+        time.sleep(0.05)
+
 class Killer:
     ran = 0
 
@@ -213,7 +229,8 @@ class Killer:
         self.ran += 1
         if cycle.index >= {at}:  # the first cycle from {at} on (a real-time run may skip one)
             Path(sys.argv[1] + ".ran").write_text(str(self.ran))
-            time.sleep(1.0)  # the writer takes what was sent before the lights go out
+            drained()  # the writer takes what was sent before the lights go out
+            time.sleep(0.3)
             os.killpg(0, signal.SIGKILL) if {group} else os.kill(os.getpid(), signal.SIGKILL)
 
 rig = mock_rig()
