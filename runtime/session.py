@@ -151,6 +151,7 @@ def run_rig(
             if recording is not None:
                 outcome = recording.close(summary)
                 live_port, live_messages = outcome.pop("live_port"), outcome.pop("live_messages")
+                lagging, full = outcome.pop("live_lagging_clients"), outcome.pop("live_full_outboxes")
                 if recording.path is not None:
                     summary["recording"] = outcome
                 if recording.live is not None:
@@ -158,6 +159,8 @@ def run_rig(
                         "address": recording.live,
                         "port": live_port,
                         "messages": live_messages,
+                        "lagging_clients": lagging,
+                        "full_outboxes": full,
                         "error": outcome["error"],
                     }
     return RunResult(bool(summary["ok"]), summary)

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-from benchmarks import can_cycle, drive_sync, loop_lateness, pty_latency, recording, stages, virtual_speed
+from benchmarks import (
+    can_cycle,
+    drive_sync,
+    live,
+    loop_lateness,
+    pty_latency,
+    recording,
+    stages,
+    virtual_speed,
+)
 
 
 def test_benchmarks_produce_their_tables() -> None:
@@ -46,3 +55,9 @@ def test_recording_benchmark_records_replays_and_compares() -> None:
     assert result["replay"]["digests_equal"]  # not a timing: the replay is the recorded run
     assert result["loop_share"]["dropped_cycles"] == 0 and len(result["realtime"]["runs"]) == 2
     assert "loop's share per cycle" in recording.table(result)
+
+
+def test_live_benchmark_runs_with_and_without_a_slow_client() -> None:
+    rows = live.run(duration_s=1.0, pairs=1)
+    assert [r["live"] for r in rows] == [True, False]  # the figures are not asserted
+    assert "total missed" in live.table(rows)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import struct
 import subprocess
 import sys
@@ -61,6 +62,7 @@ def test_a_client_sees_every_live_channel_and_decodes_them(live_run) -> None:
                 channels.update({c["id"]: c for c in json.loads(message)["channels"]})
         by_topic = {c["topic"]: c for c in channels.values()}
         assert wanted <= set(by_topic), sorted(by_topic)
+        assert _layout_topics() <= set(by_topic)  # the shipped layout shows what is served
         assert by_topic["/gazeloop/left/frame"]["schemaEncoding"] == "ros2msg"
         assert "MSG: gazeloop_msgs/Window" in by_topic["/gazeloop/left/frame"]["schema"]
         assert by_topic["/gazeloop/scene"]["schemaName"] == "foxglove.SceneUpdate"
@@ -86,3 +88,44 @@ def test_a_client_sees_every_live_channel_and_decodes_them(live_run) -> None:
     joints = store.deserialize_cdr(received["/gazeloop/joint_states"][0], "sensor_msgs/msg/JointState")
     assert list(joints.name) == ["left_pan", "left_tilt", "right_pan", "right_tilt"]
     assert proc.poll() is None  # the run goes on, whatever the client does
+
+
+def _layout_topics() -> set[str]:
+    """The topics docs/foxglove-layout.json names (a message path's topic: before its first dot)."""
+    text = (ROOT / "docs" / "foxglove-layout.json").read_text()
+    return {found.split(".")[0] for found in re.findall(r'"(/(?:gazeloop|diagnostics)[^"]*)"', text)}
+
+
+def test_the_shipped_layout_is_the_generated_one() -> None:
+    from runtime.recording.layout import layout
+
+    shipped = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    assert shipped == json.loads(layout().to_json())
+    assert {"/gazeloop/scene", "/gazeloop/left/image", "/gazeloop/right/annotations"} <= _layout_topics()
+
+
+def test_a_client_that_stops_reading_is_reported_and_the_run_goes_on() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", "run", "--mock", "--clock", "realtime", "--duration", "20",
+         "--live", "127.0.0.1:0", "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    port = int(re.search(r"live view on ws://127\.0\.0\.1:(\d+)", proc.stderr.readline()).group(1))
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: the server's queue fills
+    sock.connect(("127.0.0.1", port))
+    with connect(
+        f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[SUBPROTOCOL], open_timeout=30, max_queue=1
+    ) as ws:
+        channels: list[int] = []
+        deadline = time.monotonic() + RECEIVE_DEADLINE_S
+        while len(channels) < 20 and time.monotonic() < deadline:
+            message = ws.recv(timeout=RECEIVE_DEADLINE_S)
+            if isinstance(message, str) and json.loads(message)["op"] == "advertise":
+                channels += [c["id"] for c in json.loads(message)["channels"]]
+        subscribe = [{"id": i, "channelId": c} for i, c in enumerate(channels, start=1)]
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": subscribe}))
+        out, _ = proc.communicate(timeout=STARTUP_DEADLINE_S)  # reading nothing until the run is over
+    summary = json.loads(out)
+    assert summary["cycles"] > 0 and summary["live"]["error"] is None
+    assert summary["live"]["full_outboxes"] >= 1 and len(summary["live"]["lagging_clients"]) == 1

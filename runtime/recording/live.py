@@ -20,7 +20,9 @@ client that reads slowly loses its oldest messages in the server (``BACKLOG`` pe
 from __future__ import annotations
 
 import json
+import logging
 import math
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -41,12 +43,14 @@ from runtime.recording.cdr import x_onto
 from runtime.recording.metadata import RIG_ATTACHMENT
 from runtime.recording.stream import CycleRecord
 
-LIVE_HZ = 60.0
+LIVE_HZ = 30.0
 """The most a live topic carries per second (the recording keeps every cycle)."""
-IMAGE_HZ = 10.0
+IMAGE_HZ = 5.0
 """The blank canvas under the image annotations, per view."""
 BACKLOG = 256
 """Messages held per client before the oldest are dropped (a slow client never slows the loop)."""
+_LOSSY_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+"""Where foxglove-sdk reports a client's full outbox (it drops, and does not count, what follows)."""
 _UNTHINNED = ("/gazeloop/events", "/diagnostics")
 _FRUSTUM_M = 0.08
 _RAY_M = 1.2
@@ -79,6 +83,7 @@ class LiveSink:
             )
             for view in views
         }
+        self._lag = _LagCounter()
         self._estimate: tuple[CycleRecord, tuple[Any, ...]] | None = None
         self._truth: TargetTruth | None = None
         self.messages = 0
@@ -258,6 +263,13 @@ class LiveSink:
 
     def start(self) -> None:
         """Serve, once every channel is made (``Topics`` has made the recording's)."""
+        lossy = logging.getLogger(_LOSSY_LOGGER)
+        lossy.addHandler(self._lag)
+        lossy.setLevel(logging.INFO)
+        root = logging.getLogger()
+        if not root.handlers:  # else the SDK's basicConfig would print its INFO lines on the run's stderr
+            root.addHandler(logging.NullHandler())
+        foxglove.set_log_level("INFO")  # the SDK's records, into Python logging, where _lag counts them
         self.server = foxglove.start_server(
             name="gazeloop", host=self.host, port=self.wanted_port, context=self.context,
             message_backlog_size=BACKLOG,
@@ -267,9 +279,30 @@ class LiveSink:
     def close(self) -> None:
         if self.server is not None:
             self.server.stop()
+        logging.getLogger(_LOSSY_LOGGER).removeHandler(self._lag)
 
     def report(self) -> dict[str, Any]:
-        return {"live_port": self.port, "live_messages": self.messages}
+        return {
+            "live_port": self.port,
+            "live_messages": self.messages,
+            "live_lagging_clients": sorted(self._lag.clients),
+            "live_full_outboxes": self._lag.reports,
+        }
+
+
+class _LagCounter(logging.Handler):
+    """Counts foxglove-sdk's reports of a full outbox, and the clients they name."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.reports = 0
+        self.clients: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        found = re.search(r"client (\S+) full", record.getMessage())
+        if found:
+            self.reports += 1
+            self.clients.add(found.group(1))
 
 
 def _schema(typename: str) -> bytes:

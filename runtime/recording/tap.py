@@ -218,6 +218,8 @@ class RecordingTap:
             "write_errors": result.get("write_errors", 0),
             "live_port": result.get("live_port"),
             "live_messages": result.get("live_messages", 0),
+            "live_lagging_clients": result.get("live_lagging_clients", []),
+            "live_full_outboxes": result.get("live_full_outboxes", 0),
             "error": error,
         }
 
