@@ -115,7 +115,12 @@ def test_a_client_that_stops_reading_is_reported_and_the_run_goes_on() -> None:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: the server's queue fills
     sock.connect(("127.0.0.1", port))
     with connect(
-        f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[SUBPROTOCOL], open_timeout=30, max_queue=1
+        f"ws://127.0.0.1:{port}",
+        sock=sock,
+        subprotocols=[SUBPROTOCOL],
+        open_timeout=30,
+        max_queue=1,
+        close_timeout=1,  # the server has gone by then: no close handshake to wait for
     ) as ws:
         channels: list[int] = []
         deadline = time.monotonic() + RECEIVE_DEADLINE_S

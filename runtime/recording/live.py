@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import re
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -49,6 +50,8 @@ IMAGE_HZ = 5.0
 """The blank canvas under the image annotations, per view."""
 BACKLOG = 256
 """Messages held per client before the oldest are dropped (a slow client never slows the loop)."""
+STOP_S = 2.0
+"""The longest the writer waits for the server to stop before it exits anyway (closing its sockets)."""
 _LOSSY_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 """Where foxglove-sdk reports a client's full outbox (it drops, and does not count, what follows)."""
 _UNTHINNED = ("/gazeloop/events", "/diagnostics")
@@ -277,8 +280,12 @@ class LiveSink:
         self.port = self.server.port
 
     def close(self) -> None:
+        """Stop serving, waiting at most ``STOP_S``: the server's stop waits on a client that
+        stopped reading (tens of seconds), and the run's shutdown must not."""
         if self.server is not None:
-            self.server.stop()
+            stopping = threading.Thread(target=self.server.stop, daemon=True)
+            stopping.start()
+            stopping.join(STOP_S)
         logging.getLogger(_LOSSY_LOGGER).removeHandler(self._lag)
 
     def report(self) -> dict[str, Any]:

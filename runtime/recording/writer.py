@@ -275,4 +275,8 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    status = main(sys.argv[1:])
+    sys.stdout.flush()
+    # Every sink is closed and the report printed: exit now.  The foxglove SDK's exit hook would
+    # wait on a live client that stopped reading (~10 s), and the run's shutdown waits for us.
+    os._exit(status)
