@@ -43,6 +43,7 @@ from runtime.config import RigConfig, parse_rig
 from runtime.recording.cdr import x_onto
 from runtime.recording.metadata import RIG_ATTACHMENT
 from runtime.recording.stream import CycleRecord
+from runtime.tracking.ellipse import ellipse_from_moments
 
 LIVE_HZ = 30.0
 """The most a live topic carries per second (the recording keeps every cycle)."""
@@ -351,16 +352,12 @@ def _quaternion(rotation: Any) -> fm.Quaternion:
 
 def _ray(k: Any, u: float, v: float) -> np.ndarray:
     """The camera-frame direction (z = 1) of pixel (u, v)."""
-    y = (v - k.cy) / k.fy
-    x = (u - k.cx - k.skew * y) / k.fx
-    return np.array([x, y, 1.0])
+    return k.inverse_matrix() @ np.array([u, v, 1.0])
 
 
 def _centroid(frame: FeatureFrame | None) -> tuple[float, float] | None:
-    if frame is None or not frame.windows or frame.windows[0].moments.m00 <= 0:
-        return None
-    m = frame.windows[0].moments
-    return m.m10 / m.m00, m.m01 / m.m00
+    ellipse = None if frame is None or not frame.windows else ellipse_from_moments(frame.windows[0].moments)
+    return None if ellipse is None else (ellipse.u, ellipse.v)
 
 
 _WHITE, _RED, _ORANGE, _CYAN = (
@@ -416,18 +413,18 @@ def _annotations(
 
 
 def _ellipse_outline(m: Any, n: int = 32) -> list[fm.Point2]:
-    """32 points on the ellipse of a window's second moments, 2 sigma out (its pixels' extent)."""
-    if m.m00 <= 0:
+    """``n`` points on the ellipse of a window's moments (``ellipse_from_moments``: the filled
+    ellipse with the same moments, i.e. 2 sigma of its pixels), in image coordinates."""
+    e = ellipse_from_moments(m)
+    if e is None:
         return []
-    u, v = m.m10 / m.m00, m.m01 / m.m00
-    cov = np.array(
-        [[m.m20 / m.m00 - u * u, m.m11 / m.m00 - u * v], [m.m11 / m.m00 - u * v, m.m02 / m.m00 - v * v]]
-    )
-    values, vectors = np.linalg.eigh(cov)
-    radii = 2.0 * np.sqrt(np.maximum(values, 0.0))
-    angles = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
-    outline = vectors @ (radii[:, None] * np.vstack([np.cos(angles), np.sin(angles)]))
-    return [fm.Point2(x=float(u + x + 0.5), y=float(v + y + 0.5)) for x, y in outline.T]
+    c, s = math.cos(e.theta), math.sin(e.theta)
+    points = []
+    for i in range(n):
+        t = 2 * math.pi * i / n
+        x, y = e.a * math.cos(t), e.b * math.sin(t)
+        points.append(fm.Point2(x=e.u + c * x - s * y + 0.5, y=e.v + s * x + c * y + 0.5))
+    return points
 
 
 def _clipped(line: tuple[float, float, float], width: int, height: int) -> list[fm.Point2]:
