@@ -169,3 +169,22 @@ def look_at_angles(mount: HeadMount, target_rig: Matrix) -> tuple[float, float]:
     pan = math.atan2(d[0], d[2])
     tilt = math.atan2(d[1], math.hypot(d[0], d[2]))
     return pan, tilt
+
+
+def gaze_offset_px(
+    pose: Pose, k: CameraIntrinsics, point: tuple[float, float, float]
+) -> tuple[float, float] | None:
+    """Where ``point`` (rig frame) images, in pixels from the principal point of a camera at
+    ``pose`` with intrinsics ``k``: the gaze error when ``point`` is the target's centre.  None
+    when it is behind the camera."""
+    # Plain floats: a dozen numpy calls on 3-vectors would cost more than the rest of this.
+    tx, ty, tz = pose.translation.tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = pose.rotation.tolist()
+    dx, dy, dz = point[0] - tx, point[1] - ty, point[2] - tz
+    # the point in the camera frame, R^T (p - t)
+    x = r00 * dx + r10 * dy + r20 * dz
+    y = r01 * dx + r11 * dy + r21 * dz
+    z = r02 * dx + r12 * dy + r22 * dz
+    if z <= 0.0:
+        return None
+    return (k.fx * x + k.skew * y) / z, k.fy * y / z

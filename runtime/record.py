@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from drivers.geometry import gaze_offset_px
 from drivers.interfaces import GroundTruthSource
 from runtime.pipeline import TrackingTask
 from runtime.scheduler import Cycle
@@ -152,18 +153,11 @@ class TruthMetrics:
         self.position_pct_sq += error_sq / (rx * rx + ry * ry + rz * rz)
         self.compared += 1
         for pose, k in zip(estimate.cameras, self.intrinsics, strict=True):
-            tx, ty, tz = pose.translation.tolist()
-            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = pose.rotation.tolist()
-            dx, dy, dz = cx - tx, cy - ty, cz - tz
-            # the centre in the camera frame, R^T (c - t)
-            x = r00 * dx + r10 * dy + r20 * dz
-            y = r01 * dx + r11 * dy + r21 * dz
-            z = r02 * dx + r12 * dy + r22 * dz
-            if z <= 0.0:
+            offset = gaze_offset_px(pose, k, (cx, cy, cz))
+            if offset is None:
                 self.target_behind_camera += 1
                 continue
-            du = (k.fx * x + k.skew * y) / z
-            dv = k.fy * y / z
+            du, dv = offset
             self.gaze_sq += du * du + dv * dv
             self.gaze_samples += 1
 

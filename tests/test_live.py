@@ -82,7 +82,9 @@ def test_a_client_sees_every_live_channel_and_decodes_them(live_run) -> None:
             message = store.deserialize_cdr(payloads[0], channel["schemaName"])
             assert message.header.stamp.sec >= 0, topic
         elif channel["encoding"] == "json":
-            assert json.loads(payloads[0])["position_error_m"] < 0.05
+            errors = json.loads(payloads[0])
+            assert errors["position_error_m"] < 0.05
+            assert 0 <= errors["gaze_error_left_px"] < 64 and 0 <= errors["gaze_error_right_px"] < 64
         else:  # protobuf: foxglove's well-known schemas; not decoded here, only present
             assert channel["encoding"] == "protobuf" and payloads[0], topic
     joints = store.deserialize_cdr(received["/gazeloop/joint_states"][0], "sensor_msgs/msg/JointState")

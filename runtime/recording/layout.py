@@ -50,6 +50,11 @@ def layout(views: tuple[str, ...] = ("left", "right")) -> fl.Layout:
             fl.SplitItem(content=_plot("position error (m)", "/gazeloop/live/errors.position_error_m")),
             fl.SplitItem(
                 content=_plot(
+                    "gaze error (px)", *(f"/gazeloop/live/errors.gaze_error_{view}_px" for view in views)
+                )
+            ),
+            fl.SplitItem(
+                content=_plot(
                     "estimate (m, rig frame)",
                     *(f"/gazeloop/estimate.position[{i}]" for i in range(3)),
                 )

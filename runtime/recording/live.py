@@ -10,8 +10,9 @@
 * per view ``/gazeloop/V/image`` (``foxglove.RawImage``, a blank canvas the size of the sensor:
   the chip sends no image) and ``/gazeloop/V/annotations`` (``foxglove.ImageAnnotations``): the
   tracked window's ellipse, its frontier points, the 3D self-window's two lines, and its state;
-* ``/gazeloop/live/errors`` (JSON): each estimate's position error against the truth, when a
-  simulator knows it, for a plot.
+* ``/gazeloop/live/errors`` (JSON): each estimate's position error against the truth, and per
+  view the gaze error (px from the image centre to the true target at the measured angles),
+  when a simulator knows it, for plots.
 
 It runs in the writer process, which the loop feeds through a pipe and never waits for; a
 client that reads slowly loses its oldest messages in the server (``BACKLOG`` per client).
@@ -37,7 +38,7 @@ from foxglove.channels import (
     SceneUpdateChannel,
 )
 
-from drivers.geometry import camera_pose
+from drivers.geometry import camera_pose, gaze_offset_px
 from drivers.types import FeatureFrame, TargetTruth, WindowFlags
 from runtime.config import RigConfig, parse_rig
 from runtime.recording.cdr import x_onto
@@ -129,11 +130,20 @@ class LiveSink:
             due = ns - self._last.get("/gazeloop/live/errors", -self._gap_ns) >= self._gap_ns
             if estimated[0] == time and due:  # the metrics asked for the estimate's own time
                 self._last["/gazeloop/live/errors"] = ns
-                error = math.dist(estimated[1:4], truth.position)
-                self.errors.log(
-                    json.dumps({"time": time, "position_error_m": error}),
-                    log_time=round(self._estimate[0].time * 1e9),
-                )
+                errors = {"time": time, "position_error_m": math.dist(estimated[1:4], truth.position)}
+                errors.update(self._gaze_errors(self._estimate[0], truth))
+                self.errors.log(json.dumps(errors), log_time=ns)
+
+    def _gaze_errors(self, record: CycleRecord, truth: TargetTruth) -> dict[str, float | None]:
+        """Per view, how far from the image centre the true target is at the measured angles (px)."""
+        if self.rig is None:
+            return {}
+        errors: dict[str, float | None] = {}
+        for view, c in zip(self.rig.view, record.views, strict=True):
+            pose = camera_pose(view.mount.mount(), c.head.pan.position, c.head.tilt.position)
+            offset = gaze_offset_px(pose, view.camera.intrinsics(), tuple(truth.position))
+            errors[f"gaze_error_{view.name}_px"] = None if offset is None else math.hypot(*offset)
+        return errors
 
     def cycle(self, record: CycleRecord) -> None:
         ns = round(record.time * 1e9)
