@@ -2,7 +2,7 @@
 
     gazeloop run RIG.toml | --mock  [--duration S] [--clock virtual|realtime]
                                     [--seed N] [--scenario NAME] [--self-window none|2d|3d] [--json]
-                                    [--record FILE.mcap] [--live [HOST:PORT]]
+                                    [--record FILE.mcap] [--live [HOST:PORT]] [--publish zenoh]
     gazeloop replay FILE.mcap [--rig RIG.toml] [--json]
     gazeloop record info FILE.mcap [--json] | recover FILE.mcap -o FIXED.mcap
     gazeloop config --mock | RIG.toml
@@ -81,6 +81,11 @@ def _parser() -> argparse.ArgumentParser:
         type=host_port,
         metavar="HOST:PORT",
         help="serve a live Foxglove view (127.0.0.1:8765; docs/live.md)",
+    )
+    run.add_argument(
+        "--publish",
+        choices=("zenoh",),
+        help="publish the estimate, joints and diagnostics on ROS 2 over Zenoh ([publish]; docs/ros2.md)",
     )
 
     play = sub.add_parser("replay", help="play a recording back through the loop (docs/recording.md)")
@@ -167,7 +172,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             _load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window
         )
         record = None if args.record is None else Path(args.record)
-        result = run_rig(rig, RunOptions(args.duration, args.seed, progress_stream(), record, args.live))
+        options = RunOptions(args.duration, args.seed, progress_stream(), record, args.live, args.publish)
+        result = run_rig(rig, options)
     except (GazeloopError, stop.StopRequested) as err:
         if args.json:  # still exactly one JSON object; main() prints the line and picks the status
             interrupted = err.signal.name if isinstance(err, stop.StopRequested) else None

@@ -24,6 +24,9 @@ class Clock(ABC):
     """Run time in integer nanoseconds since ``start()``."""
 
     realtime: bool
+    unix_time_ns_at_zero: int = 0
+    """The UNIX time (ns) of run time zero, set by ``start()``; 0 for a clock whose time is not
+    wall time (a virtual run's): what a message leaving the run for other machines is stamped on."""
 
     @abstractmethod
     def start(self) -> None:
@@ -69,6 +72,7 @@ class RealTimeClock(Clock):
 
     def start(self) -> None:
         self._t0 = time.monotonic_ns()
+        self.unix_time_ns_at_zero = time.time_ns()
 
     def now_ns(self) -> int:
         return time.monotonic_ns() - self._t0

@@ -42,6 +42,7 @@ from drivers.registry import (
 from drivers.types import SELF_WINDOW_MODES, AxisLimits
 from runtime.calibration.rig_geometry import resolve_path, tracking_geometry
 from runtime.config_schema import Source, dump, load
+from runtime.ros2.names import RosNameError, check_namespace, check_node_name
 from runtime.text_file import parse_toml, read_text_file
 from sim_backends.settings import SimSettings
 
@@ -85,6 +86,86 @@ class LiveSettings(Settings):
             " sets 127.0.0.1:8765); another host than 127.0.0.1 lets anyone on its network watch"
         ),
     )
+
+
+@dataclass(frozen=True)
+class PublishSettings(Settings):
+    """Publishing a run's estimates on ROS 2 over Zenoh, in rmw_zenoh's wire format (docs/ros2.md).
+
+    Safe by default: the session connects to a router on this machine and listens on
+    localhost only, unless the endpoints here name other hosts; gazeloop subscribes to nothing.
+    """
+
+    middleware: Literal["", "zenoh"] = field(
+        default="",
+        metadata=doc(
+            "publish every run over this middleware ('' = only with `gazeloop run --publish zenoh`)"
+        ),
+    )
+    mode: Literal["peer", "client"] = field(
+        default="peer",
+        metadata=doc(
+            "the Zenoh session's mode: 'peer' as a ROS node under rmw_zenoh (the router introduces"
+            " its peers), 'client' (everything through the router)"
+        ),
+    )
+    connect: tuple[str, ...] = field(
+        default=("tcp/127.0.0.1:7447",),
+        metadata=doc("Zenoh endpoints to connect to (rmw_zenoh's router, rmw_zenohd, listens on port 7447)"),
+    )
+    listen: tuple[str, ...] = field(
+        default=("tcp/127.0.0.1:0",),
+        metadata=doc("endpoints other peers connect to in 'peer' mode (port 0: any free one)"),
+    )
+    domain_id: int = field(default=0, metadata=doc("the ROS domain id (ROS_DOMAIN_ID)", 0, 232))
+    namespace: str = field(default="/", metadata=doc("the ROS namespace of the node and its topics"))
+    node: str = field(default="gazeloop", metadata=doc("the ROS node name"))
+    zenoh_config: str = field(
+        default="",
+        metadata=doc(
+            "a Zenoh JSON5 config file (TLS, access control; relative to the rig file's folder);"
+            " the mode and endpoints above are set over it"
+        ),
+    )
+    frames: bool = field(default=False, metadata=doc("also publish each view's feature frames"))
+    rate_hz: float = field(
+        default=100.0,
+        metadata=doc(
+            "the most messages a topic carries per second (the loop's rate: every cycle);"
+            " diagnostics come once a second",
+            1.0,
+            20_000.0,
+        ),
+    )
+    queue: int = field(
+        default=1000,
+        metadata=doc(
+            "messages held for a slow network before the oldest are dropped (counted)", 10, 1_000_000
+        ),
+    )
+
+    def check(self) -> None:
+        try:
+            check_namespace(self.namespace)
+        except RosNameError as err:
+            raise FieldError("namespace", str(err).partition(": ")[2], self.namespace) from None
+        try:
+            check_node_name(self.node)
+        except RosNameError as err:
+            raise FieldError("node", str(err).partition(": ")[2], self.node) from None
+        for key in ("connect", "listen"):
+            for i, endpoint in enumerate(getattr(self, key)):
+                protocol, sep, address = endpoint.partition("/")
+                if not (sep and protocol and address):
+                    raise FieldError(
+                        f"{key}[{i}]", "a Zenoh endpoint, PROTOCOL/ADDRESS (tcp/127.0.0.1:7447)", endpoint
+                    )
+        if not self.connect and not (self.mode == "peer" and self.listen):
+            raise FieldError(
+                "connect", "a session needs an endpoint to connect to or to listen on", self.connect
+            )
+        if self.zenoh_config and not Path(self.zenoh_config).is_file():
+            raise FieldError("zenoh_config", "no such file", self.zenoh_config)
 
 
 @dataclass(frozen=True)
@@ -396,6 +477,9 @@ class RigConfig(Settings):
         default_factory=RecordSettings, metadata=doc("recording runs (docs/recording.md)")
     )
     live: LiveSettings = field(default_factory=LiveSettings, metadata=doc("the live view (docs/live.md)"))
+    publish: PublishSettings = field(
+        default_factory=PublishSettings, metadata=doc("ROS 2 over Zenoh (docs/ros2.md)")
+    )
     stereo_calibration: str = field(
         default="",
         metadata=doc(
@@ -615,6 +699,7 @@ def _with_calibration_paths(table: dict[str, Any], base_dir: Path | None) -> dic
 
     resolved(table, "stereo_calibration")
     resolved(table.get("record"), "path")
+    resolved(table.get("publish"), "zenoh_config")
     for view in table.get("view", []) if isinstance(table.get("view"), list) else []:
         if isinstance(view, dict):
             resolved(view.get("camera"), "calibration")

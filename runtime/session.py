@@ -13,7 +13,7 @@ import logging
 import math
 import sys
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -45,6 +45,7 @@ class RunOptions:
     progress: TextIO | None = None  # where to draw a progress line, or None
     record: Path | None = None  # record the run to this MCAP file (else the rig's [record] path, if any)
     live: str | None = None  # serve a live view on HOST:PORT (else the rig's [live] address, if any)
+    publish: str | None = None  # publish on ROS 2 over this middleware (else the rig's [publish], if any)
 
 
 @dataclass
@@ -84,6 +85,7 @@ def _build_loop(
         if truth is not None:
             truth = recording.watch_truth(truth)  # every answer recorded: a replay gives the same figures
         recording.counters = lambda: _counters(tracking, boards, heads)
+        recording.clock = clock
     metrics = TruthMetrics(truth, tracking) if truth is not None else None
     uncertainty = UncertaintyMetrics(truth) if truth is not None else None
     recorders = [r for r in (digest, metrics, uncertainty, progress) if r is not None] + list(extra)
@@ -163,6 +165,8 @@ def run_rig(
                         "full_outboxes": full,
                         "error": outcome["error"],
                     }
+                if recording.publish is not None:
+                    summary["publish"] = {**(outcome["publish"] or {}), "error": outcome["error"]}
     return RunResult(bool(summary["ok"]), summary)
 
 
@@ -171,22 +175,41 @@ def _start_recording(rig: RigConfig, options: RunOptions) -> RecordingTap | None
     metadata queued; None when the run is not recorded."""
     path = options.record or (Path(rig.record.path) if rig.record.path else None)
     live = options.live or rig.live.address or None
-    if path is None and live is None:
+    publish = _publish_options(rig, options)
+    if path is None and live is None and publish is None:
         return None
     # Imported here: a run that is not recorded never loads the recording's libraries.
     from runtime.recording import metadata
     from runtime.recording.tap import RecordingTap
 
-    recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz, live)
+    loop_cpu = rig.realtime.cpu if rig.loop.clock == "realtime" else -1  # the writer keeps off it
+    recording = RecordingTap(path, tuple(v.name for v in rig.view), rig.loop.rate_hz, live, publish, loop_cpu)
     recording.wait_ready()
     if live is not None:  # for a person to connect to (a port of 0 was any free one)
         host = live.rpartition(":")[0]
         print(f"gazeloop: live view on ws://{host}:{recording.live_port} (docs/live.md)", file=sys.stderr)
+    if publish is not None:
+        routers = len(recording.ready.get("publish", {}).get("routers", []))
+        print(
+            f"gazeloop: publishing on ROS 2 domain {rig.publish.domain_id} as node {rig.publish.node}"
+            f" over Zenoh, {routers} router(s) connected (docs/ros2.md)",
+            file=sys.stderr,
+        )
     recording.metadata("run", metadata.run_metadata(rig, options.seed, options.duration_s))
     recording.metadata("versions", metadata.versions())
     for name, media_type, data in metadata.attachments(rig):
         recording.attach(name, media_type, data)
     return recording
+
+
+def _publish_options(rig: RigConfig, options: RunOptions) -> dict[str, Any] | None:
+    """The writer's ``--publish`` options (``[publish]`` without its switch), or None when the run
+    does not publish."""
+    if (options.publish or rig.publish.middleware) != "zenoh":
+        return None
+    settings = asdict(rig.publish)
+    del settings["middleware"]
+    return settings
 
 
 def _counters(

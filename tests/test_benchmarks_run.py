@@ -8,6 +8,7 @@ from benchmarks import (
     live,
     loop_lateness,
     pty_latency,
+    publish,
     recording,
     stages,
     virtual_speed,
@@ -61,3 +62,10 @@ def test_live_benchmark_runs_with_and_without_a_slow_client() -> None:
     rows = live.run(duration_s=1.0, pairs=1)
     assert [r["live"] for r in rows] == [True, False]  # the figures are not asserted
     assert "total missed" in live.table(rows)
+
+
+def test_publish_benchmark_runs_pinned_with_and_without_publishing() -> None:
+    result = publish.run(duration_s=1.0, pairs=1, pinned=True)
+    assert [r["publish"] for r in result["rows"]] == [True, False]  # the figures are not asserted
+    assert "/gazeloop/joint_states" in result["rows"][0]["topics"] and result["bare"] is not None
+    assert "total missed" in publish.table(result)

@@ -287,7 +287,9 @@ def test_a_writer_that_stops_reading_costs_cycles_counted_never_a_wait(
     monkeypatch.setattr(
         tap,
         "_start_writer",
-        lambda path, live, views: subprocess.Popen(stuck, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
+        lambda path, live, publish, views, cpu: subprocess.Popen(
+            stuck, stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        ),
     )
     summary = _run_json(
         capsys, "run", "--mock", "--duration", "3", "--record", str(tmp_path / "x.mcap"), "--json"
@@ -381,7 +383,9 @@ def test_a_recording_that_cannot_start_is_one_line_before_any_device_opens(
     monkeypatch.setattr(
         tap,
         "_start_writer",
-        lambda path, live, views: subprocess.Popen(failing, stdin=subprocess.PIPE, stdout=subprocess.PIPE),
+        lambda path, live, publish, views, cpu: subprocess.Popen(
+            failing, stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        ),
     )
     path = tmp_path / "x.mcap"
     assert main(["run", "--mock", "--duration", "0.1", "--record", str(path)]) == 2
@@ -396,3 +400,17 @@ def test_a_path_the_file_system_refuses_is_one_line(tmp_path: Path, capsys) -> N
     assert stopped.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("File name too long (see gazeloop run --help)") and "\n" not in err, err
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="one CPU: nowhere else to go")
+def test_the_writer_keeps_off_the_loops_cpu() -> None:
+    loop_cpu = min(os.sched_getaffinity(0))
+    writer = subprocess.Popen(
+        [sys.executable, "-m", "runtime.recording.writer", "--views", "a,b", "--avoid-cpu", str(loop_cpu)],
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert writer.stdout.readline().startswith("ready")
+        assert os.sched_getaffinity(writer.pid) == os.sched_getaffinity(0) - {loop_cpu}
+    finally:
+        writer.communicate("", timeout=60)

@@ -29,6 +29,7 @@ from typing import Any
 from drivers.errors import ConfigurationError
 from drivers.interfaces import GroundTruthSource
 from drivers.types import TargetTruth
+from runtime.clock import Clock
 from runtime.recording import stream
 from runtime.scheduler import Cycle
 
@@ -58,12 +59,21 @@ class RecordingTap:
     """
 
     def __init__(
-        self, path: Path | None, view_names: tuple[str, ...], rate_hz: float, live: str | None = None
+        self,
+        path: Path | None,
+        view_names: tuple[str, ...],
+        rate_hz: float,
+        live: str | None = None,
+        publish: Mapping[str, Any] | None = None,
+        loop_cpu: int = -1,
     ) -> None:
         self.path = path
         self.live = live
+        self.publish = publish
         self.live_port: int | None = None  # the port the live view serves on, once ready
-        self._name = str(path) if path is not None else f"the live view on {live}"
+        self.ready: dict[str, Any] = {}  # what the writer said when it was ready
+        self._name = _what(path, live)
+        self.clock: Clock | None = None  # the run's: its UNIX time at zero goes to the writer
         self.view_names = view_names
         self.counters: Callable[[], Mapping[str, Mapping[str, Any]]] | None = None
         self._buffer = bytearray()
@@ -81,7 +91,7 @@ class RecordingTap:
         self._handler = _EventHandler(self)
         self._logger = logging.getLogger("gazeloop")
         self._logger_level = self._logger.level
-        self._process = _start_writer(path, live, view_names)
+        self._process = _start_writer(path, live, publish, view_names, loop_cpu)
         self._fd = self._process.stdin.fileno()  # type: ignore[union-attr]
         os.set_blocking(self._fd, False)
         with contextlib.suppress(OSError):  # a bigger pipe rides out longer writer stalls
@@ -104,7 +114,8 @@ class RecordingTap:
         line = stdout.readline().decode().strip() if ready else ""
         word, _, started = line.partition(" ")
         if word == stream.READY:
-            self.live_port = json.loads(started or "{}").get("live_port")
+            self.ready = json.loads(started or "{}")
+            self.live_port = self.ready.get("live_port")
             return
         self._process.kill()
         out, _ = self._process.communicate()
@@ -134,6 +145,8 @@ class RecordingTap:
             self.dropped_cycles += 1
             return
         self._time = cycle.time
+        if not self.cycles and self.clock is not None:  # started by now: its zero is known
+            self.metadata("clock", {"unix_time_ns_at_zero": str(self.clock.unix_time_ns_at_zero)})
         add = self._buffer.extend
         add(stream.record(b"C", packed))
         estimate = cycle.estimate
@@ -220,6 +233,7 @@ class RecordingTap:
             "live_messages": result.get("live_messages", 0),
             "live_lagging_clients": result.get("live_lagging_clients", []),
             "live_full_outboxes": result.get("live_full_outboxes", 0),
+            "publish": result.get("publish"),
             "error": error,
         }
 
@@ -292,8 +306,22 @@ class _EventHandler(logging.Handler):
         self.tap.event(record.levelno, record.name, record.getMessage())
 
 
-def _start_writer(path: Path | None, live: str | None, views: tuple[str, ...]) -> subprocess.Popen[bytes]:
+def _what(path: Path | None, live: str | None) -> str:
+    """What a writer that fails to start was for, in its error."""
+    if path is not None:
+        return str(path)
+    return f"the live view on {live}" if live is not None else "the ROS 2 publisher"
+
+
+def _start_writer(
+    path: Path | None,
+    live: str | None,
+    publish: Mapping[str, Any] | None,
+    views: tuple[str, ...],
+    loop_cpu: int,
+) -> subprocess.Popen[bytes]:
     argv = [sys.executable, "-m", "runtime.recording.writer", "--views", ",".join(views)]
+    argv += ["--avoid-cpu", str(loop_cpu)]
     if path is not None:
         folder = path.parent
         if path.is_dir() or not folder.is_dir() or not os.access(folder, os.W_OK):
@@ -301,6 +329,8 @@ def _start_writer(path: Path | None, live: str | None, views: tuple[str, ...]) -
         argv += ["--mcap", str(path)]
     if live is not None:
         argv += ["--live", live]
+    if publish is not None:
+        argv += ["--publish", json.dumps(dict(publish))]
     return subprocess.Popen(
         argv,
         stdin=subprocess.PIPE,

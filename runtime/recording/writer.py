@@ -1,9 +1,11 @@
-"""The recording's writer process: stream records on standard input, one MCAP file out.
+"""The recording's writer process: stream records on standard input, an MCAP file, a live view
+and ROS 2 topics out (``--mcap``, ``--live``, ``--publish``: any of them).
 
-``python -m runtime.recording.writer FILE.mcap`` reads the stream a ``RecordingTap`` writes
-(``runtime.recording.stream``) until end of input, writes every record as ROS 2 messages in CDR
-(topics in ``docs/recording.md``) with the foxglove SDK's MCAP writer (its Rust core: ~1 us a
-message), and prints one JSON line: messages written, write errors, error.  The file gets a
+``python -m runtime.recording.writer --views A,B --mcap FILE.mcap`` reads the stream a
+``RecordingTap`` writes (``runtime.recording.stream``) until end of input, writes every record
+as ROS 2 messages in CDR (topics in ``docs/recording.md``) with the foxglove SDK's MCAP writer
+(its Rust core: ~1 us a message), and prints one JSON line: messages written, write errors,
+error, and each other sink's figures.  The file gets a
 finished chunk at least every ``FLUSH_S`` of recorded time, so a recording whose processes are
 all killed loses at most that much (plus what the loop had not yet sent).
 
@@ -110,9 +112,9 @@ class McapSink:
 
 
 class Sink(Protocol):
-    """Where the writer's messages go: a recording (``McapSink``) or a live view
-    (``runtime.recording.live.LiveSink``).  ``channel`` makes a topic's writer; the rest are
-    told what each record held."""
+    """Where the writer's messages go: a recording (``McapSink``), a live view
+    (``runtime.recording.live.LiveSink``) or ROS 2 (``runtime.ros2.publisher.ZenohSink``).
+    ``channel`` makes a topic's writer; the rest are told what each record held."""
 
     all_at_once: bool  # make every channel before the first record (``Topics``)
 
@@ -201,6 +203,15 @@ def _read_when_there(fd: int) -> bytes:
             time.sleep(POLL_S)
 
 
+def _avoid(cpu: int) -> None:
+    """Keep this process, and every thread it starts later (Zenoh's, the live server's), off the
+    loop's own CPU: sharing it, their wakeups preempt the loop (with publishing, ~20 misses in
+    5 s against 0; docs/benchmarks.md)."""
+    others = os.sched_getaffinity(0) - {cpu}
+    if cpu >= 0 and others:
+        os.sched_setaffinity(0, others)
+
+
 def _sinks(args: argparse.Namespace, views: tuple[str, ...]) -> list[Sink]:
     sinks: list[Sink] = []
     if args.mcap is not None:
@@ -216,6 +227,14 @@ def _sinks(args: argparse.Namespace, views: tuple[str, ...]) -> list[Sink]:
             sinks.append(LiveSink(host, int(port), views))
         except Exception as err:
             raise OSError(f"cannot serve the live view on {args.live}: {err}") from None
+    if args.publish is not None:
+        from runtime.ros2.publisher import PublishOptions, ZenohSink
+
+        try:
+            sinks.append(ZenohSink(PublishOptions.from_json(json.loads(args.publish)), views))
+        except Exception as err:  # zenoh's own message: a bad endpoint, config file or TLS setting
+            why = str(err).split(" at /", 1)[0]  # without the Rust source line it came from
+            raise OSError(f"cannot publish over Zenoh: {why}") from None
     return sinks
 
 
@@ -223,12 +242,15 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m runtime.recording.writer")
     parser.add_argument("--mcap", help="record to this MCAP file")
     parser.add_argument("--live", metavar="HOST:PORT", help="serve the Foxglove WebSocket protocol here")
+    parser.add_argument("--publish", metavar="JSON", help="publish on ROS 2 over Zenoh with these options")
+    parser.add_argument("--avoid-cpu", type=int, default=-1, help="never run on this CPU (the loop's)")
     parser.add_argument("--views", required=True, help="the rig's view names, comma-separated")
     args = parser.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     # Below the loop: on a CPU both want, the loop comes first (a backlog only waits in the pipe).
     os.nice(NICENESS)
+    _avoid(args.avoid_cpu)
     report: dict[str, Any] = {"messages": 0, "write_errors": 0, "error": None}
     try:
         typestore()  # load the types before the first record
