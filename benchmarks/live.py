@@ -1,29 +1,36 @@
 """What a live viewer costs a real-time run: misses with a slowly reading client against none.
 
-    python -m benchmarks.live [--duration S] [--pairs N]
+    python -m benchmarks.live [--duration S] [--pairs N] [--pinned]
 
 The mock rig on the real-time clock, alternated in one script: without ``--live``, and with
 ``--live`` and a WebSocket client subscribed to every channel that takes one message every
-10 ms (far slower than the ~1300 a second served). Not a test: nothing is asserted.
+10 ms (far slower than the ~1300 a second served). ``--pinned`` gives the loop a CPU of its
+own (``realtime.cpu``, the last CPU; the writer process keeps off it by itself) and runs the
+client on the others. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
 import re
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 from websockets.sync.client import connect
 
+from benchmarks import realtime_pairs
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _slow_client(port: int, stop: threading.Event) -> None:
+def _slow_client(port: int, stop: threading.Event, cpus: set[int] | None) -> None:
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)  # this thread only
     with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=30) as ws:
         channels: list[int] = []
         end = time.monotonic() + 5
@@ -41,9 +48,8 @@ def _slow_client(port: int, stop: threading.Event) -> None:
             time.sleep(0.01)
 
 
-def run_once(duration_s: float, live: bool) -> dict[str, object]:
-    argv = [sys.executable, "-m", "runtime.cli", "run", "--mock", "--clock", "realtime",
-            "--duration", str(duration_s), "--json"]  # fmt: skip
+def run_once(duration_s: float, live: bool, rig: Path, others: set[int] | None) -> dict[str, object]:
+    argv = [sys.executable, "-m", "runtime.cli", "run", str(rig), "--duration", str(duration_s), "--json"]
     if live:
         argv += ["--live", "127.0.0.1:0"]
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -51,7 +57,7 @@ def run_once(duration_s: float, live: bool) -> dict[str, object]:
     client = None
     if live:
         port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", proc.stderr.readline()).group(1))
-        client = threading.Thread(target=_slow_client, args=(port, stop), daemon=True)
+        client = threading.Thread(target=_slow_client, args=(port, stop, others), daemon=True)
         client.start()
     out, _ = proc.communicate()
     stop.set()
@@ -64,8 +70,11 @@ def run_once(duration_s: float, live: bool) -> dict[str, object]:
     }
 
 
-def run(duration_s: float = 10.0, pairs: int = 3) -> list[dict[str, object]]:
-    return [run_once(duration_s, live) for _ in range(pairs) for live in (True, False)]
+def run(duration_s: float = 10.0, pairs: int = 3, pinned: bool = False) -> list[dict[str, object]]:
+    loop_cpu, others = realtime_pairs.split_cpus(pinned)
+    with tempfile.TemporaryDirectory() as folder:
+        rig = realtime_pairs.realtime_rig_file(Path(folder), loop_cpu)
+        return [run_once(duration_s, live, rig, others) for _ in range(pairs) for live in (True, False)]
 
 
 def table(rows: list[dict[str, object]]) -> str:
@@ -80,13 +89,5 @@ def table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=10.0, help="seconds per run (10)")
-    parser.add_argument("--pairs", type=int, default=3, help="alternated pairs (3)")
-    args = parser.parse_args()
-    print(table(run(args.duration, args.pairs)))
-
-
 if __name__ == "__main__":
-    main()
+    realtime_pairs.main(__doc__.split("\n\n")[0], run, table)
