@@ -11,7 +11,8 @@ attachment (int64 sequence number, int64 source time in ns since the UNIX epoch,
 length 16, the GID); gaps in the sequence numbers; the payload, decoded by ``rosbags``' CDR
 deserializer; the latency from the source time and from the header stamp to arrival.  It also
 lists the liveliness tokens (``@ros2_lv/DOMAIN/...``) that make nodes and topics visible in
-``ros2 node list`` and ``ros2 topic list``, and which of them left.
+``ros2 node list`` and ``ros2 topic list``, which of them left, and any that rmw_zenoh's graph
+would refuse (its chunk count and QoS parsing).
 
 It prints ``listening`` once subscribed, then at the end (after ``--duration`` seconds, when a
 node it saw leaves with ``--until-gone``, or on SIGINT/SIGTERM) a report, as one JSON object
@@ -50,6 +51,7 @@ class TopicSeen:
     decoded: int = 0
     decode_errors: int = 0
     sequence_gaps: int = 0
+    missing: int = 0  # messages the sequence numbers skipped after the first one heard
     last_sequence: dict[bytes, int] = field(default_factory=dict)
     latency_ns: list[int] = field(default_factory=list)
     stamp_latency_ns: list[int] = field(default_factory=list)
@@ -68,6 +70,7 @@ class TopicSeen:
             "decoded": self.decoded,
             "decode_errors": self.decode_errors,
             "sequence_gaps": self.sequence_gaps,
+            "missing": self.missing,
             "publishers": len(self.last_sequence),
             "first_sequence": self.first_sequence,
             "frame_id": self.frame_id,
@@ -83,6 +86,23 @@ def _percentiles(values_ns: list[int]) -> dict[str, float] | None:
     ordered = sorted(values_ns)
     pick = lambda q: round(ordered[min(len(ordered) - 1, int(q * len(ordered)))] / 1e3, 1)  # noqa: E731
     return {"p50": pick(0.5), "p99": pick(0.99), "max": round(ordered[-1] / 1e3, 1), "n": len(ordered)}
+
+
+def token_problem(key: str) -> str | None:
+    """What rmw_zenoh's graph would refuse in a liveliness token, or None: 9 chunks for a node, 13
+    for an endpoint, none empty; an endpoint's QoS chunk in six ':' groups of 1, 1, 2, 2, 2, 3
+    ','-separated fields (rmw_zenoh's ``keyexpr_to_qos``)."""
+    chunks = key.split("/")
+    if any(not c for c in chunks):
+        return "an empty chunk"
+    kinds = {"NN": 9, "MP": 13, "MS": 13, "SS": 13, "SC": 13}
+    if len(chunks) < 6 or kinds.get(chunks[5]) != len(chunks):
+        return f"{len(chunks)} chunks for entity kind {chunks[5] if len(chunks) > 5 else '?'}"
+    if chunks[5] != "NN":
+        groups = chunks[12].split(":")
+        if [len(g.split(",")) for g in groups] != [1, 1, 2, 2, 2, 3]:
+            return f"QoS chunk {chunks[12]!r}"
+    return None
 
 
 def ros_type(dds_name: str) -> str | None:
@@ -103,6 +123,7 @@ class Listener:
         self.topics: dict[str, TopicSeen] = {}
         self.malformed_keys: list[str] = []
         self.tokens: dict[str, bool] = {}  # key -> still alive
+        self.bad_tokens: dict[str, str] = {}  # key -> what rmw_zenoh's graph would refuse
         self.node_left = threading.Event()
         self.lock = threading.Lock()
 
@@ -111,6 +132,9 @@ class Listener:
         with self.lock:
             alive = sample.kind == zenoh.SampleKind.PUT
             self.tokens[key] = alive
+            problem = token_problem(key)
+            if problem is not None:
+                self.bad_tokens[key] = problem
             if not alive and "/NN/" in key:
                 self.node_left.set()
 
@@ -131,6 +155,7 @@ class Listener:
                 last = seen.last_sequence.get(gid)
                 if last is not None and sequence != last + 1:
                     seen.sequence_gaps += 1
+                    seen.missing += max(0, sequence - last - 1)
                 if seen.first_sequence is None:
                     seen.first_sequence = sequence
                 seen.last_sequence[gid] = sequence
@@ -173,6 +198,7 @@ class Listener:
                 "malformed_keys": self.malformed_keys,
                 "tokens": sorted(k for k, alive in self.tokens.items() if alive),
                 "tokens_gone": sorted(k for k, alive in self.tokens.items() if not alive),
+                "bad_tokens": self.bad_tokens,
             }
 
 

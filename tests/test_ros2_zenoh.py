@@ -10,9 +10,12 @@ is spelled out here, from rmw_zenoh's design document, not from gazeloop's name 
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from dataclasses import replace
 
 import pytest
@@ -32,7 +35,7 @@ HASHES = {
 STANDARD = {
     "/lab/gazeloop/joint_states": "sensor_msgs::msg::dds_::JointState_",
     "/lab/gazeloop/target_pose": "geometry_msgs::msg::dds_::PoseWithCovarianceStamped_",
-    "/lab/diagnostics": "diagnostic_msgs::msg::dds_::DiagnosticArray_",
+    "/diagnostics": "diagnostic_msgs::msg::dds_::DiagnosticArray_",  # absolute: not under the namespace
 }
 FRAMES = ("/lab/gazeloop/left/frame", "/lab/gazeloop/right/frame")
 
@@ -62,12 +65,18 @@ def _run(rig_path, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture
-def router():
+def router_process():
+    """``examples/zenoh_router.py`` on a free port: (its process, its endpoint)."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     proc = _started([sys.executable, "examples/zenoh_router.py", "--listen", endpoint], "router")
-    yield endpoint
+    yield proc, endpoint
     proc.terminate()
     proc.communicate(timeout=30)
+
+
+@pytest.fixture
+def router(router_process):
+    return router_process[1]
 
 
 def test_a_ros2_subscriber_sees_the_topics_their_tokens_and_decodes_every_message(tmp_path, router) -> None:
@@ -96,7 +105,7 @@ def test_a_ros2_subscriber_sees_the_topics_their_tokens_and_decodes_every_messag
     assert published["error"] is None and published["errors"] == 0
     assert published["routers"], "the run never reached the router"
     seen = json.loads(out.splitlines()[-1])
-    assert seen["malformed_keys"] == []
+    assert seen["malformed_keys"] == [] and seen["bad_tokens"] == {}
     assert set(seen["topics"]) == set(STANDARD) | set(FRAMES)
 
     for topic, dds_type in STANDARD.items():
@@ -171,3 +180,44 @@ def test_a_zenoh_config_file_is_read_and_the_rig_files_settings_go_over_it(tmp_p
     # with no router could not have started)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["publish"]["zid"] == "a1b2c3d4e5f60718"
+
+
+def test_a_stopped_router_costs_messages_counted_and_the_run_goes_on(tmp_path, router_process) -> None:
+    """SIGSTOP the router for 6 s of a 9 s run that sends every cycle through it: the network takes
+    nothing, the writer's queue overflows (dropped, counted), and after SIGCONT the subscriber
+    gets every message that was sent, with gaps in the sequence numbers where the drops were."""
+    proc, endpoint = router_process
+    listener = _started(
+        [sys.executable, "examples/ros2_listener.py", "--connect", endpoint, "--until-gone",
+         "--duration", str(STARTUP_DEADLINE_S), "--json"],
+        "listening",
+    )  # fmt: skip
+    settings = PublishSettings(
+        middleware="zenoh", mode="client", connect=(endpoint,), rate_hz=1000.0, frames=True, queue=50
+    )
+    rig = mock_rig()
+    rig = replace(rig, loop=replace(rig.loop, clock="realtime"), publish=settings)
+    (tmp_path / "rig.toml").write_text(dump_rig(rig))
+    run = subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", "run", str(tmp_path / "rig.toml"), "--duration", "9", "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert "publishing on ROS 2" in run.stderr.readline()  # the loop starts after this line
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(6)  # the outage itself: what the test is about, not a wait for an event
+        os.kill(proc.pid, signal.SIGCONT)
+        out, err = run.communicate(timeout=STARTUP_DEADLINE_S)
+        heard, _ = listener.communicate(timeout=60)
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+        run.kill()
+        listener.kill()
+    assert run.returncode == 0, err
+    published = json.loads(out)["publish"]
+    assert published["dropped"] > 0 and published["errors"] == 0
+    seen = json.loads(heard.splitlines()[-1])["topics"]
+    missing = sum(t["missing"] for t in seen.values())
+    assert 0 < missing <= published["dropped"]  # the subscriber sees the loss in the sequence numbers
+    for topic, figures in published["topics"].items():
+        assert seen[topic]["messages"] <= figures["sent"], topic

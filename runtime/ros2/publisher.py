@@ -40,6 +40,9 @@ PUBLISHED = ("/gazeloop/target_pose", "/gazeloop/joint_states", "/diagnostics")
 """The topics every publishing run offers: the estimate's pose with its covariance, the heads'
 joints, the run's diagnostics (``docs/ros2.md``)."""
 UNTHINNED = ("/diagnostics",)  # once a second and at the end: each one matters
+GLOBAL = ("/diagnostics",)
+"""Topics that keep their absolute name whatever the namespace, as ROS's diagnostic tools expect;
+the others are the node's, under its namespace."""
 QOS = names.QoS(reliable=True, depth=10)  # rclcpp's default publisher QoS: every subscriber matches
 STOP_S = 2.0
 """The longest ``close`` waits for the sending thread (a network that takes nothing)."""
@@ -97,6 +100,9 @@ class _Publication:
         self.gid = names.gid(self.token_key)
         self.publisher = session.declare_publisher(
             self.key,
+            # BLOCK, not rmw_zenoh's DROP for keep-last: a full Zenoh queue then holds the sending
+            # thread, and the messages are dropped from the queue in front of it, where they are
+            # counted (Zenoh counts none of its drops)
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
             express=False,  # batched by Zenoh: an express put cost ~300 us of the writer's CPU here
@@ -136,7 +142,7 @@ class ZenohSink:
             return _ignore
         if typestore().fielddefs[typename][1][0][1][1] != "std_msgs/msg/Header":
             raise TypeError(f"{topic}: {typename} does not start with a std_msgs/Header")  # a table bug
-        ros_topic = names.qualified_topic(self.options.namespace, topic)
+        ros_topic = topic if topic in GLOBAL else names.qualified_topic(self.options.namespace, topic)
         publication = _Publication(self.session, self.node, len(self._publications) + 1, ros_topic, typename)
         self._publications.append(publication)
         offer = self._queue.put_nowait
@@ -184,6 +190,13 @@ class ZenohSink:
         topics and the node from the graph, close the session."""
         self._queue.put(None)
         self._sender.join(STOP_S)
+        while True:  # what the network did not take in time is dropped, counted
+            try:
+                left = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if left is not None:
+                left[0].dropped += 1
         self._routers = self._connected_routers()
         for publication in self._publications:
             publication.token.undeclare()
