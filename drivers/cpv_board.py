@@ -295,9 +295,7 @@ class CpvBoard(VisionBoard):
         self._sendq: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue(maxsize=SEND_QUEUE)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._want_active = False
-        self._configured = False
-        self._closed = False
+        self._want_active = False  # for the reader thread: a reconnect starts streaming again
         self._last_reported: int | None = None
         self._last_host_s = 0.0
         self._decoder_totals = dict.fromkeys(COUNTERS, 0)
@@ -324,15 +322,10 @@ class CpvBoard(VisionBoard):
 
     # -- lifecycle ----------------------------------------------------------------------------------
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         """Open, handshake, check capabilities, CONFIGURE, sync clocks, start the I/O threads."""
-        if self._closed:
-            raise ConfigurationError(f"{self.name}: configure() after close()")
-        if self._configured:
-            return
         session = self._open_session(start=False)
         self._session = session
-        self._configured = True
         self._stop.clear()
         self._threads = [
             threading.Thread(target=self._reader_main, name=f"{self.name} reader", daemon=True),
@@ -341,10 +334,8 @@ class CpvBoard(VisionBoard):
         for thread in self._threads:
             thread.start()
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         """Send START and wait for its ACK (if the link is down, the reconnect will start streaming)."""
-        if not self._configured:
-            raise ConfigurationError(f"{self.name}: activate() before configure()")
         self._want_active = True
         self._last_rx = _time.monotonic()  # the silence watchdog counts from now
         session = self._session
@@ -354,10 +345,8 @@ class CpvBoard(VisionBoard):
         with contextlib.suppress(LinkBrokenError):
             self._command_threaded(session, "START")
 
-    def deactivate(self) -> None:
+    def _deactivate(self) -> None:
         """Send STOP and wait briefly for its ACK; never raises (a broken link is simply left alone)."""
-        if not self._want_active:
-            return
         self._want_active = False
         session = self._session
         if session is not None:
@@ -368,15 +357,8 @@ class CpvBoard(VisionBoard):
         with self._frame_lock:
             self._latest = None
 
-    def close(self) -> None:
-        """Stop the threads and release the link.  Idempotent; never raises."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self.deactivate()
-        except Exception as err:  # close never raises
-            log.debug("%s: deactivate on close: %s", self.name, err)
+    def _close(self) -> None:
+        """Stop the threads and release the link (deactivated first by ``close``)."""
         self._stop.set()
         for thread in self._threads:
             if thread is not threading.current_thread():
@@ -388,7 +370,7 @@ class CpvBoard(VisionBoard):
 
     # -- the cycle ----------------------------------------------------------------------------------
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
         """The newest complete frame since the last call, or None.  Never blocks."""
         run_offset = self._run_time.offset(time)
         with self._frame_lock:
@@ -398,11 +380,9 @@ class CpvBoard(VisionBoard):
         frame_id, host_s, windows = item
         return FeatureFrame(frame_id, host_s - run_offset, windows)
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
         """Queue a REACQUIRE (all windows) when asked and the board self-windows, and a 3D mask
         as MASK_UPDATE of window 0 (3D mode; applies as soon as the board has it, C7.7).  Never blocks."""
-        if not self._want_active:
-            return
         if request.reacquire and self._mode != SelfWindowMode.NONE:
             self._enqueue("REACQUIRE", {"window": 0xFF})
         mask = request.mask

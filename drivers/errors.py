@@ -15,6 +15,7 @@ subclasses it, so ``except TimeoutError`` keeps working.
     │   ├── DeviceAccessError (PermissionError)
     │   │                                 it is there, but this user may not open it
     │   └── DeviceBusyError               it is there, but another process holds it
+    ├── LifecycleError (RuntimeError)     a device asked out of its lifecycle's order
     ├── LinkBrokenError (ConnectionError) an open link went away underneath
     ├── DeviceTimeoutError (TimeoutError) a device did not answer in time
     └── DeviceFaultError                  the device reports a fault
@@ -45,6 +46,11 @@ class DeviceAccessError(DeviceNotFoundError, PermissionError):
 
 class DeviceBusyError(DeviceNotFoundError):
     """The device exists but another process (or a kernel driver) holds it."""
+
+
+class LifecycleError(GazeloopError, RuntimeError):
+    """A device was asked to do what its lifecycle state does not allow (``drivers.interfaces``):
+    a program's mistake, not the rig's or the device's."""
 
 
 class LinkBrokenError(GazeloopError, ConnectionError):

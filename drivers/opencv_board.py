@@ -330,9 +330,7 @@ class OpenCvBoard(VisionBoard):
         self._ended = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._configured = False
-        self._active = False
-        self._closed = False
+        self._closed = False  # for the capture thread: close() gave up waiting for it
         # Each key is written by one thread only: delivered and reacquire_requests by the loop's,
         # the others by the capture thread.
         self._counts = dict.fromkeys(
@@ -359,12 +357,8 @@ class OpenCvBoard(VisionBoard):
 
     # -- lifecycle ----------------------------------------------------------------------------------
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         """Open the source, read its first frame, check its size and rate; see the module docstring."""
-        if self._closed:
-            raise ConfigurationError(f"{self.name}: configure() after close()")
-        if self._configured:
-            return
         capture = self._open()
         try:
             self._check_source(capture)
@@ -372,7 +366,6 @@ class OpenCvBoard(VisionBoard):
             capture.release()
             raise
         self._capture = capture
-        self._configured = True
 
     def _check_source(self, capture: Capture) -> None:
         text = self.address.text
@@ -405,22 +398,15 @@ class OpenCvBoard(VisionBoard):
         except ValueError as err:
             raise ConfigurationError(f"{text}: {err}") from None
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         """Start the capture thread (its first frame re-acquires).  A fault already seen is raised."""
-        if self._closed:
-            raise ConfigurationError(f"{self.name}: activate() after close()")
-        if not self._configured:
-            raise ConfigurationError(f"{self.name}: activate() before configure()")
         if self._fault is not None:
             raise self._fault()
-        if self._active:
-            return
         if self._thread is not None:  # a capture stuck in its driver at the last deactivate()
             self._thread.join(JOIN_TIMEOUT_S)
             if self._thread.is_alive():
                 raise DeviceTimeoutError(f"{self.name}: the last capture is still stuck in the camera driver")
             self._thread = None
-        self._active = True
         if self._ended:
             return  # the file has played: nothing more to capture
         assert self._emulator is not None
@@ -432,11 +418,8 @@ class OpenCvBoard(VisionBoard):
         )
         self._thread.start()
 
-    def deactivate(self) -> None:
-        """Stop and join the capture thread; never raises; a no-op when not active."""
-        if not self._active:
-            return
-        self._active = False
+    def _deactivate(self) -> None:
+        """Stop and join the capture thread."""
         self._stop.set()
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -450,15 +433,9 @@ class OpenCvBoard(VisionBoard):
                 self._counts["superseded"] += 1  # never read; the capture thread is gone, so no race
             self._latest = None
 
-    def close(self) -> None:
-        """Stop the thread and release the source.  Idempotent; never raises."""
-        if self._closed:
-            return
+    def _close(self) -> None:
+        """Release the source (the capture thread was stopped by deactivate)."""
         self._closed = True
-        try:
-            self.deactivate()
-        except Exception as err:  # close never raises
-            log.debug("%s: deactivate on close: %s", self.name, err)
         if self._thread is None or not self._thread.is_alive():
             self._release()
         # else the thread, stuck in the driver, releases the source when it returns (_capture_main)
@@ -474,7 +451,7 @@ class OpenCvBoard(VisionBoard):
 
     # -- the cycle ----------------------------------------------------------------------------------
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
         """The newest frame since the last call, or None; ``LinkBrokenError`` once the camera vanished.
 
         Never blocks.
@@ -490,7 +467,7 @@ class OpenCvBoard(VisionBoard):
         frame_id, stamp, windows = item
         return FeatureFrame(frame_id, stamp - run_offset, windows)
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
         """Hand ``reacquire`` and ``mask`` to the capture thread for its next frame.  Never blocks."""
         if not request.reacquire and request.mask is None:
             return

@@ -255,11 +255,8 @@ def active_devices(
                     device.activate()
             yield boards, heads
         finally:
-            for device in reversed(opened):
-                try:
-                    device.deactivate()
-                except Exception as err:  # a broken link must not keep the others active
-                    log.warning("%s: deactivate failed: %s", device.name, err)
+            for device in reversed(opened):  # never raises: a broken link is logged (drivers.interfaces)
+                device.deactivate()
             for device in reversed(opened):
                 device.close()
 

@@ -190,42 +190,24 @@ class SimWorld:
 
 
 class _SimDevice:
-    """What both sim devices share: the lifecycle state machine of ``drivers.interfaces``
-    (constructed/closed -> configured <-> active), their counters, and the world's ground truth."""
+    """What both sim devices share: the lifecycle hooks (``drivers.interfaces.Device`` checks the
+    transitions; a simulated device has no link to open), their counters, and the world's ground
+    truth."""
 
-    _state = "constructed"
     name: str
     world: SimWorld
     _counts: dict[str, int]
 
-    def configure(self) -> None:
-        if self._state not in ("constructed", "closed"):
-            raise RuntimeError(f"{self.name}: configure() in state {self._state!r}")
-        self._state = "configured"
+    def _configure(self) -> None:
+        pass  # nothing to open: the world is built with the device
 
-    def activate(self) -> None:
-        if self._state != "configured":
-            raise RuntimeError(f"{self.name}: activate() needs a configured device, state is {self._state!r}")
-        self._state = "active"
-        self._on_activate()
+    def _activate(self) -> None:
+        pass
 
-    def deactivate(self) -> None:
-        if self._state == "active":
-            self._state = "configured"
+    def _deactivate(self) -> None:
+        pass
 
-    def close(self) -> None:
-        self._state = "closed"
-
-    @property
-    def state(self) -> str:
-        """The lifecycle state: constructed, configured, active or closed."""
-        return self._state
-
-    def _require_active(self, call: str) -> None:
-        if self._state != "active":
-            raise RuntimeError(f"{self.name}: {call}() before activate() (state: {self._state})")
-
-    def _on_activate(self) -> None:
+    def _close(self) -> None:
         pass
 
     def counters(self) -> dict[str, int]:
@@ -277,11 +259,10 @@ class SimBoard(_SimDevice, VisionBoard):
             0,
         )
 
-    def _on_activate(self) -> None:
+    def _activate(self) -> None:
         self._restart = True
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
-        self._require_active("read")
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
         if self._restart:
             # Streaming (re)starts now: the first frame is the first exposed at or after this time.
             self._restart = False
@@ -303,8 +284,7 @@ class SimBoard(_SimDevice, VisionBoard):
             self._counts["delivered"] += 1
         return newest
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
-        self._require_active("write")
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
         # No frame to produce here: read(time) of this cycle already ran the chip on every
         # frame exposed up to ``time``, so a request acts from the next exposure on.
         if request.reacquire:
@@ -362,13 +342,11 @@ class SimHead(_SimDevice, PanTiltHead):
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self.view.limits
 
-    def read(self, time: float, period: float) -> HeadState:
-        self._require_active("read")
+    def _read(self, time: float, period: float) -> HeadState:
         self.world.advance_to(time)
         return HeadState(time, self.view.pan.state_at(time), self.view.tilt.state_at(time))
 
-    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
-        self._require_active("write")
+    def _write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self.world.advance_to(time)
         self._counts["setpoints"] += 1
         pan = self.view.pan.set_target(time, setpoint.pan)

@@ -33,7 +33,7 @@ import sys
 import numpy as np
 
 from drivers.cpv_board import BoardOptions, CpvBoard
-from drivers.errors import ConfigurationError, DeviceNotFoundError
+from drivers.errors import ConfigurationError, DeviceNotFoundError, LifecycleError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
 from drivers.types import BoardRequest, FeatureFrame, TargetTruth
@@ -65,7 +65,7 @@ class TransportedBoard(VisionBoard):
         """The simulated firmware's process, once configured."""
         self._resources = contextlib.ExitStack()
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         """Start the firmware process, then configure the driver on the device it prints."""
         publisher = AnglePublisher(self.view)
         self._resources.callback(publisher.close)
@@ -85,23 +85,27 @@ class TransportedBoard(VisionBoard):
         )
         self.board.configure()
 
-    def activate(self) -> None:
-        assert self.board is not None
-        self.board.activate()
+    # configured and active only after the driver is: ``self.board`` is set from here on
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
-        assert self.board is not None
-        return self.board.read(time, period)
+    def _activate(self) -> None:
+        self._driver().activate()
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
-        assert self.board is not None
-        self.board.write(time, period, request)
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
+        return self._driver().read(time, period)
 
-    def deactivate(self) -> None:
-        if self.board is not None:
-            self.board.deactivate()
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
+        self._driver().write(time, period, request)
 
-    def close(self) -> None:
+    def _deactivate(self) -> None:
+        self._driver().deactivate()
+
+    def _driver(self) -> VisionBoard:
+        board = self.board
+        if board is None:  # unreachable through the lifecycle: configure() set it
+            raise LifecycleError(f"{self.name}: the driver is not configured")
+        return board
+
+    def _close(self) -> None:
         if self.board is not None:
             self.board.close()
         with contextlib.suppress(RuntimeError):  # the child's exit status is of no use at close

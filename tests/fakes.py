@@ -11,21 +11,21 @@ Log = list[tuple[str, str, float]]
 
 
 class _Recording:
-    """Logs every lifecycle call as (call, "kind.name", 0.0) into a shared list."""
+    """Logs every lifecycle hook the device's base calls as (call, "kind.name", 0.0) into a shared list."""
 
     label: str
     log: Log
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         self.log.append(("configure", self.label, 0.0))
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         self.log.append(("activate", self.label, 0.0))
 
-    def deactivate(self) -> None:
+    def _deactivate(self) -> None:
         self.log.append(("deactivate", self.label, 0.0))
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self.log.append(("close", self.label, 0.0))
 
 
@@ -36,11 +36,11 @@ class RecordingBoard(_Recording, VisionBoard):
         VisionBoard.__init__(self, name)
         self.log, self.label = log, f"board.{name}"
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
         self.log.append(("read", self.label, time))
         return None
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
         self.log.append(("write", self.label, time))
 
 
@@ -56,11 +56,11 @@ class RecordingHead(_Recording, PanTiltHead):
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return LIMITS, LIMITS
 
-    def read(self, time: float, period: float) -> HeadState:
+    def _read(self, time: float, period: float) -> HeadState:
         self.log.append(("read", self.label, time))
         return HeadState(time, AxisState(0.0, 0.0), AxisState(0.0, 0.0))
 
-    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
+    def _write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self.log.append(("write", self.label, time))
         self.setpoints.append(setpoint)
 

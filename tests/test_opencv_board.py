@@ -234,8 +234,6 @@ def test_deactivate_stops_and_activate_resumes_with_a_reacquisition(square_video
     with _running(f"opencv://{square_video}") as board:
         first = _collect(board, lambda f: bool(f) and f[-1].frame_id >= 5)
         board.deactivate()
-        board.deactivate()  # a no-op when not active
-        assert board.read(_now(), 1e-3) is None
         board.activate()
         rest = _collect(board)
         counts = board.counters()
@@ -462,19 +460,6 @@ def test_an_unreadable_file_is_an_access_error(tmp_path: Path, square_video: str
     path.chmod(0)
     with pytest.raises(DeviceAccessError, match="permission denied"):
         open_capture(parse_address(f"opencv://{path}"), OpenCvOptions())
-
-
-def test_lifecycle_rules(square_video: str) -> None:
-    board = open_board(f"opencv://{square_video}", _context())
-    with pytest.raises(ConfigurationError, match="before configure"):
-        board.activate()
-    board.configure()
-    assert board.read(_now(), 1e-3) is None  # configured, not streaming
-    board.close()
-    board.close()
-    with pytest.raises(ConfigurationError, match="after close"):
-        board.configure()
-    open_board("opencv://0", _context()).close()  # constructing opens nothing; close without configure
 
 
 def test_a_rig_with_an_opencv_board_refuses_the_virtual_clock() -> None:

@@ -17,6 +17,10 @@ def _rig(
 ) -> Scheduler:
     boards = {n: RecordingBoard(n, log) for n in ("left", "right")}
     heads = {n: RecordingHead(n, log) for n in ("left", "right")}
+    for device in (*boards.values(), *heads.values()):  # the loop runs active devices
+        device.configure()
+        device.activate()
+    log.clear()
 
     def command(cycle: Cycle) -> None:
         log.append(("compute", "tracking", cycle.time))

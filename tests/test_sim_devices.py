@@ -75,34 +75,6 @@ def test_settings_must_be_sim_settings_and_match_the_shared_world():
         SimSettings(scenario="nope")  # a SimSettings is checked when constructed
 
 
-def test_lifecycle():
-    board, head, _ = open_view(start=False)
-    for device, call in ((board, lambda: board.read(0.0, PERIOD)), (head, lambda: head.read(0.0, PERIOD))):
-        with pytest.raises(RuntimeError, match=r"read\(\) before activate\(\)"):
-            call()
-        with pytest.raises(RuntimeError, match="configured"):
-            device.activate()
-        device.configure()
-        with pytest.raises(RuntimeError, match="before activate"):
-            call()
-        device.activate()
-        call()
-        device.deactivate()
-        device.deactivate()  # harmless
-        with pytest.raises(RuntimeError):
-            call()
-        device.close()
-        device.close()  # idempotent
-        assert device.state == "closed"
-        with pytest.raises(RuntimeError):
-            call()
-        device.configure()  # a closed device can be configured again
-        device.activate()
-        call()
-    with pytest.raises(RuntimeError, match="write"):
-        board.deactivate() or board.write(0.0, PERIOD, BoardRequest())
-
-
 def test_target_in_view_at_start_and_frames_arrive_after_the_latency():
     board, head, _ = open_view(settings=SimSettings(noise=NoiseSettings(pixel_flip_prob=0.0)))
     assert board.read(0.0, PERIOD) is None  # frame 0 is exposed at ~0 and readable from ~0.5 ms

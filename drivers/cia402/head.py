@@ -196,7 +196,6 @@ class Cia402Head(PanTiltHead):
         self._fault: str | None = None
         self._fault_axes: set[str] = set()  # the axes _fault names
         self._collecting_faults = False  # True inside a read() that latched the first fault
-        self._state = "constructed"
         self._network: canopen.Network | None = None
         self._counts = dict.fromkeys(_COUNTERS, 0)
         try:
@@ -227,17 +226,10 @@ class Cia402Head(PanTiltHead):
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self._limits
 
-    @property
-    def state(self) -> str:
-        """The lifecycle state: constructed, configured, active or closed."""
-        return self._state
-
     # -- lifecycle -----------------------------------------------------------------------------------
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         """Check the bus load, open the bus, configure and verify both drives, start them (NMT)."""
-        if self._state != "constructed":
-            raise RuntimeError(f"{self.name}: configure() in state {self._state!r}")
         can_settings = self.config.can
         load = self._bus.load(self._period)
         log.info("%s: %s", self.name, load.report())
@@ -273,12 +265,9 @@ class Cia402Head(PanTiltHead):
             self._wait_for_heartbeat(axis)
         for axis in self._axes:
             self._nmt(axis, "OPERATIONAL")
-        self._state = "configured"
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         """Target = actual position, then walk both drives to operation enabled."""
-        if self._state != "configured":
-            raise RuntimeError(f"{self.name}: activate() needs a configured head, state is {self._state!r}")
         self._bus.use_reader()  # SDO from here on: answers come on the reader thread
         sync_index = self._bus.sync[0]
         started: list[_Axis] = []
@@ -300,13 +289,9 @@ class Cia402Head(PanTiltHead):
         self._fault = None
         self._bus.set_active(self, True)
         self._bus.use_polling()  # the cycle receives in read(), on the loop's thread
-        self._state = "active"
 
-    def deactivate(self) -> None:
-        """Quick stop, wait for switch on disabled (bounded), NMT pre-operational.  Never raises."""
-        if self._state != "active":
-            return
-        self._state = "configured"
+    def _deactivate(self) -> None:
+        """Quick stop, wait for switch on disabled (bounded), NMT pre-operational."""
         self._bus.set_active(self, False)
         self._bus.use_reader()  # the stop below waits for SDO answers
         if self._bus.error is not None:
@@ -324,14 +309,8 @@ class Cia402Head(PanTiltHead):
             except GazeloopError as err:
                 log.warning("%s: %s", self.name, err)
 
-    def close(self) -> None:
-        """Deactivate, leave the bus (shut it down if this was its last head).  Idempotent; never raises."""
-        if self._state == "closed":
-            return
-        try:
-            self.deactivate()
-        except Exception as err:  # close never raises
-            log.warning("%s: deactivate on close: %s", self.name, err)
+    def _close(self) -> None:
+        """Leave the bus (shut it down if this was its last head); deactivated first by ``close``."""
         network, self._network = self._network, None
         if network is not None:
             with contextlib.suppress(Exception):
@@ -342,13 +321,11 @@ class Cia402Head(PanTiltHead):
                         del network[axis.node_id]
             self._bus.release()
         self._bus.unregister(self)
-        self._state = "closed"
 
     # -- the cycle -------------------------------------------------------------------------------------
 
-    def read(self, time: float, period: float) -> HeadState:
+    def _read(self, time: float, period: float) -> HeadState:
         """The newest measured state and the watchdogs' verdict; never blocks."""
-        self._require_active("read")
         self._bus.poll()
         self._bus.check()
         self._collecting_faults = self._fault is None
@@ -378,9 +355,8 @@ class Cia402Head(PanTiltHead):
             stamp, AxisState(pan.position, pan.velocity), AxisState(tilt.position, tilt.velocity), self._fault
         )
 
-    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
+    def _write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         """One RPDO per drive now; the bus sends the SYNC after the last head's write of this cycle."""
-        self._require_active("write")
         for axis, angle in ((self.pan, setpoint.pan), (self.tilt, setpoint.tilt)):
             if math.isfinite(angle):
                 counts = axis.scale.to_counts(angle)
@@ -530,10 +506,6 @@ class Cia402Head(PanTiltHead):
             self._fault += f"; {axis.label}: {what}"
             self._fault_axes.add(axis.label)
             log.error("%s: %s: %s", self.name, axis.label, what)
-
-    def _require_active(self, call: str) -> None:
-        if self._state != "active":
-            raise RuntimeError(f"{self.name}: {call}() before activate() (state: {self._state})")
 
     # -- SDO and NMT (configuration only: these block) ----------------------------------------------
 

@@ -1,4 +1,11 @@
-"""pytest plugin: the CPV conformance suite as one pytest test per SPEC.md clause.
+"""pytest plugin: the CPV conformance suite as one pytest test per SPEC.md clause, and the
+backend contract suite as a fixture.
+
+A backend of one's own keeps the contract every built-in backend keeps (``drivers.contract``)::
+
+    def test_my_board(backend_contract):
+        backend_contract.board(lambda: MyBoard("left", ...), break_link=unplug)
+        backend_contract.head(lambda: MyHead("left", ...))
 
 Usage::
 
@@ -15,6 +22,7 @@ with the reason ("not testable from host: ...").  Collected without ``--cpv-devi
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -74,3 +82,12 @@ def check_clause(report: ConformanceReport, clause_id: str, record: Any = None) 
     if v.status.failed or (v.status is Status.NOT_RUN and report.fatal):
         pytest.fail(f"{v.clause_id} {v.title}: {v.message} [measured: {v.measured}]", pytrace=False)
     pytest.skip(f"{v.status.value}: {v.reason}")
+
+
+@pytest.fixture
+def backend_contract() -> SimpleNamespace:
+    """The contract suite of ``drivers.contract``: ``.board(make, ...)`` and ``.head(make, ...)``
+    check a backend, ``make`` returning a new unconfigured device each call."""
+    from drivers.contract import check_board, check_head
+
+    return SimpleNamespace(board=check_board, head=check_head)

@@ -72,16 +72,16 @@ class _ReplayDevice:
         self.writes = 0
         self.missing = 0  # cycles the recording does not hold for this device
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         pass
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         pass
 
-    def deactivate(self) -> None:
+    def _deactivate(self) -> None:
         pass
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self.inputs.recording.close()
 
     def _load(self, time: float) -> None:
@@ -93,14 +93,14 @@ class ReplayBoard(_ReplayDevice, VisionBoard):
         VisionBoard.__init__(self, name)
         _ReplayDevice.__init__(self, inputs, view, period)
 
-    def read(self, time: float, period: float) -> FeatureFrame | None:
+    def _read(self, time: float, period: float) -> FeatureFrame | None:
         self._load(time)
         if self.view not in self.inputs.frames:
             self.missing += 1
             return None
         return self.inputs.frames[self.view]
 
-    def write(self, time: float, period: float, request: BoardRequest) -> None:
+    def _write(self, time: float, period: float, request: BoardRequest) -> None:
         self.writes += 1
 
     def counters(self) -> dict[str, int]:
@@ -127,7 +127,7 @@ class ReplayHead(_ReplayDevice, PanTiltHead):
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self._limits
 
-    def read(self, time: float, period: float) -> HeadState:
+    def _read(self, time: float, period: float) -> HeadState:
         self._load(time)
         state = self.inputs.heads.get(self.view)
         if state is None:
@@ -139,7 +139,7 @@ class ReplayHead(_ReplayDevice, PanTiltHead):
         self._last = state
         return state
 
-    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
+    def _write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self.writes += 1
 
     def counters(self) -> dict[str, int]:
