@@ -14,27 +14,31 @@ An address is URL-like, ``scheme://rest?key=value&...``:
 * ``replay://runs/a.mcap#left``: view ``left``'s board or head as a recording holds it
   (``runtime.recording.devices``, ``gazeloop replay``)
 
-The registry maps a scheme to ``("module", "factory")`` strings and imports
-the module only when an address with that scheme is opened (as python-can
-does for its interfaces), so a missing optional library fails only for the
-user who asked for that backend, with one ``BackendUnavailableError``.
+The registry maps a scheme to a ``BackendSpec``: the backend's module and factory as strings,
+imported only when an address with that scheme is opened (as python-can does for its
+interfaces), so a missing optional library fails only for the user who asked for that backend,
+with one ``BackendUnavailableError``; and what the backend declares it needs: the real-time
+clock, a settings table of the rig file, the simulator, a thread or process of its own.  The
+runtime reads those declarations, never the scheme names.  Built-in backends are in ``BOARDS``
+and ``HEADS``; an installed package adds its own under the entry-point groups
+``gazeloop.boards`` and ``gazeloop.heads`` (the entry point's name is the scheme, its value a
+``BackendSpec``: docs/backends.md).
 
 Checks.  What can be known of a device before opening it is checked when the
 rig is loaded (``runtime.config``), through ``check_board``/``check_head``: the
-scheme must be known and its backend importable, and the scheme's check in
-``BOARD_CHECKS``/``HEAD_CHECKS`` parses the address with the backend's own
-parsers (its target and ``?options``, against the settings where they
-interact), opening and starting nothing.  The declared facts about backends
-the rig needs are here too: which cannot run on the virtual clock
-(``REALTIME_SCHEMES``) and which heads take a ``CanHeadConfig`` (``CAN_HEAD_SCHEMES``).
+scheme must be known and its backend importable, and the backend's ``check``
+parses the address with the backend's own parsers (its target and ``?options``,
+against the settings where they interact), opening and starting nothing.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
+import importlib.metadata
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, Literal, NamedTuple, TypeVar
 from urllib.parse import parse_qsl
 
 from drivers.errors import BackendUnavailableError, ConfigurationError
@@ -44,56 +48,159 @@ from drivers.types import AxisLimits
 
 _Settings = TypeVar("_Settings")
 
-# scheme -> (module, factory).  A factory takes (DeviceAddress, DeviceContext).
-BOARD_BACKENDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim_backends.devices", "open_sim_board"),
-    "serial": ("drivers.cpv_board", "open_cpv_board"),
-    "usb": ("drivers.cpv_board", "open_cpv_board"),
-    # the mock rig's board as simulated firmware in its own process, behind a real transport
-    "sim+pty": ("sim_backends.transported", "open_transported_board"),
-    # a recording played back (runtime.replay)
-    "replay": ("runtime.recording.devices", "open_replay_board"),
-    # any OpenCV camera or video file, thresholded and self-windowed on the host
-    "opencv": ("drivers.opencv_board", "open_opencv_board"),
-}
-HEAD_BACKENDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim_backends.devices", "open_sim_head"),
-    "can": ("drivers.cia402.head", "open_can_head"),
-    # the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the real driver
-    "sim+can": ("sim_backends.can_heads", "open_sim_can_head"),
-    "replay": ("runtime.recording.devices", "open_replay_head"),
-}
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """What a backend declares about itself: where its code is, and what it needs from a run.
+
+    ``module`` is imported only when an address of the scheme is checked or opened.  ``factory``
+    (in ``module``) takes ``(DeviceAddress, DeviceContext)`` and returns an unconfigured device;
+    ``check``, if given, takes the same, raises ``ConfigurationError`` for what opening would
+    refuse, and opens nothing: a function of ``module``, or ``"other.module:function"`` to keep a
+    rig's check from importing the backend's libraries.
+    """
+
+    module: str
+    factory: str
+    check: str | None = None
+    summary: str = ""
+    realtime_only: str = ""
+    """Why its devices cannot run on the virtual clock (they keep time of their own), or ''."""
+    settings: Literal["", "sim", "can"] = ""
+    """The rig file's settings its context carries (``DeviceContext.settings``): the simulator's
+    ``[sim]`` table, a CAN head's bus and drives (``CanHeadConfig``), or none."""
+    simulated: bool = False
+    """It simulates (reads the rig's ``[sim]`` table, knows the true target)."""
+    runs: Literal["in the loop", "thread", "process"] = "in the loop"
+    """Where its work runs besides the loop's calls: its own thread(s) or a process of its own."""
 
 
-# scheme -> (module, check).  A check takes (DeviceAddress, DeviceContext), raises
-# ConfigurationError for what opening the address would refuse, and opens nothing.
-BOARD_CHECKS: dict[str, tuple[str, str]] = {
-    "sim": ("sim_backends.devices", "check_sim_board"),
-    "serial": ("drivers.cpv_board", "check_cpv_board"),
-    "usb": ("drivers.cpv_board", "check_cpv_board"),
-    "sim+pty": ("sim_backends.transported", "check_transported_board"),
-    "replay": ("runtime.recording.devices", "check_replay"),
-    "opencv": ("drivers.opencv_board", "check_opencv_board"),
-}
-HEAD_CHECKS: dict[str, tuple[str, str]] = {
-    "sim": ("sim_backends.devices", "check_sim_head"),
-    "can": ("drivers.cia402.address", "check_can_head"),
-    "sim+can": ("sim_backends.can_heads", "check_sim_can_head"),
-    "replay": ("runtime.recording.devices", "check_replay"),
-}
+BOARDS: dict[str, BackendSpec] = {
+    "sim": BackendSpec(
+        "sim_backends.devices", "open_sim_board", "check_sim_board", "the mock rig's simulated board",
+        settings="sim", simulated=True,
+    ),
+    "serial": BackendSpec(
+        "drivers.cpv_board", "open_cpv_board", "check_cpv_board", "a CPV board on a serial port or socket",
+        realtime_only="a CPV board streams its frames in real time", runs="thread",
+    ),
+    "usb": BackendSpec(
+        "drivers.cpv_board", "open_cpv_board", "check_cpv_board",
+        "a CPV board on a vendor-class USB interface",
+        realtime_only="a CPV board streams its frames in real time", runs="thread",
+    ),
+    "sim+pty": BackendSpec(
+        "sim_backends.transported", "open_transported_board", "check_transported_board",
+        "the mock rig's board as simulated firmware behind a pty, read by the serial driver",
+        realtime_only="the simulated firmware streams its frames in real time", settings="sim",
+        simulated=True, runs="process",
+    ),
+    "replay": BackendSpec(
+        "runtime.recording.devices", "open_replay_board", "check_replay",
+        "a view's board as a recording holds it",
+    ),
+    "opencv": BackendSpec(
+        "drivers.opencv_board", "open_opencv_board", "check_opencv_board",
+        "a camera or video file, thresholded and self-windowed on the host",
+        realtime_only="a camera or video delivers its frames in real time", runs="thread",
+    ),
+}  # fmt: skip
+HEADS: dict[str, BackendSpec] = {
+    "sim": BackendSpec(
+        "sim_backends.devices", "open_sim_head", "check_sim_head", "the mock rig's simulated head",
+        settings="sim", simulated=True,
+    ),
+    "can": BackendSpec(
+        "drivers.cia402.head", "open_can_head", "drivers.cia402.address:check_can_head",
+        "two CiA 402 drives on a CAN bus",
+        realtime_only="CAN drives keep their heartbeats and watchdogs in real time", settings="can",
+        runs="thread",
+    ),
+    "sim+can": BackendSpec(
+        "sim_backends.can_heads", "open_sim_can_head", "check_sim_can_head",
+        "the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the CAN driver",
+        realtime_only="simulated CAN drives send their heartbeats in real time", settings="can",
+        simulated=True, runs="thread",
+    ),
+    "replay": BackendSpec(
+        "runtime.recording.devices", "open_replay_head", "check_replay",
+        "a view's head as a recording holds it",
+    ),
+}  # fmt: skip
+"""The built-in backends by scheme.  Others come from the entry-point groups ``gazeloop.boards``
+and ``gazeloop.heads`` (``backends``); a built-in scheme cannot be taken over."""
 
-REALTIME_SCHEMES: dict[str, str] = {
-    "serial": "a CPV board streams its frames in real time",
-    "usb": "a CPV board streams its frames in real time",
-    "sim+pty": "the simulated firmware streams its frames in real time",
-    "opencv": "a camera or video delivers its frames in real time",
-    "can": "CAN drives keep their heartbeats and watchdogs in real time",
-    "sim+can": "simulated CAN drives send their heartbeats in real time",
-}
-"""Schemes whose devices keep time of their own, which a virtual clock would outrun: why, per scheme."""
+ENTRY_POINT_GROUPS = {"vision board": "gazeloop.boards", "pan-tilt head": "gazeloop.heads"}
 
-CAN_HEAD_SCHEMES = ("can", "sim+can")
-"""Head schemes whose backends take a ``CanHeadConfig`` (``drivers.cia402.settings``) as settings."""
+
+def backends(kind: str) -> dict[str, BackendSpec]:
+    """Every backend of ``kind`` ("vision board" or "pan-tilt head") by scheme: the built-in ones
+    and those installed packages declare by entry point (their specs loaded, not their code)."""
+    found = dict(_builtin(kind))
+    for name in sorted(_plugins(ENTRY_POINT_GROUPS[kind])):
+        if name not in found:
+            found[name] = _plugin_spec(kind, name)
+    return found
+
+
+def backend_spec(kind: str, scheme: str) -> BackendSpec:
+    """The spec of ``scheme``'s backend of ``kind``; ``BackendUnavailableError`` if there is none."""
+    builtin = _builtin(kind)
+    if scheme in builtin:
+        return builtin[scheme]
+    plugins = _plugins(ENTRY_POINT_GROUPS[kind])
+    if scheme in plugins:
+        return _plugin_spec(kind, scheme)
+    known = ", ".join(f"{s}://" for s in sorted(builtin.keys() | plugins.keys()))
+    raise BackendUnavailableError(f"unknown scheme {scheme!r} (known: {known})")
+
+
+def format_backends() -> str:
+    """The installed backends, one line each: scheme, where it comes from, what it needs, what it is.
+    A plugged-in backend that cannot load is listed with why."""
+    lines = []
+    for kind in ENTRY_POINT_GROUPS:
+        lines.append(f"{kind}s:")
+        plugins = _plugins(ENTRY_POINT_GROUPS[kind])
+        for scheme in sorted(_builtin(kind).keys() | plugins.keys()):
+            origin = "built in" if scheme in _builtin(kind) else f"plugin {plugins[scheme].value}"
+            try:
+                spec = backend_spec(kind, scheme)
+            except BackendUnavailableError as err:
+                lines.append(f"  {scheme + '://':<10} {origin}: {err}")
+                continue
+            needs = [f"settings [{spec.settings}]"] if spec.settings else []
+            needs += ["real-time clock"] if spec.realtime_only else []
+            needs += [f"own {spec.runs}"] if spec.runs != "in the loop" else []
+            lines.append(
+                f"  {scheme + '://':<10} {origin:<10} {spec.summary} ({', '.join(needs) or 'nothing else'})"
+            )
+    return "\n".join(lines)
+
+
+def _builtin(kind: str) -> dict[str, BackendSpec]:
+    return BOARDS if kind == "vision board" else HEADS
+
+
+@functools.cache
+def _plugins(group: str) -> dict[str, importlib.metadata.EntryPoint]:
+    """The entry points of ``group`` by name (read once: installed packages do not change in a run)."""
+    return {point.name: point for point in importlib.metadata.entry_points(group=group)}
+
+
+def _plugin_spec(kind: str, scheme: str) -> BackendSpec:
+    point = _plugins(ENTRY_POINT_GROUPS[kind])[scheme]
+    try:
+        spec = point.load()
+    except Exception as err:  # a plugin's import error is its own: one line, naming it
+        raise BackendUnavailableError(
+            f"the {scheme}:// {kind} backend ({point.value}) cannot load: {err}"
+        ) from None
+    if not isinstance(spec, BackendSpec):
+        raise BackendUnavailableError(
+            f"the {scheme}:// {kind} backend's entry point {point.value} is not a BackendSpec"
+        )
+    return spec
 
 
 class DeviceAddress(NamedTuple):
@@ -172,55 +279,51 @@ class DeviceContext:
         )
 
 
-def _load(table: Mapping[str, tuple[str, str]], kind: str, address: DeviceAddress) -> Any:
+def _load(kind: str, address: DeviceAddress, function: str | None = None) -> Any:
+    """The factory of ``address``'s backend (or ``function``: ``name`` of its module, or
+    ``module:name``), imported."""
     try:
-        module_name, factory_name = table[address.scheme]
-    except KeyError:
-        known = ", ".join(f"{s}://" for s in sorted(table))
-        raise BackendUnavailableError(
-            f"no {kind} backend for {address.text!r}: unknown scheme {address.scheme!r} (known: {known})"
-        ) from None
+        spec = backend_spec(kind, address.scheme)
+    except BackendUnavailableError as err:
+        raise BackendUnavailableError(f"no {kind} backend for {address.text!r}: {err}") from None
+    module_name, _, name = (function or spec.factory).rpartition(":")
+    module_name = module_name or spec.module
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
+        needs = err.name or module_name
         raise BackendUnavailableError(
-            f"the {address.scheme}:// {kind} backend needs {err.name or module_name!r},"
-            " which is not installed"
+            f"the {address.scheme}:// {kind} backend needs {needs!r}, which is not installed"
         ) from None
-    return getattr(module, factory_name)
+    return getattr(module, name)
 
 
-def _check(
-    backends: Mapping[str, tuple[str, str]],
-    checks: Mapping[str, tuple[str, str]],
-    kind: str,
-    address: str | DeviceAddress,
-    context: DeviceContext,
-) -> DeviceAddress:
+def _check(kind: str, address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
     parsed = parse_address(address) if isinstance(address, str) else address
-    _load(backends, kind, parsed)  # an unknown scheme or a missing library, as opening would find
-    if parsed.scheme in checks:
-        _load(checks, kind, parsed)(parsed, context)
+    _load(kind, parsed)  # an unknown scheme or a missing library, as opening would find
+    check = backend_spec(kind, parsed.scheme).check
+    if check is not None:
+        _load(kind, parsed, check)(parsed, context)
     return parsed
 
 
 def check_board(address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
     """The parsed ``address`` of a vision board, checked as ``open_board`` would, opening nothing."""
-    return _check(BOARD_BACKENDS, BOARD_CHECKS, "vision board", address, context)
+    return _check("vision board", address, context)
 
 
 def check_head(address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
     """The parsed ``address`` of a pan-tilt head, checked as ``open_head`` would, opening nothing."""
-    return _check(HEAD_BACKENDS, HEAD_CHECKS, "pan-tilt head", address, context)
+    return _check("pan-tilt head", address, context)
 
 
 def open_board(address: str | DeviceAddress, context: DeviceContext) -> VisionBoard:
     """Construct (not yet configure) the vision board at ``address``."""
     parsed = parse_address(address) if isinstance(address, str) else address
-    return _load(BOARD_BACKENDS, "vision board", parsed)(parsed, context)
+    return _load("vision board", parsed)(parsed, context)
 
 
 def open_head(address: str | DeviceAddress, context: DeviceContext) -> PanTiltHead:
     """Construct (not yet configure) the pan-tilt head at ``address``."""
     parsed = parse_address(address) if isinstance(address, str) else address
-    return _load(HEAD_BACKENDS, "pan-tilt head", parsed)(parsed, context)
+    return _load("pan-tilt head", parsed)(parsed, context)

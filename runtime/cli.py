@@ -9,7 +9,7 @@
     gazeloop sim cpv --pty | --tcp HOST:PORT [--priority N] [key=value ...]
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
     gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
-    gazeloop devices [--no-probe]
+    gazeloop devices [--no-probe] | --backends
     gazeloop protocol c-header [-o FILE]
     gazeloop report accuracy [--seeds N] [--duration S] [--json]
     gazeloop report run FILE.mcap -o REPORT.html
@@ -128,6 +128,11 @@ def _parser() -> argparse.ArgumentParser:
     devices = sub.add_parser("devices", help="list the serial ports, USB devices and CAN interfaces seen")
     devices.add_argument(
         "--no-probe", action="store_true", help="list only; do not try a CPV handshake on each candidate"
+    )
+    devices.add_argument(
+        "--backends",
+        action="store_true",
+        help="list the board and head backends installed, built in or plugged in",
     )
 
     protocol = sub.add_parser("protocol", help="artefacts of the CPV wire protocol")
@@ -314,6 +319,11 @@ def _cmd_conformance(args: argparse.Namespace) -> int:
 
 
 def _cmd_devices(args: argparse.Namespace) -> int:
+    if args.backends:
+        from drivers.registry import format_backends
+
+        print(format_backends())
+        return EXIT_OK
     from drivers.device_scan import format_table, scan
 
     # python-can warns once per vendor library it cannot load while it looks for

@@ -32,9 +32,9 @@ from drivers.errors import BackendUnavailableError, ConfigurationError
 from drivers.fields import FieldError, Settings, doc
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.registry import (
-    CAN_HEAD_SCHEMES,
-    REALTIME_SCHEMES,
+    BackendSpec,
     DeviceContext,
+    backend_spec,
     check_board,
     check_head,
     parse_address,
@@ -496,9 +496,12 @@ class RigConfig(Settings):
         _check_can_heads(self)
 
     def uses_sim(self) -> bool:
-        """Whether any device is simulated, ``sim://`` or ``sim+...://`` (then ``[sim]`` is passed
-        to them)."""
-        return any(address_scheme(a).partition("+")[0] == "sim" for v in self.view for a in (v.board, v.head))
+        """Whether any device is simulated (its backend says so: then ``[sim]`` is in force)."""
+        return any(
+            spec is not None and spec.simulated
+            for v in self.view
+            for spec in (_spec("vision board", v.board), _spec("pan-tilt head", v.head))
+        )
 
     def can_head(self, view: ViewSettings) -> CanHeadConfig:
         """The settings a CAN head of ``view`` gets: the bus's and its two drives'."""
@@ -513,19 +516,39 @@ class RigConfig(Settings):
             limits=view.limits(),
             period=self.loop.period_ns * 1e-9,
             seed=seed,
-            settings=self.sim if self.uses_sim() else {},
+            settings=self._settings_for(_spec("vision board", view.board)),
             shared=shared,
             self_window=self.tracking.self_window,
         )
 
     def head_context(self, view: ViewSettings, context: DeviceContext) -> DeviceContext:
-        """``context`` for ``view``'s head: a CAN head (``CAN_HEAD_SCHEMES``) gets the rig's
-        ``CanHeadConfig`` as its settings; the simulated drives of ``sim+can://`` find the
-        ``[sim]`` table in ``shared["sim.settings"]``."""
-        if address_scheme(view.head) not in CAN_HEAD_SCHEMES:
-            return context
-        context.shared.setdefault("sim.settings", self.sim)
-        return replace(context, settings=self.can_head(view))
+        """``context`` (the view's board's) for ``view``'s head, with the settings its backend
+        declares: a CAN head's bus and drives (``CanHeadConfig``), the ``[sim]`` table, or none;
+        a simulated CAN head also finds ``[sim]`` in ``shared["sim.settings"]``."""
+        spec = _spec("pan-tilt head", view.head)
+        if spec is not None and spec.simulated:
+            context.shared.setdefault("sim.settings", self.sim)
+        settings = (
+            self.can_head(view) if spec is not None and spec.settings == "can" else self._settings_for(spec)
+        )
+        return replace(context, settings=settings)
+
+    def _settings_for(self, spec: BackendSpec | None) -> Any:
+        """What a backend's context carries as settings for a spec that asks for none or ``[sim]``."""
+        return self.sim if spec is not None and spec.settings == "sim" else {}
+
+
+def _spec(kind: str, address: str) -> BackendSpec | None:
+    """The spec of ``address``'s backend, or None when there is none (the address's check says why)."""
+    try:
+        return backend_spec(kind, address_scheme(address))
+    except BackendUnavailableError:
+        return None
+
+
+def _is_can_head(view: ViewSettings) -> bool:
+    spec = _spec("pan-tilt head", view.head)
+    return spec is not None and spec.settings == "can"
 
 
 def address_scheme(address: str) -> str:
@@ -552,24 +575,24 @@ def _check_devices(rig: RigConfig) -> None:
     for i, view in enumerate(rig.view):
         context = rig.device_context(view, 0, shared)
         devices = (
-            (f"view[{i}].board", view.board, check_board, context),
-            (f"view[{i}].head", view.head, check_head, rig.head_context(view, context)),
+            (f"view[{i}].board", view.board, "vision board", check_board, context),
+            (f"view[{i}].head", view.head, "pan-tilt head", check_head, rig.head_context(view, context)),
         )
-        for key, address, check, device_context in devices:
+        for key, address, kind, check, device_context in devices:
             try:
-                parsed = check(address, device_context)
+                check(address, device_context)
             except (ConfigurationError, BackendUnavailableError) as err:
                 raise FieldError(key, _rule(err, address), address) from None
-            reason = REALTIME_SCHEMES.get(parsed.scheme)
-            if reason and rig.loop.clock == "virtual":
-                raise FieldError(key, f"{reason}: run this rig with --clock realtime", address)
+            spec = _spec(kind, address)
+            if spec is not None and spec.realtime_only and rig.loop.clock == "virtual":
+                raise FieldError(key, f"{spec.realtime_only}: run this rig with --clock realtime", address)
 
 
 def _check_can_heads(rig: RigConfig) -> None:
-    """The CAN heads (``CAN_HEAD_SCHEMES``): each drive's limits against its axis', the loop
-    period as the drives' interpolation period, and per bus distinct node ids, one set of options
-    and a worst-case load within ``can.max_bus_load``."""
-    heads = [(i, view) for i, view in enumerate(rig.view) if address_scheme(view.head) in CAN_HEAD_SCHEMES]
+    """The CAN heads (their backends take ``can`` settings): each drive's limits against its axis',
+    the loop period as the drives' interpolation period, and per bus distinct node ids, one set of
+    options and a worst-case load within ``can.max_bus_load``."""
+    heads = [(i, view) for i, view in enumerate(rig.view) if _is_can_head(view)]
     if not heads:
         return
     # Imported here: python-can is loaded only for rigs with CAN heads.

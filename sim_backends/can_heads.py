@@ -21,7 +21,7 @@ node id, encoder scale, direction, zero offset); the axis physics are the ``[sim
 ``pan_drive``/``tilt_drive`` (``context.shared["sim.settings"]``), their encoder scale the
 rig's.  The drives' heartbeats come from their own threads in real time, so these heads
 need the real-time clock (a rig asking for a virtual one is refused when it is loaded,
-``drivers.registry.REALTIME_SCHEMES``): a virtual run faster than real time would see
+its ``BackendSpec.realtime_only``): a virtual run faster than real time would see
 heartbeats late and fault.
 """
 
@@ -141,26 +141,26 @@ class SimCanHead(PanTiltHead):
     def limits(self) -> tuple[AxisLimits, AxisLimits]:
         return self.driver.limits
 
-    def configure(self) -> None:
+    def _configure(self) -> None:
         self.driver.configure()
 
-    def activate(self) -> None:
+    def _activate(self) -> None:
         self.driver.activate()
 
-    def deactivate(self) -> None:
+    def _deactivate(self) -> None:
         self.driver.deactivate()
 
-    def close(self) -> None:
+    def _close(self) -> None:
         try:
             self.driver.close()
         finally:
             self.rack.close()
             self.link.close()
 
-    def read(self, time: float, period: float) -> HeadState:
+    def _read(self, time: float, period: float) -> HeadState:
         return self.driver.read(time, period)
 
-    def write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
+    def _write(self, time: float, period: float, setpoint: HeadSetpoint) -> None:
         self._sync_times.cycle(time)  # before the driver's SYNC can go out
         self.driver.write(time, period, setpoint)
 

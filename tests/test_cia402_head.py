@@ -26,7 +26,7 @@ from drivers.cia402.bus import SharedBus
 from drivers.cia402.head import Cia402Head, open_can_head
 from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettings
 from drivers.errors import ConfigurationError, DeviceNotFoundError, LinkBrokenError
-from drivers.registry import HEAD_BACKENDS, DeviceContext, open_head, parse_address
+from drivers.registry import DeviceContext, open_head, parse_address
 from drivers.types import AxisLimits, HeadSetpoint, HeadState
 from sim_backends.cia402 import AxisPhysics, DriveRack, PowerState
 from tests.sim_contexts import mock_context
@@ -414,7 +414,6 @@ def test_factory_checks(channel: str) -> None:
 
 
 def test_the_registry_line_for_the_lead(monkeypatch: pytest.MonkeyPatch, channel: str) -> None:
-    monkeypatch.setitem(HEAD_BACKENDS, "can", ("drivers.cia402.head", "open_can_head"))
     head = open_head(f"can://virtual/{channel}", context("left", LEFT))
     assert isinstance(head, Cia402Head) and head.limits == (AxisLimits(-0.5, 0.5, 6.0, 300.0),) * 2
     head.close()

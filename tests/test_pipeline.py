@@ -143,7 +143,11 @@ def _faulting_head(address: DeviceAddress, context: DeviceContext) -> SimHead:
 
 
 def test_a_head_fault_fails_the_run_cleanly(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
-    monkeypatch.setitem(registry.HEAD_BACKENDS, "sim", ("tests.test_pipeline", "_faulting_head"))
+    sim = registry.HEADS["sim"]
+    faulting = with_(
+        sim, module="tests.test_pipeline", factory="_faulting_head", check=f"{sim.module}:{sim.check}"
+    )
+    monkeypatch.setitem(registry.HEADS, "sim", faulting)
     status = main(["run", "--mock", "--duration", "1", "--json"])
     summary = json.loads(capsys.readouterr().out)
     assert status == 1 and not summary["ok"]

@@ -44,7 +44,7 @@ def test_unknown_scheme_names_the_known_ones() -> None:
 
 
 def test_missing_backend_library_fails_only_for_that_backend(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(registry.BOARD_BACKENDS, "fancy", ("gazeloop_no_such_module", "open"))
+    monkeypatch.setitem(registry.BOARDS, "fancy", registry.BackendSpec("gazeloop_no_such_module", "open"))
     with pytest.raises(BackendUnavailableError, match="needs 'gazeloop_no_such_module'"):
         open_board("fancy://x", _context())
     # the sim backend is untouched and opens
@@ -61,12 +61,14 @@ def test_backend_modules_are_imported_only_when_asked() -> None:
     assert out.stdout.strip() == "[]"
 
 
-def test_every_backend_has_a_check_and_every_check_a_backend() -> None:
-    assert registry.BOARD_CHECKS.keys() == registry.BOARD_BACKENDS.keys()
-    assert registry.HEAD_CHECKS.keys() == registry.HEAD_BACKENDS.keys()
-    schemes = registry.BOARD_BACKENDS.keys() | registry.HEAD_BACKENDS.keys()
-    assert registry.REALTIME_SCHEMES.keys() <= schemes
-    assert set(registry.CAN_HEAD_SCHEMES) <= registry.HEAD_BACKENDS.keys()
+def test_every_built_in_backend_declares_a_check_and_a_summary_that_exist() -> None:
+    import importlib
+
+    for spec in (*registry.BOARDS.values(), *registry.HEADS.values()):
+        assert spec.check is not None and spec.summary, spec
+        assert callable(getattr(importlib.import_module(spec.module), spec.factory)), spec
+        check_module, _, check = spec.check.rpartition(":")
+        assert callable(getattr(importlib.import_module(check_module or spec.module), check)), spec
 
 
 @pytest.mark.parametrize(
@@ -100,7 +102,7 @@ def test_checks_open_nothing() -> None:
 
 
 def test_a_missing_backend_library_fails_the_check(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(registry.BOARD_BACKENDS, "fancy", ("gazeloop_no_such_module", "open"))
+    monkeypatch.setitem(registry.BOARDS, "fancy", registry.BackendSpec("gazeloop_no_such_module", "open"))
     with pytest.raises(BackendUnavailableError, match="needs 'gazeloop_no_such_module'"):
         check_board("fancy://x", _context())
 

@@ -51,7 +51,11 @@ class KillFirmware:
 
 
 def test_a_board_killed_mid_run_fails_the_run_naming_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(registry.BOARD_BACKENDS, "sim+pty", ("tests.test_session_outage", "_kept_board"))
+    spec = registry.BOARDS["sim+pty"]
+    kept = replace(
+        spec, module="tests.test_session_outage", factory="_kept_board", check=f"{spec.module}:{spec.check}"
+    )
+    monkeypatch.setitem(registry.BOARDS, "sim+pty", kept)
     rig = mock_rig()
     views = tuple(replace(v, board=f"sim+pty://board/{v.name}") for v in rig.view)
     # a loop that sleeps most of each period, so the driver threads get the interpreter (test_transported)
