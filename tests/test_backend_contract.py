@@ -1,9 +1,10 @@
 """The shipped contract suite (drivers.contract) against every built-in backend it can reach here.
 
-Each backend is opened through the registry by its address, as a rig file names it.  Not here:
-``usb://`` (no USB device on this machine; its link is tested with a pyusb backend in
-tests/test_links_usb.py) and ``can://socketcan`` (no SocketCAN in this kernel); ``can://slcan``
-runs against simulated drives behind a simulated slcan adapter on a pty.
+Each backend is opened through the registry by its address, as a rig file names it.  ``usb://``
+runs through pyusb's own core against a simulated USB device (this machine has no USB device),
+``can://slcan`` against simulated drives behind a simulated slcan adapter on a pty.  Not here:
+``can://socketcan``, as this kernel has no SocketCAN (tests/test_cia402_socketcan.py says so
+when it skips).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ import numpy as np
 import pytest
 
 from drivers.contract import check_board, check_head
-from drivers.interfaces import PanTiltHead
+from drivers.interfaces import PanTiltHead, VisionBoard
 from drivers.registry import open_board, open_head
 from runtime.config import RigConfig, load_rig
+from sim_backends.cpv_firmware import make_device
+from sim_backends.links.usb import SimUsbBackend, SimUsbDevice
 from tests.rig_processes import ROOT, STARTUP_DEADLINE_S, realtime_rig
 from tests.sim_contexts import MOCK_RIG, mock_context
 
@@ -135,3 +138,14 @@ def test_can_head_over_slcan_keeps_the_contract_and_survives_the_adapter_vanishi
 
 def test_the_contract_is_a_fixture_of_the_shipped_pytest_plugin(backend_contract) -> None:
     backend_contract.board(_sim_board("sim://board/left"))
+
+
+def test_usb_board_keeps_the_contract_through_pyusb_and_survives_an_unplug() -> None:
+    device = SimUsbDevice(lambda: make_device("seed=3"))
+
+    def make() -> VisionBoard:
+        context = mock_context("left", shared={})
+        context.shared["usb_backend"] = SimUsbBackend([device])  # pyusb's core, this simulated device
+        return open_board("usb://1209:0001", context)
+
+    check_board(make, break_link=lambda board: device.unplug())
