@@ -35,10 +35,10 @@ import numpy as np
 from drivers.errors import ConfigurationError
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_matrix, head_rotation
 from runtime.calibration.calibration_file import Calibration, load_calibration
-from runtime.tracking.calibration_uncertainty import CalibrationSigma
 
 if TYPE_CHECKING:
     from runtime.config import RigConfig, ViewSettings
+    from runtime.tracking.calibration_uncertainty import CalibrationSigma
 
 #: A lens whose distortion moves the sensor's corner by more than this is refused (module docstring), px.
 MAX_DISTORTION_PX = 1.0
@@ -137,6 +137,10 @@ def calibration_sigma(rig: RigConfig) -> CalibrationSigma:
         path = view.camera.calibration
         intrinsics.append(load_calibration(path).intrinsics_sigma if path else None)
     stereo = load_calibration(rig.stereo_calibration).stereo_sigma if rig.stereo_calibration else None
+    # Imported here: the uncertainty propagation compiles numba kernels, which loading and
+    # checking a rig file (runtime.config imports this module) has no use for.
+    from runtime.tracking.calibration_uncertainty import CalibrationSigma
+
     return CalibrationSigma((intrinsics[0], intrinsics[1]), stereo)
 
 
