@@ -12,7 +12,7 @@ Per frame, with ``S`` the binary frame (``grey >= threshold``) and, for each con
   ``W = dilate(T_prev, r)`` (square ``(2r+1)^2`` element, as ``drivers.cpv_emulator.CpvEmulator``);
   ``P = W AND S``.  The window follows the target anywhere on the sensor: the rectangle is only
   its starting (and re-acquisition) region (SPEC.md CONFIGURE).
-* 3D with a mask in force (tracking-math section 9 steps 4-5, SPEC.md C4.6): ``T = P AND M``
+* 3D with a mask in force (``docs/tracking-math.md`` section 9 steps 4-5, SPEC.md C4.6): ``T = P AND M``
   with ``M`` the wedge between the two lines that holds P's centroid, each line first moved
   ``dilation_px`` away from that centroid.  Otherwise ``T = P``.
 * ``T`` is the next frame's ``T_prev``; the moments are those of ``T``, exact integers.
@@ -185,11 +185,12 @@ class WindowTracker:
 def frontier_points(
     pattern: U8, x0: int, y0: int, centroid: tuple[float, float], epipole: tuple[float, float]
 ) -> tuple[int, int, int, int]:
-    """``(f_max_u, f_max_v, f_min_u, f_min_v)`` of the pattern's pixels about ``epipole`` (section 9 step 2).
+    """``(f_max_u, f_max_v, f_min_u, f_min_v)`` of the pattern's pixels about ``epipole``.
 
-    Angles are measured from the direction epipole -> centroid, in (-pi, pi]: no wrap for any
-    pattern that lies in a half-plane through the epipole.  NO_POINT when the pattern is empty or
-    the epipole lies on or inside its convex hull (module docstring).
+    ``docs/tracking-math.md`` section 9 step 2.  Angles are measured from the direction
+    epipole -> centroid, in (-pi, pi]: no wrap for any pattern that lies in a half-plane
+    through the epipole.  NO_POINT when the pattern is empty or the epipole lies on or inside
+    its convex hull (module docstring).
     """
     out = np.empty(4, dtype=np.int64)
     _frontier(pattern, x0, y0, centroid[0], centroid[1], epipole[0], epipole[1], out)

@@ -1,6 +1,6 @@
-"""Emulation of what the Column Parallel Vision chip computes in each frame (tracking-math sections 8-9).
+"""Emulation of what the Column Parallel Vision chip computes in each frame.
 
-Per frame, with ``I`` the grey frame:
+The chip's self-windowing of ``docs/tracking-math.md`` sections 8-9.  Per frame, with ``I`` the grey frame:
 
     S_t = I >= threshold                    (>=: a pixel at exactly the threshold is target)
     W_t = dilate(T_{t-1}, r)                (square (2r+1) x (2r+1) element, Chebyshev radius r)
@@ -36,8 +36,8 @@ _FLAGS = {bits: WindowFlags(bits) for bits in range(16)}
 class CpvEmulator:
     """The self-windowing tracker of one chip; call ``process`` once per frame, in order.
 
-    ``mode``: 2D (section 8, the default) or 3D (section 9: ``set_mask`` applies the host's
-    wedge from the next frame on, and frames carry frontier points).  ``ValueError`` for a
+    ``mode``: 2D (``docs/tracking-math.md`` section 8, the default) or 3D (section 9: ``set_mask``
+    applies the host's wedge from the next frame on, and frames carry frontier points).  ``ValueError`` for a
     frame too large for exact int64 moments.
     """
 

@@ -11,7 +11,7 @@ Conventions (also in ``docs/architecture.md``):
 * Head: ``T_rig<-cam(pan, tilt) = T_rig<-base . Ry(pan) . Rx(-tilt) . T_head<-cam``,
   so positive pan turns the optical axis towards +x (right in the image)
   and positive tilt towards +y (down in the image): the gaze errors of
-  ``tracking-math.md`` section 7 map onto (pan, tilt) with no sign flips.
+  ``docs/tracking-math.md`` section 7 map onto (pan, tilt) with no sign flips.
 * Euler angles in the rig file: ``R = Rz(rz) . Ry(ry) . Rx(rx)`` (the seed's order).
 """
 

@@ -13,7 +13,8 @@ from enum import IntFlag
 from typing import NamedTuple
 
 #: A rig's choice of self-windowing (``tracking.self_window``), which every board backend honours:
-#: the whole frame, the conventional 2D self-window (section 8), or 3D with epipolar masks (section 9).
+#: the whole frame, the conventional 2D self-window, or 3D with epipolar masks
+#: (``docs/tracking-math.md`` sections 8 and 9).
 SELF_WINDOW_MODES = ("none", "2d", "3d")
 
 
@@ -44,7 +45,7 @@ class Moments(NamedTuple):
 class WindowFeatures(NamedTuple):
     """The features of one tracking window in one frame.
 
-    ``frontier`` (3D self-windowing, tracking-math section 9 step 2): the window's pixels of
+    ``frontier`` (3D self-windowing, ``docs/tracking-math.md`` section 9 step 2): the window's pixels of
     largest and smallest angle about the epipole of the mask in force, ``(f_max_u, f_max_v,
     f_min_u, f_min_v)`` in pixels; None when the board sent none (2D mode, no epipole known
     yet, an empty window, or the epipole inside the pattern).
@@ -69,7 +70,7 @@ class FeatureFrame(NamedTuple):
 
 
 class EpipolarMask(NamedTuple):
-    """The 3D self-window mask of one board (tracking-math section 9 step 4), in its pixels.
+    """The 3D self-window mask of one board (``docs/tracking-math.md`` section 9 step 4), in its pixels.
 
     The board keeps only the pixels of its tentative pattern in the wedge at ``epipole``
     between ``line1`` and ``line2`` (``a u + b v + c = 0``, both through the epipole) that

@@ -1,4 +1,4 @@
-"""3D self-windowing, the host's part (tracking-math section 9 steps 3-4): each board's mask.
+"""3D self-windowing, the host's part (``docs/tracking-math.md`` section 9 steps 3-4): each board's mask.
 
 Plain arithmetic on the values of the cycle (``runtime.pipeline``'s view trackers and their
 sightings): no I/O, no clock.
@@ -26,13 +26,13 @@ if TYPE_CHECKING:
 
 
 class EpipolarMasker:
-    """3D self-windowing, the host's part (section 9 steps 3-4).
+    """3D self-windowing, the host's part (``docs/tracking-math.md`` section 9 steps 3-4).
 
     Each cycle in which a view has a new sighting, the other view's board gets a mask: the
     epipolar lines, in its image, of the sighting's frontier points, through its epipole.
     ``F`` and the epipoles come from the two cameras' poses at the exposure times of their
-    newest sightings (head encoders interpolated, section 6), once per cycle; the board
-    applies the mask from its next frame on.  Until a board knows its epipole (it reports no
+    newest sightings (head encoders interpolated, ``docs/tracking-math.md`` section 6), once per
+    cycle; the board applies the mask from its next frame on.  Until a board knows its epipole (it reports no
     frontier points before its first mask) the frontier points are the tangent points of the
     sighting's ellipse from the epipole (``epipolar.ellipse_tangent_points``).  A board
     asked to re-acquire gets no mask that cycle (REACQUIRE drops the mask on the board).

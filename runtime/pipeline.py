@@ -4,7 +4,7 @@ Per view (camera + head), every cycle:
 
     newest frame -> ellipse (tracking.ellipse) -> gaze error (tracking.gaze)
                  -> PD velocity command -> safety.SetpointLimiter -> setpoint
-    no target for N frames -> BoardRequest(reacquire=True)   (2D self-window, section 8)
+    no target for N frames -> BoardRequest(reacquire=True)      (``docs/tracking-math.md`` section 8)
     no frame for vision_timeout -> hold position
     the head reports a fault -> DeviceFaultError (the run stops; devices are deactivated)
 

@@ -98,7 +98,7 @@ class MotionSettings(Settings):
 
 @dataclass(frozen=True)
 class ObstacleSettings(Settings):
-    """An optional sphere that moves through the scene: the section 8 window-merge test case."""
+    """A sphere that may move through the scene: the window merge of ``docs/tracking-math.md`` section 8."""
 
     enabled: bool = field(default=False, metadata=doc("whether the obstacle sphere exists"))
     radius_m: float = field(default=0.03, metadata=doc("radius of the obstacle sphere, m", 1e-4, 10.0))

@@ -1,4 +1,4 @@
-"""Ellipse from moments and its normalisation (tracking-math.md sections 2-3)."""
+"""Ellipse from moments and its normalisation (``docs/tracking-math.md`` sections 2-3)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from runtime.tracking.ellipse import Ellipse, ellipse_from_moments, normalise_el
 
 
 def filled_ellipse_moments(u0: float, v0: float, a: float, b: float, theta: float) -> Moments:
-    """Exact raw moments of a uniform filled ellipse (section 2's formulas), as floats."""
+    """Exact raw moments of a uniform filled ellipse (``docs/tracking-math.md`` section 2), as floats."""
     m00 = math.pi * a * b
     c, s = math.cos(theta), math.sin(theta)
     mu20 = m00 / 4 * (a * a * c * c + b * b * s * s)
@@ -25,7 +25,7 @@ def filled_ellipse_moments(u0: float, v0: float, a: float, b: float, theta: floa
 
 
 def raster_moments(img: np.ndarray) -> Moments:
-    """Integer moments of a 0/1 image, u = column, v = row (section 1)."""
+    """Integer moments of a 0/1 image, u = column, v = row (``docs/tracking-math.md`` section 1)."""
     v, u = np.nonzero(img)
     u = u.astype(np.int64)
     v = v.astype(np.int64)

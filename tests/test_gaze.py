@@ -1,4 +1,4 @@
-"""Image-based PD gaze control (tracking-math.md section 7)."""
+"""Image-based PD gaze control (``docs/tracking-math.md`` section 7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""The CPV emulator: exact moments, the self-window, its flags, and the section 8 merge weakness."""
+"""The CPV emulator: exact moments, the self-window, its flags, and the merge weakness.
+
+The self-windowing of ``docs/tracking-math.md`` sections 8 and 9.
+"""
 
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ def cv2_moments(mask: np.ndarray) -> tuple[int, ...]:
 
 
 def reference_step(previous: np.ndarray | None, image: np.ndarray, r: int) -> np.ndarray:
-    """Section 8 on the whole frame, no boxes: W = dilate(T_prev) (or all ones), T = W & S."""
+    """``docs/tracking-math.md`` section 8 on the whole frame: W = dilate(T_prev) (or all ones), T = W & S."""
     s = (image >= THRESHOLD).astype(np.uint8)
     if previous is None:
         return s
@@ -122,7 +125,7 @@ def test_self_window_follows_a_moving_blob_and_ignores_distant_clutter():
 
 
 def test_obstacle_touching_the_window_merges_with_the_target():
-    """Section 8's weakness: an obstacle entering the window is tracked with the target."""
+    """An obstacle entering the window is tracked with the target (``docs/tracking-math.md`` section 8)."""
     intrinsics = CameraIntrinsics(fx=160.0, fy=160.0, cx=63.5, cy=63.5)
     renderer = FrameRenderer(intrinsics, 200, 30)
     emulator = CpvEmulator(128, 128, THRESHOLD, 3)
@@ -159,7 +162,7 @@ def _blob_frame() -> np.ndarray:
 
 
 def test_3d_mode_cuts_the_pattern_to_the_wedge_and_reports_frontier_points() -> None:
-    """Section 9 steps 2, 4, 5 on one frame, against an independent half-plane computation."""
+    """``docs/tracking-math.md`` section 9 steps 2, 4, 5 on one frame, against independent half-planes."""
     frame = _blob_frame()
     emulator = CpvEmulator(64, 64, THRESHOLD, 2, SelfWindowMode.MODE_3D)
     first = emulator.process(grey(frame))  # no mask yet: the whole merged pattern, no frontier

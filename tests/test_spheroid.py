@@ -1,4 +1,4 @@
-"""Spheroid from two views (tracking-math.md sections 4-5) on exact weak-perspective data."""
+"""Spheroid from two views (``docs/tracking-math.md`` sections 4-5) on exact weak-perspective data."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def assert_recovers(
     assert np.linalg.norm(est.axis_cam1) == pytest.approx(1.0, rel=1e-12)
     assert np.linalg.norm(np.cross(est.axis_cam1, d1)) < orientation_rel  # same line, sign meaningless
     # Per-view angles describe the axis in each camera, up to sign (the theta_z +- pi,
-    # -theta_y trap of section 5).
+    # -theta_y trap of ``docs/tracking-math.md`` section 5).
     d2 = r_b @ d1
     for (tz, ty), d in zip(zip(est.theta_z, est.theta_y, strict=True), (d1, d2), strict=True):
         assert -math.pi / 2 < tz <= math.pi / 2 and -math.pi / 2 < ty <= math.pi / 2
@@ -215,8 +215,8 @@ def test_end_on_view_in_camera_2() -> None:
 
 
 def test_a2_zero_is_not_degenerate() -> None:
-    # Section 5 lists "a2 ~= 0" as degenerate; it is only when n2 ~= 0 too.  a2 = 0
-    # with n2 != 0 means the axis is along camera 1's line of sight: theta_y1 = +-pi/2.
+    # ``docs/tracking-math.md`` section 5: "a2 ~= 0" alone is not degenerate, only with n2 ~= 0
+    # too.  a2 = 0 with n2 != 0 means the axis is along camera 1's line of sight: theta_y1 = +-pi/2.
     # Reproduce it with image 1 nearly round but given a (noise) orientation.
     centre1 = np.array([0.0, 0.0, 0.8])
     axis = np.array([0.0, 0.0, 1.0])

@@ -1,15 +1,15 @@
-"""Image ellipse from the moments a vision chip sends (``tracking-math.md`` sections 1-3).
+"""Image ellipse from the moments a vision chip sends (``docs/tracking-math.md`` sections 1-3).
 
 Two functions run on every frame of both cameras, so they are written in
 plain Python on scalars (no numpy in the hot path):
 
 * :func:`ellipse_from_moments`: raw moments ``m_ij`` (pixels) -> :class:`Ellipse`
-  in pixels, by the eigenvalue form of section 2 (well defined at every
+  in pixels, by the eigenvalue form of ``docs/tracking-math.md`` section 2 (well defined at every
   orientation, unlike the seed's ``cos 2 theta`` formula that is singular at
   +-45 degrees).
 * :func:`normalise_ellipse`: the same ellipse in normalised camera
   coordinates ``x = K^-1 [u, v, 1]``, transforming the second moments with
-  the affine part of ``K^-1`` (section 3), so skew and ``fx != fy`` are exact.
+  the affine part of ``K^-1`` (``docs/tracking-math.md`` section 3), so skew and ``fx != fy`` are exact.
 
 Conventions: ``u`` = column, ``v`` = row, origin at the top-left pixel's
 centre; ``theta`` is the angle of the major axis measured from ``+u``
@@ -88,7 +88,7 @@ def _from_shape(
 
 
 def ellipse_from_moments(m: Moments, *, round_rtol: float = ROUND_RTOL) -> Ellipse | None:
-    """The ellipse with the same moments of order 0 to 2 as the blob (section 2).
+    """The ellipse with the same moments of order 0 to 2 as the blob (``docs/tracking-math.md`` section 2).
 
     ``m`` holds raw moments in pixels: Python ints from the chip (floats work
     too).  Not numpy fixed-width ints: ``m20 * m00`` needs up to 59 bits for an

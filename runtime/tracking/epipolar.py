@@ -1,7 +1,7 @@
-"""Epipolar geometry of the two views and the 3D self-window masks built from it (tracking-math section 9).
+"""Epipolar geometry of the two views and the 3D self-window masks built from it.
 
-The host's share of 3D self-windowing (the seed's division of labour): from the two
-cameras' poses, the fundamental matrix and the epipoles; from one board's frontier points,
+The host's share of 3D self-windowing (``docs/tracking-math.md`` section 9; the seed's division of labour):
+from the two cameras' poses, the fundamental matrix and the epipoles; from one board's frontier points,
 the two epipolar lines in the other board's image, sent to it as an ``EpipolarMask``.
 
 Conventions: pixel coordinates ``(u, v)`` of each board (origin at the top-left pixel's
@@ -91,8 +91,8 @@ def ellipse_tangent_points(ellipse: Ellipse, point: Point) -> tuple[Point, Point
     """The two points where the lines through ``point`` touch ``ellipse`` (same pixel frame).
 
     The host's stand-in for a board's frontier points before the board knows its epipole
-    (section 9 step 2 on the ellipse of the moments instead of the pixels).  None when
-    ``point`` lies on or inside the ellipse: no tangent exists.
+    (``docs/tracking-math.md`` section 9 step 2 on the ellipse of the moments instead of the
+    pixels).  None when ``point`` lies on or inside the ellipse: no tangent exists.
     """
     c, s = math.cos(ellipse.theta), math.sin(ellipse.theta)
     du, dv = point[0] - ellipse.u, point[1] - ellipse.v

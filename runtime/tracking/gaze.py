@@ -1,4 +1,4 @@
-"""Image-based PD gaze control of one pan-tilt head (``tracking-math.md`` section 7).
+"""Image-based PD gaze control of one pan-tilt head (``docs/tracking-math.md`` section 7).
 
 Only the control law: the commanded angular velocities it returns are
 saturated (velocity, acceleration, position) by ``runtime.safety`` and

@@ -2,7 +2,7 @@
 
 The seed's Table 2 was 9-11 % off in the distances and about 30 % in
 ``theta_y``, which its authors put down to the calibration of the cameras'
-initial rotations (``tracking-math.md`` section 5).  This module makes that
+initial rotations (``docs/tracking-math.md`` section 5).  This module makes that
 sensitivity visible, free of any pixel noise: the two images are the exact
 perspective projections of the true spheroid (``sim_backends.render.image_conic``,
 the filled conic's moments), the estimator runs once with the true ``R_b`` (the
@@ -10,7 +10,7 @@ the filled conic's moments), the estimator runs once with the true ``R_b`` (the
 a rotation about camera 2's own x, y or z axis, ``T_b`` unchanged.  Each row gives
 the change of every parameter against the calibrated estimate, so a zero error
 is a zero row; the calibrated estimate's own offset from the truth (the weak-
-perspective model's bias, section 4) is reported once beside them.
+perspective model's bias, ``docs/tracking-math.md`` section 4) is reported once beside them.
 
 ``rotation_sensitivity(scene)`` returns the table; ``mock_scene(rig)`` builds the
 mock rig's default scene (heads looking at the target, as the simulator starts).

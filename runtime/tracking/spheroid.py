@@ -1,4 +1,4 @@
-"""A prolate spheroid from its two image ellipses (``tracking-math.md`` sections 4-5).
+"""A prolate spheroid from its two image ellipses (``docs/tracking-math.md`` sections 4-5).
 
 Model: weak perspective.  Every point of the target is imaged as if it were
 at the depth ``Tz`` of the centre, so in normalised coordinates (``f = 1``)
@@ -89,7 +89,7 @@ def estimate_spheroid(
     :func:`runtime.tracking.ellipse.normalise_ellipse`).  ``(r_b, t_b)``:
     camera 1 -> camera 2, ``X2 = r_b @ X1 + t_b`` (3x3 and shape (3,), m).
 
-    Steps (section 5): with ``q_i = [u_i, v_i, 1]``, solve
+    Steps (``docs/tracking-math.md`` section 5): with ``q_i = [u_i, v_i, 1]``, solve
     ``[r_b q1, -q2] [Tz1, Tz2]^T = -t_b`` by least squares (closed-form 2x2
     normal equations); the residual norm is ``ray_gap`` and the position is
     the midpoint of the rays' closest approach.  ``bs`` is the mean of
@@ -125,8 +125,8 @@ def estimate_spheroid(
     * a depth is not positive: the rays meet behind a camera (wrong
       association, bad calibration);
     * the interpretation planes coincide, ``hypot(n_2, a_2) < min_plane_sin``
-      (section 5: ``hypot(n_2, a_2) ~= 0``, not ``a_2 ~= 0``; ``a_2`` alone vanishing is *not* degenerate:
-      it means the axis lies along camera 1's line of sight and
+      (``docs/tracking-math.md`` section 5: ``hypot(n_2, a_2) ~= 0``, not ``a_2 ~= 0``;
+      ``a_2`` alone vanishing is *not* degenerate: it means the axis lies along camera 1's line of sight and
       ``theta_y1 = +-pi/2`` comes out right): the axis lies in the common
       plane, e.g. parallel cameras, or an axis in the epipolar plane;
     * both ellipses are unoriented (round in both views), or one is and the

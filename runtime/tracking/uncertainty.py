@@ -1,7 +1,7 @@
-"""First-order uncertainty of the two-view spheroid estimate (``tracking-math.md`` section 10).
+"""First-order uncertainty of the two-view spheroid estimate (``docs/tracking-math.md`` section 10).
 
 ``Sigma_out = J Sigma_in J^T`` from the raw moments of both views, through
-ellipse (section 2), normalisation (section 3) and the spheroid (sections 4-5),
+ellipse, normalisation and the spheroid (``docs/tracking-math.md`` sections 2, 3 and 4-5),
 to the target's position and the other spheroid parameters.
 
 Public API:
@@ -38,7 +38,7 @@ at the mock's ``p = 2e-4``; the chip's first, full-frame window leaves stray pix
 for two or three frames), and the mean shift ``E[m] - m0 = p (sum_B phi - sum_{T0} phi)``
 (zero for the centroid, since ``B`` and ``T0`` are centrally symmetric; a bias of
 about ``0.2 sigma`` on the shape at the mock's ``p = 2e-4``).  A 3D self-window
-(section 9) only cuts the window further, so this is then a slight over-estimate.
+(``docs/tracking-math.md`` section 9) only cuts the window further, so this is then a slight over-estimate.
 
 *Quantisation.*  A moving target lands at a different sub-pixel phase every
 frame, so the digitisation error of its moments is noise, not a bias (it is
