@@ -26,8 +26,8 @@ from runtime.tracking.gaze import GazeController, angular_error
 from runtime.tracking.spheroid import estimate_spheroid
 
 BUDGET_US = 1000.0
-#: The seed's Table 1: the CPV chip's whole 3D self-windowing chain and moments take under 0.5 ms.
-SEED_CHIP_US = 500.0
+#: The reference paper's Table 1: the CPV chip's whole 3D self-windowing chain and moments take under 0.5 ms.
+PAPER_CHIP_US = 500.0
 
 
 def _record_cycles(n: int) -> list[Cycle]:
@@ -167,7 +167,7 @@ def run_3d(cycles: int = 500) -> dict[str, object]:
         "masks_per_cycle_us": round(steps["3d"] - steps["2d"], 1),
         "chip_frame_us": {"2d": round(chip["MODE_2D"], 1), "3d": round(chip["MODE_3D"], 1)},
         "budget_us": BUDGET_US,
-        "seed_chip_us": SEED_CHIP_US,
+        "paper_chip_us": PAPER_CHIP_US,
         "cycles_replayed": n,
     }
 
@@ -192,6 +192,6 @@ def table_3d(r: dict) -> str:
             f"  {'host: TrackingTask.step, 2D / 3D':<40} {step['2d']:8.1f} / {step['3d']:.1f}"
             f"   (masks: +{r['masks_per_cycle_us']:.1f} per cycle, of the {r['budget_us']:.0f} us budget)",
             f"  {'chip (emulated): one frame, 2D / 3D':<40} {chip['2d']:8.1f} / {chip['3d']:.1f}"
-            f"   (the seed's CPV: < {r['seed_chip_us']:.0f} us for the whole 3D chain)",
+            f"   (the reference paper's CPV: < {r['paper_chip_us']:.0f} us for the whole 3D chain)",
         ]
     )

@@ -12,7 +12,7 @@ Conventions (also in ``docs/architecture.md``):
   so positive pan turns the optical axis towards +x (right in the image)
   and positive tilt towards +y (down in the image): the gaze errors of
   ``docs/tracking-math.md`` section 7 map onto (pan, tilt) with no sign flips.
-* Euler angles in the rig file: ``R = Rz(rz) . Ry(ry) . Rx(rx)`` (the seed's order).
+* Euler angles in the rig file: ``R = Rz(rz) . Ry(ry) . Rx(rx)`` (the reference paper's order).
 """
 
 from __future__ import annotations

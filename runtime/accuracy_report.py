@@ -1,24 +1,24 @@
-"""``gazeloop report accuracy``: the seed's Table 2 and its 3D self-windowing, measured on the mock rig.
+"""``gazeloop report accuracy``: the reference paper's Table 2 and 3D self-windowing, on the mock rig.
 
 Every figure comes from seeded virtual-clock runs of the mock rig (bit-reproducible), compared
 with the simulator's ground truth at each estimate's exposure time:
 
-* Table 2, in the seed's shape: distance from each camera to the target centre, the axis'
+* Table 2, in the reference paper's shape: distance from each camera to the target centre, the axis'
   image angle theta_z and its tilt out of the image plane theta_y (both in camera 1, at the
   pose the estimate used), and the semi-axes a_s, b_s.  Per parameter: the mean estimate,
-  the truth, the error of the mean in % of the truth (the seed's "error rate"), the RMS error
+  the truth, the error of the mean in % of the truth (the reference paper's "error rate"), the RMS error
   over the run against its target (``TARGETS``), and the RMS error of the unfiltered
-  single-pair estimates; the seed's own row beside it.  Distances come from the position,
+  single-pair estimates; the reference paper's own row beside it.  Distances come from the position,
   which is not filtered; the angles and semi-axes from the shape filter
   (``runtime.tracking.shape_filter``, ``tracking.shape_filter_s``).  The first ``SETTLE_S``
   of each run (acquisition, heads slewing, the filter filling) are left out.
-* The sensitivity the seed suffered from: each parameter's change for a calibration error of
+* The sensitivity the reference paper suffered from: each parameter's change for a calibration error of
   the two cameras' relative rotation (``runtime.tracking.sensitivity``).
 * The occlusion scenario with no, 2D and 3D self-windowing: RMS position error, RMS centroid
   error (the measured centroid against the centroid of the true target's exact image, both
   views: the bias an obstacle adds), and the share of cycles with an estimate.
 
-The seed's Table 2 lost digits in transcription; ``PAPER_TABLE2`` restores them from its
+The reference paper's Table 2 lost digits in transcription; ``PAPER_TABLE2`` restores them from its
 error rates (e.g. "6cm 54cm 11.1%" is 60 cm against 54 cm), which fixes each one.
 """
 
@@ -45,7 +45,7 @@ from sim_backends.scene import Scene
 #: The first seconds of each run are acquisition, slewing and the shape filter filling: left out.
 SETTLE_S = 0.5
 
-#: The issue's accuracy targets, RMS over the run: (parameter, limit, "%" of the truth or the unit).
+#: The accuracy gazeloop must reach, RMS over the run: (parameter, limit, "%" of the truth or the unit).
 TARGETS: dict[str, tuple[float, str]] = {
     "distance to camera 1": (1.0, "%"),
     "distance to camera 2": (1.0, "%"),
@@ -55,7 +55,8 @@ TARGETS: dict[str, tuple[float, str]] = {
     "b_s": (2.0, "%"),
 }
 
-#: The seed's Table 2: (parameter, unit, estimate, truth, error %), digits restored (module docstring).
+#: The reference paper's Table 2: (parameter, unit, estimate, truth, error %), digits restored
+#: (module docstring).
 PAPER_TABLE2: tuple[tuple[str, str, float, float, float], ...] = (
     ("distance to camera 1", "cm", 71.0, 65.0, 9.2),
     ("distance to camera 2", "cm", 60.0, 54.0, 11.1),
@@ -200,13 +201,13 @@ class Table2Row(NamedTuple):
     unit: str
     estimate: float  # mean over the estimates, in ``unit``
     truth: float  # mean truth, in ``unit``
-    error_pct: float  # |estimate - truth| / |truth|, % (the seed's error rate)
+    error_pct: float  # |estimate - truth| / |truth|, % (the reference paper's error rate)
     rms_error: float  # RMS error over the run, in ``unit``
     rms_error_pct: float  # the same in % of the truth
     raw_rms_error: float  # RMS error of the unfiltered single-pair estimates, in ``unit``
     sigma: float  # the covariance's predicted standard deviation of a single pair, median, in ``unit``
     raw_within_3sigma_pct: float  # single-pair errors within 3 predicted sigma, %
-    target: str  # the issue's target, e.g. "<= 1 %"
+    target: str  # the accuracy target, e.g. "<= 1 %"
     meets_target: bool | None  # None: the scenario is not held to the targets
     paper_estimate: float
     paper_truth: float
@@ -287,7 +288,7 @@ class OcclusionRow(NamedTuple):
 class ReportSettings:
     seeds: tuple[int, ...] = (0, 1, 2)
     duration_s: float = 5.0  # per Table 2 run
-    # The targets hold on the default scenario; a static target is shown for the seed's setting,
+    # The targets hold on the default scenario; a static target is shown for the reference paper's setting,
     # but one pose's quantisation error does not average out over a run, so it is not judged.
     scenarios: tuple[str, ...] = ("circular", "static")
     occlusion_duration_s: float = 4.0  # a whole sweep of the obstacle past both views
@@ -399,7 +400,7 @@ def format_report(report: dict[str, Any]) -> str:
             " rms: RMS error over the run; raw: RMS of single unfiltered pairs; sigma: their predicted"
             " standard deviation (first order); in 3s: share of their errors within 3 sigma",
             f"  {'parameter':<27}{'mean':>8}{'truth':>8}{'err':>7}{'rms':>8}{'raw':>8}{'sigma':>8}"
-            f"{'in 3s':>7}  {'target':<14}| {'seed':>5}{'truth':>6}{'err':>7}",
+            f"{'in 3s':>7}  {'target':<14}| {'paper':>5}{'truth':>6}{'err':>7}",
         ]
         for r in rows:
             met = r["meets_target"]
@@ -440,8 +441,9 @@ def format_report(report: dict[str, Any]) -> str:
             f"{r['theta_y_deg']:>7.2f} d{r['a_s_pct']:>7.2f}%{r['b_s_pct']:>7.2f}%{r['position_mm']:>8.1f} mm"
         )
     lines.append(
-        "  (the seed's 9-11 % distance errors fit ~1 deg about camera 2's y axis, its 30 % theta_y error"
-        " ~1 deg about its z axis: errors of the initial camera rotations, as its authors suspected)"
+        "  (the reference paper's 9-11 % distance errors fit ~1 deg about camera 2's y axis,"
+        " its 30 % theta_y error ~1 deg about its z axis: errors of the initial camera rotations,"
+        " as its authors suspected)"
     )
     return "\n".join(lines)
 

@@ -141,7 +141,7 @@ def _parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="measured reports: accuracy on the mock rig, a recorded run")
     kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
     accuracy = kind.add_parser(
-        "accuracy", help="the seed's Table 2, the occlusion scenario, uncertainty and sensitivity"
+        "accuracy", help="the reference paper's Table 2, the occlusion scenario, uncertainty and sensitivity"
     )
     accuracy.add_argument(
         "--rig", metavar="RIG.toml", help="a simulated rig file instead of the mock rig (e.g. calibrated)"

@@ -25,7 +25,7 @@ Trajectories of the target centre, ``c(t) = centre_m + offset(t)`` with
                    sphere at 0.3 m that passes 2 px above the top of the target in one
                    camera's image (well within the chip's self-window dilation, so a 2D
                    window swallows it) while the other camera, 42 px of disparity away,
-                   sees the two apart (the seed's Fig. 7); it passes the left view first,
+                   sees the two apart (the reference paper's Fig. 7); it passes the left view first,
                    then the right.  It stays clear of the rows (the epipolar band) the
                    target spans: a wedge mask cuts across epipolar lines only, so obstacle
                    pixels inside the target's own band would stay in a 3D window too.

@@ -81,7 +81,7 @@ def test_a_short_report_measures_the_mock_rig() -> None:
     text = format_report(report)
     assert "Table 2, static target" in text and "Occlusion scenario" in text and "Sensitivity" in text
     one_degree_y = next(r for r in report["sensitivity"] if r["axis"] == "y" and r["angle_deg"] == 1.0)
-    assert one_degree_y["distance1_pct"] < -5.0  # the seed's kind of distance error
+    assert one_degree_y["distance1_pct"] < -5.0  # the reference paper's kind of distance error
 
 
 def test_the_command_prints_one_json_object(capsys) -> None:

@@ -50,7 +50,7 @@ def line_angle_diff(t1: float, t2: float) -> float:
     [0.0, 0.3, math.pi / 4, -math.pi / 4, math.pi / 4 + 1e-12, -math.pi / 4 - 1e-12, 1.2, -1.2, math.pi / 2],
 )
 def test_exact_moments_recover_the_ellipse(theta: float) -> None:
-    # +-45 degrees is where the seed's cos(2 theta) formula divides by zero.
+    # +-45 degrees is where the reference paper's cos(2 theta) formula divides by zero.
     e = ellipse_from_moments(filled_ellipse_moments(64.3, 40.7, 12.0, 5.0, theta))
     assert e is not None
     assert e.oriented

@@ -1,4 +1,4 @@
-"""Next-view ranking by the predicted error-ellipsoid volume (runtime.tracking.next_view, seed 002)."""
+"""Next-view ranking by the predicted error-ellipsoid volume (runtime.tracking.next_view)."""
 
 from __future__ import annotations
 

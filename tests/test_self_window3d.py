@@ -27,7 +27,7 @@ def runs() -> dict[str, dict]:
 
 
 def test_3d_self_windowing_keeps_the_obstacle_out_of_the_estimate(runs: dict[str, dict]) -> None:
-    """The seed's claim: the conventional window merges target and obstacle once they touch in one
+    """The reference paper's claim: the conventional window merges target and obstacle once they touch in one
     view and keeps both; the epipolar mask from the other view cuts the obstacle away.  The merged
     blob's estimates (decimetres off) are rejected by the plausibility gate, so in 2D the tracker
     loses its 3D estimate for much of the run; in 3D it keeps nearly every cycle."""

@@ -63,7 +63,7 @@ def test_the_image_angles_do_not_depend_on_r_b_but_theta_y_does() -> None:
     for row in TABLE.rows:
         assert row.errors.theta_z_deg == pytest.approx((0.0, 0.0), abs=1e-9)
     # A roll of camera 2 about its optical axis hardly moves the centre but turns the
-    # recovered symmetry axis by many times the error: the seed's theta_y trouble.
+    # recovered symmetry axis by many times the error: the reference paper's theta_y trouble.
     roll = next(r for r in rows_about("z") if r.angle_deg == 1.0)
     assert roll.errors.position_norm_mm < 2.0
     assert abs(roll.errors.theta_y_deg[0]) > 10.0

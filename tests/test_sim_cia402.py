@@ -422,7 +422,7 @@ def test_mapping_rules_are_enforced(bench: Bench) -> None:
             action()
         return err.value.code
 
-    # what the brief's TPDO1 (statusword + position + velocity) would need: 80 bits, more than a frame
+    # TPDO1 as statusword + position + velocity would need 80 bits, more than a frame
     tpdo1.clear()
     for index in (0x6041, 0x6064, 0x606C):
         tpdo1.add_variable(index)

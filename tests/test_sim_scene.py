@@ -117,8 +117,8 @@ def test_occlusion_scenario_has_a_static_target_and_its_preset_obstacle():
 
 
 def test_occlusion_obstacle_touches_the_target_in_one_view_while_the_other_sees_them_apart():
-    """The seed's Fig. 7 in the mock rig: at t = 0.9 s the obstacle's pixels come within the board's
-    self-window dilation of the target's in the left image (a 2D window merges them) and stay
+    """The reference paper's Fig. 7 in the mock rig: at t = 0.9 s the obstacle's pixels come within
+    the board's self-window dilation of the target's in the left image (a 2D window merges them) and stay
     >= 10 px away in the right one; then the other way round; at t = 0 it is outside both."""
     rig = mock_rig()
     s = scene("occlusion")

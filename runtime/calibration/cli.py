@@ -129,7 +129,9 @@ def add_calibrate_parser(subparsers: Any) -> argparse.ArgumentParser:
     hand_eye.add_argument("--cal", metavar="FILE", help="the camera's intrinsics calibration")
     _view_option(hand_eye)
 
-    pivot = kinds.add_parser("pivot", parents=[common, target], help="a tracked tool's tip (seed 004)")
+    pivot = kinds.add_parser(
+        "pivot", parents=[common, target], help="a tracked tool's tip, turned about it in a fixed divot"
+    )
     pivot.add_argument("--poses", metavar="JSON", help='tool poses: [{"R": 3x3, "t": [x, y, z]}, ...], m')
     pivot.add_argument(
         "--max-residual-m",

@@ -1,4 +1,4 @@
-"""Pivot ("hot spot") calibration of a tracked tool: seed 004, ``docs/tracking-math.md`` section 10.
+"""Pivot ("hot spot") calibration of a tracked tool (``docs/tracking-math.md`` section 10).
 
 The tool is turned about its tip, which rests in a fixed divot.  Pose ``k``
 maps tool to tracker coordinates, ``X = R_k X_tool + t_k``; the tip is the one

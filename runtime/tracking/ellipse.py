@@ -5,7 +5,7 @@ plain Python on scalars (no numpy in the hot path):
 
 * :func:`ellipse_from_moments`: raw moments ``m_ij`` (pixels) -> :class:`Ellipse`
   in pixels, by the eigenvalue form of ``docs/tracking-math.md`` section 2 (well defined at every
-  orientation, unlike the seed's ``cos 2 theta`` formula that is singular at
+  orientation, unlike the reference paper's ``cos 2 theta`` formula that is singular at
   +-45 degrees).
 * :func:`normalise_ellipse`: the same ellipse in normalised camera
   coordinates ``x = K^-1 [u, v, 1]``, transforming the second moments with

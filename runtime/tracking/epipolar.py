@@ -1,8 +1,9 @@
 """Epipolar geometry of the two views and the 3D self-window masks built from it.
 
-The host's share of 3D self-windowing (``docs/tracking-math.md`` section 9; the seed's division of labour):
-from the two cameras' poses, the fundamental matrix and the epipoles; from one board's frontier points,
-the two epipolar lines in the other board's image, sent to it as an ``EpipolarMask``.
+The host's share of 3D self-windowing (``docs/tracking-math.md`` section 9; the reference
+paper's division of labour): from the two cameras' poses, the fundamental matrix and the
+epipoles; from one board's frontier points, the two epipolar lines in the other board's
+image, sent to it as an ``EpipolarMask``.
 
 Conventions: pixel coordinates ``(u, v)`` of each board (origin at the top-left pixel's
 centre), homogeneous ``x = (u, v, 1)``; ``(R, t)`` maps camera 1 to camera 2,

@@ -1,6 +1,7 @@
-"""Where to look from next: rank candidate head poses by the predicted error-ellipsoid volume (seed 002).
+"""Where to look from next: rank candidate head poses by the predicted error-ellipsoid volume.
 
-Seed 002 re-estimates 3D points with their full covariance when a new view
+Kinoshita ("3D accuracy improvement from an image evaluation and viewpoint
+dependency") re-estimates 3D points with their full covariance when a new view
 comes and moves the camera to the viewpoint that minimises the error-ellipsoid
 volume.  Here the unknown is the target, with the minimal state
 
@@ -29,7 +30,7 @@ On pan-tilt heads whose camera centre sits on the pan and tilt axes (the mock
 rig: no hand-eye offset) turning a head does not change the direction it sees
 the target from, only where the target lands in the image; the differences
 between candidates then come from that alone (off-axis the image is larger and
-a pixel subtends less), and are modest.  Seed 002's 2-3x between viewpoints
+a pixel subtends less), and are modest.  Kinoshita's 2-3x between viewpoints
 needs cameras that translate: a hand-eye offset, or a moving base.
 """
 

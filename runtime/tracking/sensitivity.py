@@ -1,6 +1,6 @@
 """How a calibration error in the cameras' relative rotation ``R_b`` moves every estimated parameter.
 
-The seed's Table 2 was 9-11 % off in the distances and about 30 % in
+The reference paper's Table 2 was 9-11 % off in the distances and about 30 % in
 ``theta_y``, which its authors put down to the calibration of the cameras'
 initial rotations (``docs/tracking-math.md`` section 5).  This module makes that
 sensitivity visible, free of any pixel noise: the two images are the exact
@@ -64,7 +64,7 @@ class StereoScene(NamedTuple):
 class ParameterErrors(NamedTuple):
     """Differences of the estimated parameters (estimate minus reference)."""
 
-    depth_pct: tuple[float, float]  # Tz1, Tz2 (the seed's distance to each camera), % of the reference
+    depth_pct: tuple[float, float]  # Tz1, Tz2 (the paper's distance to each camera), % of the reference
     theta_z_deg: tuple[float, float]  # per view, deg, as line angles (modulo 180 deg)
     theta_y_deg: tuple[float, float]  # per view, deg, modulo 180 deg
     axis_deg: float  # angle between the symmetry axes (lines), deg: theta_y's sign-free summary

@@ -121,7 +121,7 @@ __all__ = [
 Matrix = NDArray[np.float64]
 
 #: Order of the estimate's parameters in :attr:`EstimateCovariance.parameters`: the
-#: centre in the camera-1 frame (m), the depths ``Tz1, Tz2`` (m, the seed's "distance to
+#: centre in the camera-1 frame (m), the depths ``Tz1, Tz2`` (m, the reference paper's "distance to
 #: each camera"), ``theta_z``, ``theta_y`` of each view (rad), and ``a_s, b_s`` (m).
 PARAMETERS = ("x", "y", "z", "depth1", "depth2", "theta_z1", "theta_z2", "theta_y1", "theta_y2", "a_s", "b_s")
 # The angles among them: an axis is a line, so their differences are taken modulo pi.
