@@ -41,12 +41,12 @@ a lab's loop never waits for a compiler inside a cycle.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.kernels import kernel
+from drivers.types import EpipolarMask
 from firmware_protocol import NO_POINT, WindowFlags
 
 U8 = NDArray[np.uint8]
@@ -54,56 +54,34 @@ U8 = NDArray[np.uint8]
 #: frontier value of "no point": (NO_POINT, NO_POINT, NO_POINT, NO_POINT).
 NO_FRONTIER: tuple[int, int, int, int] = (NO_POINT, NO_POINT, NO_POINT, NO_POINT)
 
-# A line whose distance from its stated epipole exceeds this (px, plus a relative part for far
-# epipoles) does not "pass through the epipole to f32 precision" (C4.6): refused BAD_VALUE.
-# Generous on purpose: a host's f32 rounding is ~1e-7 relative, so only a genuinely wrong line trips it.
-LINE_EPIPOLE_TOLERANCE_PX = 0.5
-LINE_EPIPOLE_TOLERANCE_REL = 1e-4
-
 # Flag bits as plain ints: IntFlag arithmetic costs about a microsecond a frame.
 _REACQUIRING = int(WindowFlags.REACQUIRING)
 _MASKED = int(WindowFlags.MASKED)
 _LOST = int(WindowFlags.LOST)
 
 
-@dataclass(frozen=True)
-class Wedge:
-    """One MASK_UPDATE's geometry: the epipole (px), two lines ``a u + b v + c = 0``, dilation (px)."""
+#: The name the simulated firmware imports for the mask it applies; the type is ``EpipolarMask``.
+Wedge = EpipolarMask
 
-    epipole: tuple[float, float]
-    line1: tuple[float, float, float]
-    line2: tuple[float, float, float]
-    dilation_px: int
 
-    def problem(self) -> str | None:
-        """Why the values are refused (BAD_VALUE), or None: finite, real lines through the epipole."""
-        values = (*self.epipole, *self.line1, *self.line2)
-        if not all(math.isfinite(x) for x in values):
-            return "non-finite value"
-        eu, ev = self.epipole
-        for name, (a, b, c) in (("line1", self.line1), ("line2", self.line2)):
-            norm = math.hypot(a, b)
-            if norm == 0.0:
-                return f"{name} has a = b = 0"
-            distance = abs(a * eu + b * ev + c) / norm
-            if distance > LINE_EPIPOLE_TOLERANCE_PX + LINE_EPIPOLE_TOLERANCE_REL * (abs(eu) + abs(ev)):
-                return f"{name} misses the epipole by {distance:.3g} px"
-        return None
+def _wedge_parameters(mask: EpipolarMask, out: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The mask as the chip kernels take it, written into ``out`` (9 floats) and returned:
+    ``a1 b1 c1 1/|(a1, b1)| a2 b2 c2 1/|(a2, b2)| dilation``.  Only for a mask without a
+    ``problem()``."""
+    (a1, b1, c1), (a2, b2, c2) = mask.line1, mask.line2
+    inverse1, inverse2 = 1.0 / math.hypot(a1, b1), 1.0 / math.hypot(a2, b2)
+    out[:] = (a1, b1, c1, inverse1, a2, b2, c2, inverse2, mask.dilation_px)
+    return out
 
-    def parameters(self, out: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The wedge as the chip kernels take it, written into ``out`` (9 floats) and returned:
-        ``a1 b1 c1 1/|(a1, b1)| a2 b2 c2 1/|(a2, b2)| dilation``.  Only for a wedge without a
-        ``problem``."""
-        (a1, b1, c1), (a2, b2, c2) = self.line1, self.line2
-        inverse1, inverse2 = 1.0 / math.hypot(a1, b1), 1.0 / math.hypot(a2, b2)
-        out[:] = (a1, b1, c1, inverse1, a2, b2, c2, inverse2, self.dilation_px)
-        return out
 
-    def keep(self, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]) -> U8:
-        """0/1 mask (height x width) of the region at column ``x0``, row ``y0``: the dilated wedge."""
-        keep = np.empty((height, width), dtype=np.uint8)
-        _keep_mask(self.parameters(np.empty(9)), x0, y0, centroid[0], centroid[1], keep)
-        return keep
+def mask_keep(
+    mask: EpipolarMask, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]
+) -> U8:
+    """0/1 mask (height x width) of the region at column ``x0``, row ``y0``: the dilated wedge that
+    holds ``centroid``."""
+    keep = np.empty((height, width), dtype=np.uint8)
+    _keep_mask(_wedge_parameters(mask, np.empty(9)), x0, y0, centroid[0], centroid[1], keep)
+    return keep
 
 
 class WindowTracker:
@@ -144,7 +122,7 @@ class WindowTracker:
         return self._target.copy()
 
     def process(
-        self, frame: U8, wedge: Wedge | None, epipole: tuple[float, float] | None
+        self, frame: U8, wedge: EpipolarMask | None, epipole: tuple[float, float] | None
     ) -> tuple[int, tuple[int, int, int, int, int, int], tuple[int, int, int, int]]:
         """``(flags, (m00, m10, m01, m20, m11, m02), (f_max_u, f_max_v, f_min_u, f_min_v))`` of a frame.
 
@@ -157,7 +135,7 @@ class WindowTracker:
             raise ValueError(f"a {frame.shape} frame for a {height} x {width} sensor")
         frame = np.ascontiguousarray(frame)  # the kernel's layout; a no-op for rendered frames
         if wedge is not None:
-            wedge.parameters(self._wedge)
+            _wedge_parameters(wedge, self._wedge)
         if epipole is not None:
             self._epipole[0], self._epipole[1] = epipole
         _window_step(
@@ -395,11 +373,11 @@ def _warm_up() -> None:
     ``drivers.kernels``), which must not happen inside a 1 ms cycle."""
     tracker = WindowTracker((0, 0, 4, 4), 4, 4, 2, 1)
     frame = np.ones((4, 4), dtype=np.uint8)
-    wedge = Wedge((2.0, -100.0), (1.0, 0.0, -2.0), (1.0, 0.01, -1.0), 1)
+    wedge = EpipolarMask((2.0, -100.0), (1.0, 0.0, -2.0), (1.0, 0.01, -1.0), 1)
     for _ in range(2):  # the second frame runs the self-windowed path
         tracker.process(frame, wedge, wedge.epipole)
     frontier_points(frame, 0, 0, (1.5, 1.5), (1.5, -100.0))
-    wedge.keep(0, 0, 4, 4, (1.5, 1.5))
+    mask_keep(wedge, 0, 0, 4, 4, (1.5, 1.5))
 
 
 _warm_up()

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.cpv_chip import Wedge, WindowTracker
+from drivers.cpv_chip import WindowTracker
 from drivers.types import EpipolarMask, Moments, WindowFeatures, WindowFlags
 from firmware_protocol import NO_POINT, SelfWindowMode
 
@@ -53,14 +53,14 @@ class CpvEmulator:
             raise ValueError(f"a {width} x {height} frame is too large for exact int64 moments")
         self.mode = mode
         self._tracker = WindowTracker((0, 0, width, height), width, height, int(mode), dilation_px, threshold)
-        self._wedge: Wedge | None = None
+        self._mask: EpipolarMask | None = None
         self._epipole: tuple[float, float] | None = None
         self.refused_masks = 0
 
     def reacquire(self) -> None:
         """Make the next frame's window the whole frame; a 3D mask is dropped, its epipole kept."""
         self._tracker.reacquire_next = True
-        self._wedge = None
+        self._mask = None
 
     def set_mask(self, mask: EpipolarMask) -> None:
         """Apply ``mask`` from the next frame on (3D mode; in other modes it is refused and counted).
@@ -68,11 +68,10 @@ class CpvEmulator:
         A mask with non-finite values or lines that miss its epipole is refused and counted,
         as the firmware NAKs it (SPEC.md C4.6); the mask in force stays.
         """
-        wedge = Wedge(mask.epipole, mask.line1, mask.line2, mask.dilation_px)
-        if self.mode != SelfWindowMode.MODE_3D or wedge.problem() is not None:
+        if self.mode != SelfWindowMode.MODE_3D or mask.problem() is not None:
             self.refused_masks += 1
             return
-        self._wedge = wedge
+        self._mask = mask
         self._epipole = mask.epipole
 
     def target_mask(self) -> NDArray[np.uint8]:
@@ -81,5 +80,5 @@ class CpvEmulator:
 
     def process(self, image: NDArray[np.uint8]) -> WindowFeatures:
         """Run one frame (uint8, height x width) through the chip; return the window's features."""
-        flags, m, frontier = self._tracker.process(image, self._wedge, self._epipole)
+        flags, m, frontier = self._tracker.process(image, self._mask, self._epipole)
         return WindowFeatures(Moments(*m), _FLAGS[flags], None if frontier[0] == NO_POINT else frontier)

@@ -9,6 +9,7 @@ pixel's centre.
 
 from __future__ import annotations
 
+import math
 from enum import IntFlag
 from typing import NamedTuple
 
@@ -69,18 +70,42 @@ class FeatureFrame(NamedTuple):
     windows: tuple[WindowFeatures, ...]
 
 
+#: A line whose distance from its stated epipole exceeds this (px, plus a relative part for far
+#: epipoles) does not "pass through the epipole to f32 precision" (SPEC.md C4.6): refused BAD_VALUE.
+#: Generous on purpose: a host's f32 rounding is ~1e-7 relative, so only a genuinely wrong line trips it.
+LINE_EPIPOLE_TOLERANCE_PX = 0.5
+LINE_EPIPOLE_TOLERANCE_REL = 1e-4
+
+
 class EpipolarMask(NamedTuple):
     """The 3D self-window mask of one board (``docs/tracking-math.md`` section 9 step 4), in its pixels.
 
     The board keeps only the pixels of its tentative pattern in the wedge at ``epipole``
     between ``line1`` and ``line2`` (``a u + b v + c = 0``, both through the epipole) that
-    holds the pattern's centroid, each line first moved ``dilation_px`` away from it.
+    holds the pattern's centroid, each line first moved ``dilation_px`` away from it.  The
+    same value is what the host sends, what MASK_UPDATE carries and what the chip applies
+    (``drivers.cpv_chip``).
     """
 
     epipole: tuple[float, float]
     line1: tuple[float, float, float]
     line2: tuple[float, float, float]
     dilation_px: int
+
+    def problem(self) -> str | None:
+        """Why a chip refuses the mask (BAD_VALUE), or None: finite, real lines through the epipole."""
+        values = (*self.epipole, *self.line1, *self.line2)
+        if not all(math.isfinite(x) for x in values):
+            return "non-finite value"
+        eu, ev = self.epipole
+        for name, (a, b, c) in (("line1", self.line1), ("line2", self.line2)):
+            norm = math.hypot(a, b)
+            if norm == 0.0:
+                return f"{name} has a = b = 0"
+            distance = abs(a * eu + b * ev + c) / norm
+            if distance > LINE_EPIPOLE_TOLERANCE_PX + LINE_EPIPOLE_TOLERANCE_REL * (abs(eu) + abs(ev)):
+                return f"{name} misses the epipole by {distance:.3g} px"
+        return None
 
 
 class BoardRequest(NamedTuple):

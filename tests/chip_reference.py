@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.cpv_chip import NO_FRONTIER, Wedge
+from drivers.cpv_chip import NO_FRONTIER
+from drivers.types import EpipolarMask
 from firmware_protocol import WindowFlags
 
 U8 = NDArray[np.uint8]
@@ -22,7 +23,9 @@ _MASKED = int(WindowFlags.MASKED)
 _LOST = int(WindowFlags.LOST)
 
 
-def wedge_keep(wedge: Wedge, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]) -> U8:
+def wedge_keep(
+    wedge: EpipolarMask, x0: int, y0: int, width: int, height: int, centroid: tuple[float, float]
+) -> U8:
     """0/1 mask (height x width) of the dilated wedge over the region at (x0, y0)."""
     u = np.arange(x0, x0 + width, dtype=np.float64)
     v = np.arange(y0, y0 + height, dtype=np.float64)
@@ -69,7 +72,7 @@ class ReferenceTracker:
         return self._target.copy()
 
     def process(
-        self, binary: U8, wedge: Wedge | None, epipole: tuple[float, float] | None
+        self, binary: U8, wedge: EpipolarMask | None, epipole: tuple[float, float] | None
     ) -> tuple[int, tuple[int, int, int, int, int, int], tuple[int, int, int, int]]:
         """``(flags, (m00, m10, m01, m20, m11, m02), (f_max_u, f_max_v, f_min_u, f_min_v))`` of a frame.
 

@@ -16,7 +16,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.cpv_chip import Wedge, WindowTracker, frontier_points
+from drivers.cpv_chip import WindowTracker, frontier_points, mask_keep
+from drivers.types import EpipolarMask
 from tests.chip_reference import ReferenceTracker, wedge_keep
 from tests.chip_reference import frontier_points as reference_frontier_points
 
@@ -49,7 +50,7 @@ def same_lines(got: tuple[int, ...], expected: tuple[int, ...], epipole: tuple[f
     return True
 
 
-def random_wedge(rng: np.random.Generator) -> Wedge:
+def random_wedge(rng: np.random.Generator) -> EpipolarMask:
     """Two lines through a random epipole (inside or far outside the frame)."""
     eu, ev = (rng.uniform(-2000, 2000), rng.uniform(-2000, 2000)) if rng.random() < 0.7 else (48.0, 40.0)
     lines = []
@@ -57,7 +58,7 @@ def random_wedge(rng: np.random.Generator) -> Wedge:
         angle = rng.uniform(0, math.pi)
         a, b = math.sin(angle), -math.cos(angle)
         lines.append((a, b, -(a * eu + b * ev)))
-    return Wedge((eu, ev), lines[0], lines[1], int(rng.integers(0, 3)))
+    return EpipolarMask((eu, ev), lines[0], lines[1], int(rng.integers(0, 3)))
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -93,7 +94,7 @@ def test_wedge_keep_and_frontier_points_match_the_reference() -> None:
         wedge = random_wedge(rng)
         centroid = (rng.uniform(0, WIDTH), rng.uniform(0, HEIGHT))
         x0, y0 = int(rng.integers(0, 20)), int(rng.integers(0, 20))
-        keep = wedge.keep(x0, y0, 50, 40, centroid)
+        keep = mask_keep(wedge, x0, y0, 50, 40, centroid)
         assert np.array_equal(keep, wedge_keep(wedge, x0, y0, 50, 40, centroid))
         pattern = (rng.random((40, 50)) < 0.02).astype(np.uint8)
         ours = frontier_points(pattern, x0, y0, centroid, wedge.epipole)

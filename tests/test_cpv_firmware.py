@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drivers.cpv_chip import NO_FRONTIER, Wedge, WindowTracker, frontier_points, unpack_rows
+from drivers.cpv_chip import NO_FRONTIER, WindowTracker, frontier_points, mask_keep, unpack_rows
 from drivers.cpv_emulator import CpvEmulator
+from drivers.types import EpipolarMask
 from firmware_protocol import (
     DeviceState,
     Message,
@@ -449,8 +450,8 @@ def test_time_sync_recovers_offset_and_drift() -> None:
 # ---------------------------------------------------------------------- masks, frontier, reacquire
 
 
-def mask_fields(window: int, first: int, wedge: Wedge | None = None) -> dict[str, Any]:
-    wedge = wedge or Wedge((0.0, -1000.0), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0)
+def mask_fields(window: int, first: int, wedge: EpipolarMask | None = None) -> dict[str, Any]:
+    wedge = wedge or EpipolarMask((0.0, -1000.0), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0)
     (a1, b1, c1), (a2, b2, c2) = wedge.line1, wedge.line2
     return {
         "window": window,
@@ -505,7 +506,7 @@ def test_mask_update_cuts_the_obstacle_away_within_two_frames() -> None:
     assert abs(target[0] - obstacle[0]) > 20  # the obstacle is in view, beside the target
     # A wedge from an epipole far above, between two lines 12 px either side of the target.
     e = (target[0], -5000.0)
-    wedge = Wedge(
+    wedge = EpipolarMask(
         e, line_through(e, (target[0] - 12, target[1])), line_through(e, (target[0] + 12, target[1])), 1
     )
     first = frames([m for _, m in hosts[0].received])[-1]["frame_id"] + 3
@@ -549,7 +550,7 @@ def test_mask_update_refusals() -> None:
     host = Host(make_device())
     host.hello()
     host.configure(mode=2)
-    bad_line = Wedge((10.0, 10.0), (1.0, 0.0, -50.0), (0.0, 1.0, -10.0), 0)  # line1 misses the epipole
+    bad_line = EpipolarMask((10.0, 10.0), (1.0, 0.0, -50.0), (0.0, 1.0, -10.0), 0)  # line1 misses the epipole
     host.send("MASK_UPDATE", **mask_fields(0, 0, bad_line))
     host.send("MASK_UPDATE", **mask_fields(1, 0))  # one window configured
     host.send("MASK_UPDATE", **{**mask_fields(0, 0), "line1_a": math.nan})
@@ -570,10 +571,10 @@ def test_wedge_and_frontier_edge_cases() -> None:
         8,
         11,
     )  # epipole below: nearest row
-    on_line = Wedge((9.5, -100.0), (1.0, 0.0, -9.5), (1.0, 0.0, -9.5), 0)
-    assert on_line.keep(0, 0, 20, 20, (9.5, 9.5)).all()  # a centroid on a line: that line does not cut
-    inside = Wedge((9.5, 9.5), (1.0, 0.0, -9.5), (0.0, 1.0, -9.5), 0)  # epipole inside the image
-    keep = inside.keep(0, 0, 20, 20, (12.0, 12.0))
+    on_line = EpipolarMask((9.5, -100.0), (1.0, 0.0, -9.5), (1.0, 0.0, -9.5), 0)
+    assert mask_keep(on_line, 0, 0, 20, 20, (9.5, 9.5)).all()  # a centroid on a line: that line does not cut
+    inside = EpipolarMask((9.5, 9.5), (1.0, 0.0, -9.5), (0.0, 1.0, -9.5), 0)  # epipole inside the image
+    keep = mask_keep(inside, 0, 0, 20, 20, (12.0, 12.0))
     assert keep[10:, 10:].all() and not keep[:9].any() and not keep[:, :9].any()
     tracker = WindowTracker((0, 0, 20, 20), 20, 20, 2, 1)
     flags, moments, frontier = tracker.process(np.zeros((20, 20), dtype=np.uint8), inside, (9.5, 9.5))
@@ -698,7 +699,7 @@ def script(dev: SimCpvFirmware) -> bytes:
     host.send(
         "MASK_UPDATE",
         **mask_fields(
-            0, 5, Wedge((60.0, -900.0), (1, 0.07, -60 + 0.07 * 900), (1, -0.07, -60 - 0.07 * 900), 2)
+            0, 5, EpipolarMask((60.0, -900.0), (1, 0.07, -60 + 0.07 * 900), (1, -0.07, -60 - 0.07 * 900), 2)
         ),
     )
     host.send("TIME_PING", host_time_us=5)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.cpv_chip import Wedge
+from drivers.cpv_chip import mask_keep
 from drivers.geometry import CameraIntrinsics, Pose, relative_pose, rotation_zyx
 from runtime.tracking.ellipse import Ellipse
 from runtime.tracking.epipolar import (
@@ -132,7 +132,7 @@ def test_a_line_like_blob_has_its_end_points_as_tangent_points() -> None:
 
 def test_masks_bound_the_target_in_the_other_view_and_pass_the_firmware_check() -> None:
     """The frontier points of a spheroid's silhouette in view 1 give lines in view 2 that pass
-    through view 2's epipole, are accepted by the board (Wedge.problem), and keep the target's
+    through view 2's epipole, are accepted by the board (``EpipolarMask.problem``), and keep the target's
     own image in view 2 while cutting away a point well above it."""
     left, right = verging_pair()
     f, e1, e2 = geometry(left, right)
@@ -150,10 +150,9 @@ def test_masks_bound_the_target_in_the_other_view_and_pass_the_firmware_check() 
     epipole2 = finite_epipole(e2, CENTRE)
     mask = mask_from_frontier(frontier, f, epipole2, CENTRE, 1)
     assert mask is not None
-    wedge = Wedge(mask.epipole, mask.line1, mask.line2, mask.dilation_px)
-    assert wedge.problem() is None
+    assert mask.problem() is None
     target2 = project(right, centre)
-    keep = wedge.keep(0, 0, 128, 128, (target2[0], target2[1]))
+    keep = mask_keep(mask, 0, 0, 128, 128, (target2[0], target2[1]))
     assert keep[round(target2[1]), round(target2[0])] == 1
     above = project(right, centre + np.array([0.0, -0.12, 0.0]))
     assert keep[round(above[1]), round(above[0])] == 0

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 from numba.core.registry import CPUDispatcher
 
-from drivers.cpv_chip import Wedge, WindowTracker, frontier_points
+from drivers.cpv_chip import WindowTracker, frontier_points
 from drivers.geometry import CameraIntrinsics, Pose
+from drivers.types import EpipolarMask
 from runtime.tracking.uncertainty import PixelNoise, moment_covariance
 from sim_backends.cia402.motion import Segment
 from sim_backends.cia402.physics import Axis, FollowingErrorMonitor, servo_period
@@ -44,7 +45,7 @@ def test_using_the_kernels_compiles_nothing_after_import() -> None:
     assert len(before) >= 10
     frame = np.zeros((64, 64), dtype=np.uint8)
     frame[20:30, 25:40] = 200
-    wedge = Wedge((32.0, -500.0), (1.0, 0.02, -42.0), (1.0, -0.02, -18.0), 1)
+    wedge = EpipolarMask((32.0, -500.0), (1.0, 0.02, -42.0), (1.0, -0.02, -18.0), 1)
     for mode in (0, 1, 2):
         tracker = WindowTracker((0, 0, 64, 64), 64, 64, mode, 2, 100)
         for _ in range(3):
