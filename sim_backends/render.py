@@ -1,21 +1,7 @@
 """Exact rendering of ellipsoids into a thresholdable grey frame.
 
-A pixel ``p = (u, v, 1)`` (u column, v row, centres at integers) shows the
-object iff its viewing ray meets the ellipsoid ``(X - c)^T Q (X - c) <= 1``.
-
-Derivation.  With the camera pose ``T_rig<-cam = (R, t)`` the ray is
-``X(l) = t + l w``, ``w = B p``, ``B = R K^-1``, ``l > 0``.  Put ``o = t - c``;
-then ``(o + l w)^T Q (o + l w) = 1`` is ``a l^2 + 2 b l + k = 0`` with
-``a = w^T Q w``, ``b = w^T Q o``, ``k = o^T Q o - 1``.  It has a real root iff
-``b^2 - a k >= 0``, i.e. ``w^T (Q o o^T Q - k Q) w >= 0``, a quadratic form
-in ``p``:
-
-    p^T C p >= 0,    C = B^T (Q o o^T Q - k Q) B.
-
-With the camera outside (``k > 0``) both roots have the sign of ``-b``, so a
-hit in front of the camera also needs ``b < 0``, a linear condition
-``f . p < 0`` with ``f = B^T Q o``: it selects the forward nappe of the cone.
-With the camera inside (``k <= 0``) every ray hits.
+A pixel shows an ellipsoid iff ``p^T C p >= 0`` and ``f . p < 0``, with ``C`` and ``f`` its
+exact image conic (``drivers.ellipsoid_image``, where the derivation is).
 
 When the ellipsoid lies wholly in front of the camera the conic is an
 ellipse (upper-left 2x2 block of ``C`` negative definite).  Its bounding box
@@ -37,6 +23,7 @@ import numpy as np
 from numba import types
 from numpy.typing import NDArray
 
+from drivers.ellipsoid_image import conic_terms, ray_basis
 from drivers.geometry import CameraIntrinsics, Pose
 from drivers.kernels import kernel
 
@@ -50,33 +37,6 @@ _BOX_MARGIN_PX = 1e-6
 def sphere_shape(radius: float) -> Matrix:
     """``Q`` of a sphere of ``radius`` (m): ``X^T Q X <= 1``."""
     return np.eye(3) / (radius * radius)
-
-
-def ray_basis(inverse_intrinsics: Matrix, camera: Pose) -> Matrix:
-    """``[R K^-1 | t]`` (3 x 4): the ray of pixel ``p`` is ``X(l) = t + l (R K^-1) p`` in the rig frame."""
-    rays = np.empty((3, 4))
-    rays[:, :3] = camera.rotation @ inverse_intrinsics
-    rays[:, 3] = camera.translation
-    return rays
-
-
-def image_conic(
-    inverse_intrinsics: Matrix, camera: Pose, centre: Matrix, shape: Matrix
-) -> tuple[Matrix, Matrix] | None:
-    """``(C, f)`` such that pixel ``p`` shows the ellipsoid iff ``p^T C p >= 0`` and ``f . p < 0``.
-
-    Returns None when the camera centre is inside (or on) the ellipsoid, in
-    which case every pixel shows it.  ``camera`` is ``T_rig<-cam``; ``centre``
-    (m) and ``shape`` (``Q``, 1/m^2) are in the rig frame.
-    """
-    rays = ray_basis(inverse_intrinsics, camera)
-    k, c00, c01, c02, c11, c12, c22, f0, f1, f2 = _conic_terms(
-        rays, np.ascontiguousarray(centre, dtype=float), np.ascontiguousarray(shape, dtype=float)
-    )
-    if k <= 0.0:
-        return None
-    conic = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
-    return conic, np.array((f0, f1, f2))
 
 
 def conic_bounding_box(
@@ -130,57 +90,14 @@ class FrameRenderer:
             image = out
             image.fill(self.background_level)
         for centre, shape in objects:
-            _render_object(rays, centre, shape, image, self.object_level)
+            terms = conic_terms(rays, centre, shape)
+            _render_object(*terms, image, self.object_level)
         return image
 
 
 # ------------------------------------------------------------------------------------ the kernels
 # See drivers.kernels.  As numpy, one object cost ~30 calls' worth of call overhead, far more than
 # its ~1000 pixels of arithmetic.
-_SHAPES = (types.Array(types.float64, 2, "C"), types.Array(types.float64, 2, "C", readonly=True))
-
-
-@kernel(
-    [types.UniTuple(types.float64, 10)(types.float64[:, ::1], types.float64[::1], q) for q in _SHAPES],
-)
-def _conic_terms(rays, centre, shape):
-    """``(k, c00, c01, c02, c11, c12, c22, f0, f1, f2)``: ``C``'s entries and ``f``, for ``k > 0``;
-    ``k <= 0``: the camera is inside (the rest is then meaningless).
-
-    One Gram matrix does it: with ``E = [B | o]`` (3 x 4), ``E^T Q E`` holds
-    ``B^T Q B``, ``f = B^T Q o`` and ``o^T Q o``, and
-    ``C = B^T (Q o o^T Q - k Q) B = f f^T - k B^T Q B``.
-    """
-    e = np.empty((3, 4))
-    for i in range(3):
-        e[i, 0], e[i, 1], e[i, 2] = rays[i, 0], rays[i, 1], rays[i, 2]
-        e[i, 3] = rays[i, 3] - centre[i]
-    qe = np.zeros((3, 4))  # Q E
-    for i in range(3):
-        for j in range(4):
-            for m in range(3):
-                qe[i, j] += shape[i, m] * e[m, j]
-    g = np.zeros((4, 4))  # E^T Q E
-    for i in range(4):
-        for j in range(i, 4):
-            for m in range(3):
-                g[i, j] += e[m, i] * qe[m, j]
-    k = g[3, 3] - 1.0
-    f0, f1, f2 = g[0, 3], g[1, 3], g[2, 3]
-    return (
-        k,
-        f0 * f0 - k * g[0, 0],
-        f0 * f1 - k * g[0, 1],
-        f0 * f2 - k * g[0, 2],
-        f1 * f1 - k * g[1, 1],
-        f1 * f2 - k * g[1, 2],
-        f2 * f2 - k * g[2, 2],
-        f0,
-        f1,
-        f2,
-    )
-
-
 @kernel(
     types.Tuple((types.boolean, *[types.float64] * 4))(*[types.float64] * 6),
 )
@@ -218,16 +135,10 @@ def _fill(image, c00, c01, c02, c11, c12, c22, f0, f1, f2, u0, u1, v0, v1, check
                 image[v, u] = level
 
 
-@kernel(
-    [
-        types.void(types.float64[:, ::1], types.float64[::1], q, types.uint8[:, ::1], types.uint8)
-        for q in _SHAPES
-    ],
-)
-def _render_object(rays, centre, shape, image, level):
-    """Draw one ellipsoid ``(centre, Q)`` into ``image`` at ``level`` (``FrameRenderer.render_rays``)."""
+@kernel(types.void(*[types.float64] * 10, types.uint8[:, ::1], types.uint8))
+def _render_object(k, c00, c01, c02, c11, c12, c22, f0, f1, f2, image, level):
+    """Draw one ellipsoid, given as its ``conic_terms``, into ``image`` at ``level``."""
     height, width = image.shape
-    k, c00, c01, c02, c11, c12, c22, f0, f1, f2 = _conic_terms(rays, centre, shape)
     if k <= 0.0:
         image[:, :] = level  # the camera is inside: every pixel shows the object
         return
@@ -252,11 +163,8 @@ def _warm_up() -> None:
     """Call the kernels once at import: a dispatcher's first call fills its type caches (~0.3 ms,
     ``drivers.kernels``), which must not happen inside a 1 ms cycle."""
     rays = np.array([[1.0, 0.0, -2.0, 0.0], [0.0, 1.0, -2.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
-    image = np.zeros((4, 4), dtype=np.uint8)
-    shape = sphere_shape(0.1)
-    for q in (shape, shape.copy()):
-        q.flags.writeable = q is shape  # both signatures: shared shapes are read-only
-        _render_object(rays, np.array([0.0, 0.0, 1.0]), q, image, np.uint8(1))
+    renderer = FrameRenderer(CameraIntrinsics(1.0, 1.0, 0.0, 0.0, 0.0, 4, 4), 1, 0)
+    renderer.render_rays(rays, [(np.array([0.0, 0.0, 1.0]), sphere_shape(0.1))])
     conic_bounding_box((-1.0, 0.0, 2.0, -1.0, 2.0, -3.0))
 
 

@@ -21,6 +21,7 @@ from sim_backends.settings import AxisPhysics
 ROOT = Path(__file__).resolve().parents[1]
 KERNEL_MODULES = (
     "drivers.cpv_chip",
+    "drivers.ellipsoid_image",
     "sim_backends.render",
     "runtime.tracking.uncertainty",
     "sim_backends.cia402.physics",

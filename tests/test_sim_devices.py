@@ -233,7 +233,7 @@ def test_world_never_rewinds():
 
 
 def test_fast_ray_basis_equals_the_drivers_geometry_pose():
-    from sim_backends.render import ray_basis
+    from drivers.ellipsoid_image import ray_basis
 
     _, head, _ = open_view("right")
     head.write(0.0, PERIOD, HeadSetpoint(0.3, -0.2))

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from drivers.ellipsoid_image import image_conic
 from drivers.geometry import CameraIntrinsics, Pose, rotation_zyx
-from sim_backends.render import FrameRenderer, conic_bounding_box, image_conic, sphere_shape
+from sim_backends.render import FrameRenderer, conic_bounding_box, sphere_shape
 
 TARGET, BACKGROUND = 200, 30
 

@@ -4,7 +4,7 @@ The reference paper's Table 2 was 9-11 % off in the distances and about 30 % in
 ``theta_y``, which its authors put down to the calibration of the cameras'
 initial rotations (``docs/tracking-math.md`` section 5).  This module makes that
 sensitivity visible, free of any pixel noise: the two images are the exact
-perspective projections of the true spheroid (``sim_backends.render.image_conic``,
+perspective projections of the true spheroid (``drivers.ellipsoid_image.image_conic``,
 the filled conic's moments), the estimator runs once with the true ``R_b`` (the
 *calibrated* estimate) and once per error with ``R_b' = Rot(axis, angle) R_b``,
 a rotation about camera 2's own x, y or z axis, ``T_b`` unchanged.  Each row gives
@@ -25,11 +25,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.ellipsoid_image import image_conic
 from drivers.geometry import CameraIntrinsics, Pose, camera_pose, look_at_angles, relative_pose, rotation_zyx
 from runtime.config import RigConfig
 from runtime.tracking.ellipse import ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
-from sim_backends.render import image_conic
 
 __all__ = [
     "DEFAULT_ANGLES_DEG",
