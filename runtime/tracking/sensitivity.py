@@ -1,16 +1,16 @@
 """How a calibration error in the cameras' relative rotation ``R_b`` moves every estimated parameter.
 
-The seed's Table 2 was 9-11 % off in the distances and about 30 % in
+The reference paper's Table 2 was 9-11 % off in the distances and about 30 % in
 ``theta_y``, which its authors put down to the calibration of the cameras'
-initial rotations (``tracking-math.md`` section 5).  This module makes that
+initial rotations (``docs/tracking-math.md`` section 5).  This module makes that
 sensitivity visible, free of any pixel noise: the two images are the exact
-perspective projections of the true spheroid (``sim_backends.render.image_conic``,
+perspective projections of the true spheroid (``drivers.ellipsoid_image.image_conic``,
 the filled conic's moments), the estimator runs once with the true ``R_b`` (the
 *calibrated* estimate) and once per error with ``R_b' = Rot(axis, angle) R_b``,
 a rotation about camera 2's own x, y or z axis, ``T_b`` unchanged.  Each row gives
 the change of every parameter against the calibrated estimate, so a zero error
 is a zero row; the calibrated estimate's own offset from the truth (the weak-
-perspective model's bias, section 4) is reported once beside them.
+perspective model's bias, ``docs/tracking-math.md`` section 4) is reported once beside them.
 
 ``rotation_sensitivity(scene)`` returns the table; ``mock_scene(rig)`` builds the
 mock rig's default scene (heads looking at the target, as the simulator starts).
@@ -25,11 +25,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.ellipsoid_image import image_conic
 from drivers.geometry import CameraIntrinsics, Pose, camera_pose, look_at_angles, relative_pose, rotation_zyx
 from runtime.config import RigConfig
 from runtime.tracking.ellipse import ellipse_from_moments, normalise_ellipse
 from runtime.tracking.spheroid import SpheroidEstimate, estimate_spheroid
-from sim_backends.render import image_conic
 
 __all__ = [
     "DEFAULT_ANGLES_DEG",
@@ -64,7 +64,7 @@ class StereoScene(NamedTuple):
 class ParameterErrors(NamedTuple):
     """Differences of the estimated parameters (estimate minus reference)."""
 
-    depth_pct: tuple[float, float]  # Tz1, Tz2 (the seed's distance to each camera), % of the reference
+    depth_pct: tuple[float, float]  # Tz1, Tz2 (the paper's distance to each camera), % of the reference
     theta_z_deg: tuple[float, float]  # per view, deg, as line angles (modulo 180 deg)
     theta_y_deg: tuple[float, float]  # per view, deg, modulo 180 deg
     axis_deg: float  # angle between the symmetry axes (lines), deg: theta_y's sign-free summary

@@ -1,7 +1,7 @@
-"""First-order uncertainty of the two-view spheroid estimate (``tracking-math.md`` section 10).
+"""First-order uncertainty of the two-view spheroid estimate (``docs/tracking-math.md`` section 10).
 
 ``Sigma_out = J Sigma_in J^T`` from the raw moments of both views, through
-ellipse (section 2), normalisation (section 3) and the spheroid (sections 4-5),
+ellipse, normalisation and the spheroid (``docs/tracking-math.md`` sections 2, 3 and 4-5),
 to the target's position and the other spheroid parameters.
 
 Public API:
@@ -38,7 +38,7 @@ at the mock's ``p = 2e-4``; the chip's first, full-frame window leaves stray pix
 for two or three frames), and the mean shift ``E[m] - m0 = p (sum_B phi - sum_{T0} phi)``
 (zero for the centroid, since ``B`` and ``T0`` are centrally symmetric; a bias of
 about ``0.2 sigma`` on the shape at the mock's ``p = 2e-4``).  A 3D self-window
-(section 9) only cuts the window further, so this is then a slight over-estimate.
+(``docs/tracking-math.md`` section 9) only cuts the window further, so this is then a slight over-estimate.
 
 *Quantisation.*  A moving target lands at a different sub-pixel phase every
 frame, so the digitisation error of its moments is noise, not a bias (it is
@@ -121,7 +121,7 @@ __all__ = [
 Matrix = NDArray[np.float64]
 
 #: Order of the estimate's parameters in :attr:`EstimateCovariance.parameters`: the
-#: centre in the camera-1 frame (m), the depths ``Tz1, Tz2`` (m, the seed's "distance to
+#: centre in the camera-1 frame (m), the depths ``Tz1, Tz2`` (m, the reference paper's "distance to
 #: each camera"), ``theta_z``, ``theta_y`` of each view (rad), and ``a_s, b_s`` (m).
 PARAMETERS = ("x", "y", "z", "depth1", "depth2", "theta_z1", "theta_z2", "theta_y1", "theta_y2", "a_s", "b_s")
 # The angles among them: an axis is a line, so their differences are taken modulo pi.
