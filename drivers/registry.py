@@ -36,6 +36,7 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.metadata
+import importlib.util
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple, TypeVar
@@ -73,27 +74,31 @@ class BackendSpec:
     """It simulates (reads the rig's ``[sim]`` table, knows the true target)."""
     runs: Literal["in the loop", "thread", "process"] = "in the loop"
     """Where its work runs besides the loop's calls: its own thread(s) or a process of its own."""
+    needs: tuple[str, ...] = ()
+    """The top-level modules it needs beyond gazeloop's own dependencies' (found, not imported,
+    when a rig is checked: a missing one is reported before anything opens)."""
 
 
 BOARDS: dict[str, BackendSpec] = {
     "sim": BackendSpec(
-        "sim_backends.devices", "open_sim_board", "check_sim_board", "the mock rig's simulated board",
+        "sim_backends.devices", "open_sim_board", "sim_backends.addresses:check_sim_board",
+        "the mock rig's simulated board",
         settings="sim", simulated=True,
     ),
     "serial": BackendSpec(
         "drivers.cpv_board", "open_cpv_board", "check_cpv_board", "a CPV board on a serial port or socket",
-        realtime_only="a CPV board streams its frames in real time", runs="thread",
+        realtime_only="a CPV board streams its frames in real time", runs="thread", needs=("serial",),
     ),
     "usb": BackendSpec(
         "drivers.cpv_board", "open_cpv_board", "check_cpv_board",
         "a CPV board on a vendor-class USB interface",
-        realtime_only="a CPV board streams its frames in real time", runs="thread",
+        realtime_only="a CPV board streams its frames in real time", runs="thread", needs=("usb",),
     ),
     "sim+pty": BackendSpec(
         "sim_backends.transported", "open_transported_board", "check_transported_board",
         "the mock rig's board as simulated firmware behind a pty, read by the serial driver",
         realtime_only="the simulated firmware streams its frames in real time", settings="sim",
-        simulated=True, runs="process",
+        simulated=True, runs="process", needs=("serial",),
     ),
     "replay": BackendSpec(
         "runtime.recording.devices", "open_replay_board", "check_replay",
@@ -102,25 +107,26 @@ BOARDS: dict[str, BackendSpec] = {
     "opencv": BackendSpec(
         "drivers.opencv_board", "open_opencv_board", "check_opencv_board",
         "a camera or video file, thresholded and self-windowed on the host",
-        realtime_only="a camera or video delivers its frames in real time", runs="thread",
+        realtime_only="a camera or video delivers its frames in real time", runs="thread", needs=("cv2",),
     ),
 }  # fmt: skip
 HEADS: dict[str, BackendSpec] = {
     "sim": BackendSpec(
-        "sim_backends.devices", "open_sim_head", "check_sim_head", "the mock rig's simulated head",
+        "sim_backends.devices", "open_sim_head", "sim_backends.addresses:check_sim_head",
+        "the mock rig's simulated head",
         settings="sim", simulated=True,
     ),
     "can": BackendSpec(
         "drivers.cia402.head", "open_can_head", "drivers.cia402.address:check_can_head",
         "two CiA 402 drives on a CAN bus",
         realtime_only="CAN drives keep their heartbeats and watchdogs in real time", settings="can",
-        runs="thread",
+        runs="thread", needs=("can", "canopen"),
     ),
     "sim+can": BackendSpec(
         "sim_backends.can_heads", "open_sim_can_head", "check_sim_can_head",
         "the mock rig's head as simulated CiA 402 drives on a virtual CAN bus, behind the CAN driver",
         realtime_only="simulated CAN drives send their heartbeats in real time", settings="can",
-        simulated=True, runs="thread",
+        simulated=True, runs="thread", needs=("can", "canopen"),
     ),
     "replay": BackendSpec(
         "runtime.recording.devices", "open_replay_head", "check_replay",
@@ -279,6 +285,25 @@ class DeviceContext:
         )
 
 
+def _find(kind: str, address: DeviceAddress) -> None:
+    """``BackendUnavailableError`` unless ``address``'s backend module and what it needs are
+    installed; imports none of them (a rig's check must not compile a simulator's kernels)."""
+    try:
+        spec = backend_spec(kind, address.scheme)
+    except BackendUnavailableError as err:
+        raise BackendUnavailableError(f"no {kind} backend for {address.text!r}: {err}") from None
+    for name in (*spec.needs, spec.module):
+        try:
+            found = importlib.util.find_spec(name)
+        except ImportError:  # a parent package that is missing
+            found = None
+        if found is None:
+            missing = name.partition(".")[0]
+            raise BackendUnavailableError(
+                f"the {address.scheme}:// {kind} backend needs {missing!r}, which is not installed"
+            )
+
+
 def _load(kind: str, address: DeviceAddress, function: str | None = None) -> Any:
     """The factory of ``address``'s backend (or ``function``: ``name`` of its module, or
     ``module:name``), imported."""
@@ -300,7 +325,7 @@ def _load(kind: str, address: DeviceAddress, function: str | None = None) -> Any
 
 def _check(kind: str, address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
     parsed = parse_address(address) if isinstance(address, str) else address
-    _load(kind, parsed)  # an unknown scheme or a missing library, as opening would find
+    _find(kind, parsed)  # an unknown scheme or a missing library, as opening would find
     check = backend_spec(kind, parsed.scheme).check
     if check is not None:
         _load(kind, parsed, check)(parsed, context)

@@ -49,6 +49,7 @@ from drivers.types import (
     TargetTruth,
 )
 from firmware_protocol import SELF_WINDOW_MODE_NAMES, SelfWindowMode
+from sim_backends.addresses import view_name
 from sim_backends.head_model import SimAxis
 from sim_backends.noise import BoardNoise
 from sim_backends.render import FrameRenderer, Matrix, sphere_shape
@@ -368,36 +369,9 @@ def _world_of(context: DeviceContext) -> SimWorld:
     return world
 
 
-def _view_name(address: DeviceAddress, kind: str, context: DeviceContext) -> str:
-    what, sep, view = address.target.partition("/")
-    if address.scheme.partition("+")[0] != "sim" or what != kind or not sep or not view or "/" in view:
-        raise ConfigurationError(
-            f"{address.text!r} is not a sim {kind} address: expected sim://{kind}/<view>"
-        )
-    if address.options:
-        raise ConfigurationError(f"{address.text!r}: sim:// addresses take no options")
-    if view != context.name:
-        raise ConfigurationError(
-            f"{address.text!r}: names view {view!r} but is configured for {context.name!r}"
-        )
-    return view
-
-
-def check_sim_board(address: DeviceAddress, context: DeviceContext) -> None:
-    """The registry's check of ``sim://board/<view>``: the address and its settings, building nothing."""
-    _view_name(address, "board", context)
-    context.settings_as(SimSettings, "sim")
-
-
-def check_sim_head(address: DeviceAddress, context: DeviceContext) -> None:
-    """The registry's check of ``sim://head/<view>``: the address and its settings, building nothing."""
-    _view_name(address, "head", context)
-    context.settings_as(SimSettings, "sim")
-
-
 def open_sim_board(address: DeviceAddress, context: DeviceContext) -> SimBoard:
     """The registry factory for ``sim://board/<view>``."""
-    _view_name(address, "board", context)
+    view_name(address, "board", context)
     world = _world_of(context)
     mode = SELF_WINDOW_MODE_NAMES[context.self_window]
     return SimBoard(f"sim board {context.name}", world, world.view(context), mode)
@@ -405,6 +379,6 @@ def open_sim_board(address: DeviceAddress, context: DeviceContext) -> SimBoard:
 
 def open_sim_head(address: DeviceAddress, context: DeviceContext) -> SimHead:
     """The registry factory for ``sim://head/<view>``."""
-    _view_name(address, "head", context)
+    view_name(address, "head", context)
     world = _world_of(context)
     return SimHead(f"sim head {context.name}", world, world.view(context))

@@ -37,8 +37,9 @@ from drivers.errors import ConfigurationError, DeviceNotFoundError, LifecycleErr
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
 from drivers.types import BoardRequest, FeatureFrame, TargetTruth
+from sim_backends.addresses import view_name
 from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, settings_from_options
-from sim_backends.devices import SimWorld, _view_name, _world_of
+from sim_backends.devices import SimWorld, _world_of
 from sim_backends.head_angles import AnglePublisher
 from sim_backends.links.pty_server import DeviceProcess, spawn_device_process
 from sim_backends.settings import SimSettings
@@ -169,7 +170,7 @@ def check_transported_board(address: DeviceAddress, context: DeviceContext) -> N
     """The registry's check of ``sim+pty://board/<view>``: the address, the driver's options and
     the ``[sim]`` settings the firmware must reproduce, starting nothing."""
     _transport(address)
-    _view_name(address, "board", context)
+    view_name(address, "board", context)
     BoardOptions.from_address(address, context)
     _firmware_options(context.settings_as(SimSettings, "sim+pty"), context)
 
@@ -177,7 +178,7 @@ def check_transported_board(address: DeviceAddress, context: DeviceContext) -> N
 def open_transported_board(address: DeviceAddress, context: DeviceContext) -> TransportedBoard:
     """The registry factory for ``sim+pty://board/<view>``."""
     transport = _transport(address)
-    _view_name(address, "board", context)
+    view_name(address, "board", context)
     world = _world_of(context)
     world.view(context)  # created now, so the head opened next shares it
     argv = [sys.executable, "-m", "sim_backends.cpv_firmware", TRANSPORTS[transport]]

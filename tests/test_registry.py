@@ -116,3 +116,12 @@ def test_loading_a_rig_imports_only_its_backends() -> None:
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "['can']"  # the lab rig's heads are can://; no simulator, no OpenCV
+
+
+def test_loading_a_rig_compiles_nothing() -> None:
+    probe = (
+        "import sys; from runtime.config import load_rig, mock_rig; mock_rig(); "
+        "print('numba' in sys.modules, 'cv2' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
