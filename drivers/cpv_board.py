@@ -130,8 +130,8 @@ class BoardOptions:
     """What the driver asks of the board: from the address's ``?key=value`` options and the rig.
 
     Address options: ``rate`` (Hz; default ``1 / period`` capped at the
-    board's maximum), ``threshold`` (grey level, default 128 or the rig's
-    ``[sim.board]`` threshold), ``dilation`` (px, default 2), ``mode``
+    board's maximum), ``threshold`` (grey level, default 128), ``dilation`` (px, default 2;
+    a simulated board's defaults are its simulator's, given by its backend), ``mode``
     (``none``, ``2d``, ``3d``; default the rig's ``tracking.self_window`` when that is none or 3d,
     else 2d if the board has it, else none; with a 3d rig only 3d is accepted),
     ``windows`` (``x0,y0,x1,y1;...``; default the whole sensor), ``reply_timeout``
@@ -148,13 +148,18 @@ class BoardOptions:
     answer_timeout_s: float = ANSWER_TIMEOUT_S
 
     @classmethod
-    def from_address(cls, address: DeviceAddress, context: DeviceContext | None = None) -> BoardOptions:
-        """Parse the options; ``ConfigurationError`` naming the address if one is malformed."""
+    def from_address(
+        cls,
+        address: DeviceAddress,
+        context: DeviceContext | None = None,
+        *,
+        threshold: int = 128,
+        dilation: int = 2,
+    ) -> BoardOptions:
+        """Parse the options (``threshold`` and ``dilation``: the defaults when the address sets
+        none); ``ConfigurationError`` naming the address if one is malformed."""
         opts = address.options
         _check_option_names(address)
-        board_settings = getattr(getattr(context, "settings", None), "board", None)
-        threshold = int(getattr(board_settings, "threshold", 128))
-        dilation = int(getattr(board_settings, "dilation_px", 2))
 
         # The rig's tracking.self_window; "2d" (the default) keeps "2d if the board has it, else none".
         rig_mode = getattr(context, "self_window", "2d")

@@ -166,13 +166,21 @@ def _transport(address: DeviceAddress) -> str:
     return transport
 
 
+def _driver_options(address: DeviceAddress, context: DeviceContext, settings: SimSettings) -> BoardOptions:
+    """The serial driver's options: the address's, with the simulated board's threshold and
+    dilation (``[sim.board]``) as the defaults, so that host and firmware agree."""
+    board = settings.board
+    return BoardOptions.from_address(address, context, threshold=board.threshold, dilation=board.dilation_px)
+
+
 def check_transported_board(address: DeviceAddress, context: DeviceContext) -> None:
     """The registry's check of ``sim+pty://board/<view>``: the address, the driver's options and
     the ``[sim]`` settings the firmware must reproduce, starting nothing."""
     _transport(address)
     view_name(address, "board", context)
-    BoardOptions.from_address(address, context)
-    _firmware_options(context.settings_as(SimSettings, "sim+pty"), context)
+    settings = context.settings_as(SimSettings, "sim+pty")
+    _driver_options(address, context, settings)
+    _firmware_options(settings, context)
 
 
 def open_transported_board(address: DeviceAddress, context: DeviceContext) -> TransportedBoard:
@@ -183,7 +191,7 @@ def open_transported_board(address: DeviceAddress, context: DeviceContext) -> Tr
     world.view(context)  # created now, so the head opened next shares it
     argv = [sys.executable, "-m", "sim_backends.cpv_firmware", TRANSPORTS[transport]]
     argv += _firmware_options(world.settings, context)
-    options = BoardOptions.from_address(address, context)
+    options = _driver_options(address, context, world.settings)
     return TransportedBoard(
         f"{address.scheme} board {context.name}", world, context.name, argv, context.period, options
     )

@@ -15,10 +15,11 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 
 import pytest
 
-from drivers.cpv_board import CpvBoard, open_cpv_board
+from drivers.cpv_board import BoardOptions, CpvBoard, open_cpv_board
 from drivers.errors import (
     ConfigurationError,
     DeviceAccessError,
@@ -419,3 +420,23 @@ def test_a_board_whose_process_is_killed_reports_its_outage_until_closed() -> No
         assert float(outage.split(" lost at ")[1].split(" s ")[0]) > 0.0
         counters = board.counters()
         assert counters["link_errors"] == 1 and counters["reconnects"] == 0
+
+
+def test_a_real_board_never_takes_the_simulators_settings_but_a_simulated_one_does() -> None:
+    from runtime.config import mock_rig
+    from sim_backends.transported import _driver_options
+
+    rig = mock_rig()
+    left, right = rig.view
+    sim = replace(rig.sim, board=replace(rig.sim.board, threshold=77))
+    rig = replace(
+        rig,
+        loop=replace(rig.loop, clock="realtime"),
+        view=(replace(left, board="serial:///dev/ttyACM9"), right),  # beside a sim:// head
+        sim=sim,
+    )
+    real = rig.device_context(rig.view[0], 0, {})
+    assert BoardOptions.from_address(parse_address(rig.view[0].board), real).threshold == 128
+    simulated = rig.device_context(rig.view[1], 0, {})
+    address = parse_address("sim+pty://board/right")
+    assert _driver_options(address, simulated, simulated.settings).threshold == 77
