@@ -1,4 +1,4 @@
-"""The CPV wire protocol v1: one source of truth for host, simulator and firmware.
+"""The CPV wire protocol v1 (1.1): one source of truth for host, simulator and firmware.
 
 Self-contained on purpose: it imports no other gazeloop package, so a
 firmware team can vendor this directory alone.  SPEC.md is the normative
@@ -42,6 +42,7 @@ from firmware_protocol.schema import (
     MESSAGES,
     NO_POINT,
     PROTOCOL_VERSION,
+    REFUSAL_COUNTER,
     SELF_WINDOW_MODE_NAMES,
     DeviceState,
     Direction,
@@ -66,6 +67,7 @@ __all__ = [
     "MESSAGES",
     "NO_POINT",
     "PROTOCOL_VERSION",
+    "REFUSAL_COUNTER",
     "SELF_WINDOW_MODE_NAMES",
     "Clause",
     "ClockFit",

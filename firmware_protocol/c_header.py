@@ -171,7 +171,7 @@ static inline size_t gzp_frame_encode(const gzp_header_t *h, const uint8_t *payl
 /* Decode one frame: enc holds the n bytes between two delimiters. On success
  * returns 0 and sets *h, and *payload / *len to the payload inside frame
  * (a buffer of GZP_MAX_FRAME_BYTES). Otherwise returns the NAK code, in the
- * order of SPEC.md section 7; *h holds what was found when 4 header bytes
+ * order of SPEC.md section 8; *h holds what was found when 4 header bytes
  * were decoded (a hint, see C6.11). */
 static inline int gzp_frame_decode(const uint8_t *enc, size_t n, uint8_t *frame, gzp_header_t *h,
                                    const uint8_t **payload, size_t *len)
@@ -260,8 +260,9 @@ def _message_code(spec: MessageSpec) -> str:
     lines.append("")
     # pack
     lines.append(
-        "/* Pack into p (room for GZP_MAX_PAYLOAD_BYTES): the payload length, or -GZP_NAK_BAD_VALUE. */"
+        "/* Pack into p (room for GZP_MAX_PAYLOAD_BYTES) in this version's layout (GZP_VERSION_MINOR):"
     )
+    lines.append(" * the payload length, or -GZP_NAK_BAD_VALUE. */")
     lines.append(f"static inline int gzp_pack_{name}(const gzp_{name}_t *m, uint8_t *p)")
     lines.append("{")
     lines.append("    size_t at = 0;")
@@ -293,19 +294,32 @@ def _message_code(spec: MessageSpec) -> str:
     lines.append("}")
     lines.append("")
     # unpack
-    lines.append("/* Unpack n payload bytes; newer_minor != 0 when the frame's minor version is newer than")
-    lines.append(" * GZP_VERSION_MINOR (extra bytes are then ignored, C5.2). Returns 0 or the NAK code. */")
-    lines.append(
-        f"static inline int gzp_unpack_{name}(gzp_{name}_t *m, const uint8_t *p, size_t n, int newer_minor)"
-    )
+    lines.append("/* Unpack n payload bytes of a frame of minor version frame_minor: a field appended in a")
+    lines.append(" * later minor version than the frame's is left 0; extra bytes are ignored only when")
+    lines.append(" * frame_minor is newer than GZP_VERSION_MINOR (C5.2). Returns 0 or the NAK code. */")
+    signature = f"gzp_unpack_{name}(gzp_{name}_t *m, const uint8_t *p, size_t n, unsigned frame_minor)"
+    lines.append(f"static inline int {signature}")
     lines.append("{")
     lines.append(f"    size_t at = 0, need = {spec.fixed_size};")
     lines.append("    memset(m, 0, sizeof *m);")
+    appended = [f for f in spec.fields if f.since]
+    for minor in sorted({f.since for f in appended}, reverse=True):
+        newer = sum(f.size for f in appended if f.since >= minor)
+        lines.append(f"    if (frame_minor < {minor})")
+        lines.append(f"        need = {spec.fixed_size - newer};")
+    if not appended:
+        lines.append("    (void)frame_minor;")
     lines.append("    if (n < need)")
     lines.append("        return GZP_NAK_BAD_LENGTH;")
     for f in spec.fields:
-        lines.append(_get(f, f"m->{f.name}", "at"))
-        lines.append(f"    at += {f.size};")
+        if f.since:
+            lines.append(f"    if (frame_minor >= {f.since}) {{")
+            lines.append("    " + _get(f, f"m->{f.name}", "at"))
+            lines.append(f"        at += {f.size};")
+            lines.append("    }")
+        else:
+            lines.append(_get(f, f"m->{f.name}", "at"))
+            lines.append(f"    at += {f.size};")
     if g:
         lines.append(f"    m->{g.count_field} = p[at++];")
         lines.append(f"    if (m->{g.count_field} > GZP_{upper}_MAX_{g.name.upper()})")
@@ -317,7 +331,7 @@ def _message_code(spec: MessageSpec) -> str:
         lines.append(f"    if (m->{b.length_field} > GZP_{upper}_MAX_{b.name.upper()})")
         lines.append("        return GZP_NAK_BAD_LENGTH;")
         lines.append(f"    need += m->{b.length_field};")
-    lines.append("    if (n < need || (n > need && !newer_minor))")
+    lines.append("    if (n < need || (n > need && frame_minor <= GZP_VERSION_MINOR))")
     lines.append("        return GZP_NAK_BAD_LENGTH;")
     if g:
         lines.append(f"    for (unsigned i = 0; i < m->{g.count_field}; i++) {{")
@@ -347,13 +361,13 @@ def _dispatch() -> str:
     unpack = [
         "/* Unpack the payload of any type; returns 0, or GZP_NAK_UNKNOWN_TYPE, BAD_LENGTH, BAD_VALUE. */",
         "static inline int gzp_unpack(uint8_t type, gzp_message_t *m, const uint8_t *p, size_t n,",
-        "                             int newer_minor)",
+        "                             unsigned frame_minor)",
         "{",
         "    switch (type) {",
     ]
     for s in MESSAGES:
         unpack.append(f"    case GZP_TYPE_{s.name}:")
-        unpack.append(f"        return gzp_unpack_{_c_name(s)}(&m->{_c_name(s)}, p, n, newer_minor);")
+        unpack.append(f"        return gzp_unpack_{_c_name(s)}(&m->{_c_name(s)}, p, n, frame_minor);")
     unpack += ["    default:", "        return GZP_NAK_UNKNOWN_TYPE;", "    }", "}"]
     pack = [
         "/* Pack a message of any type; returns the payload length, or a negative NAK code. */",

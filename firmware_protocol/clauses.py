@@ -11,7 +11,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from firmware_protocol.schema import MAX_ENCODED_BYTES, MAX_FRAME_BYTES, MAX_PAYLOAD_BYTES, MAX_WINDOWS
+from firmware_protocol.schema import (
+    MAX_ENCODED_BYTES,
+    MAX_FRAME_BYTES,
+    MAX_PAYLOAD_BYTES,
+    MAX_WINDOWS,
+    PROTOCOL_VERSION,
+    VERSION_BYTE,
+)
 
 #: a device answers HELLO (CAPABILITIES or NAK) within this time, s.
 HELLO_REPLY_S = 0.050
@@ -126,7 +133,8 @@ CLAUSES: tuple[Clause, ...] = (
         "C3.1",
         "Version byte",
         "Header byte 0 is the protocol version the frame is encoded in: major in bits 7-4, minor in bits "
-        "3-0. This specification is version 1.0 (0x10).",
+        f"3-0. This specification is version {PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]} "
+        f"(0x{VERSION_BYTE:02X}).",
     ),
     Clause(
         "C3.2",

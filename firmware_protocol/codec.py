@@ -96,17 +96,19 @@ def _plain(value: Any) -> Any:
 
 
 class _Layout:
-    """A message spec compiled to ``struct`` objects, built once per type at import."""
+    """A message spec compiled to ``struct`` objects for one minor version, built once at import."""
 
-    def __init__(self, spec: MessageSpec) -> None:
+    def __init__(self, spec: MessageSpec, minor: int) -> None:
         self.spec = spec
-        self.names = tuple(f.name for f in spec.fields)
-        codes = "".join(f.code for f in spec.fields)
+        self.minor = minor
+        self.fields = spec.fields_for(minor)
+        self.names = tuple(f.name for f in self.fields)
+        codes = "".join(f.code for f in self.fields)
         codes += "B" if spec.group else ""
         codes += "H" if spec.blob else ""
         self.fixed = struct.Struct("<" + codes)
-        self.text = {f.name: f.size for f in spec.fields if f.is_text}  # name -> bytes
-        self.floats = frozenset(f.name for f in spec.fields if f.code == "f")
+        self.text = {f.name: f.size for f in self.fields if f.is_text}  # name -> bytes
+        self.floats = frozenset(f.name for f in self.fields if f.code == "f")
         group = spec.group
         self.item_names = tuple(f.name for f in group.fields) if group else ()
         self.item_codes = "".join(f.code for f in group.fields) if group else ""
@@ -123,7 +125,15 @@ class _Layout:
         return s
 
 
-_LAYOUTS: dict[int, _Layout] = {int(t): _Layout(s) for t, s in SPECS.items()}
+#: (type id, minor version) -> layout, for every minor version up to this package's.
+_LAYOUTS: dict[tuple[int, int], _Layout] = {
+    (int(t), minor): _Layout(s, minor) for t, s in SPECS.items() for minor in range(PROTOCOL_VERSION[1] + 1)
+}
+
+
+def _layout(type_id: int, minor: int) -> _Layout | None:
+    """The layout of a frame of ``minor`` (a newer minor is read as far as this version knows, C5.2)."""
+    return _LAYOUTS.get((type_id, min(minor, PROTOCOL_VERSION[1])))
 
 
 # ---------------------------------------------------------------- building messages
@@ -157,24 +167,32 @@ def message(
     *,
     seq: int = 0,
     device_time_us: int = 0,
-    version: tuple[int, int] = PROTOCOL_VERSION,
+    version: tuple[int, int] | None = None,
     **fields: Any,
 ) -> Message:
     """Build a checked ``Message`` of type ``kind`` (a MessageType, its name or its id).
 
-    Every field of the type must be given, and no other; a repeated group is
-    an iterable of mappings, a blob is ``bytes``.  Raises ``FieldValueError``
-    for anything that does not fit its wire type or the payload limit.
+    Every field the type has in ``version`` must be given, and no other (a
+    field appended in a later minor version is not part of an older one's
+    message); a repeated group is an iterable of mappings, a blob is
+    ``bytes``.  Raises ``FieldValueError`` for anything that does not fit its
+    wire type or the payload limit.  ``version`` defaults to the newest one
+    this package speaks whose fields are the ones given: a caller written for
+    1.0, which does not know the fields 1.1 appended, still builds (and
+    encodes) the 1.0 message it always did.
     """
     try:
         spec = spec_for(kind)
     except KeyError:
         raise FieldValueError(f"no message type {kind!r}") from None
+    if version is None:
+        version = _version_of(spec, fields)
+    own = spec.fields_for(min(version[1], PROTOCOL_VERSION[1]))
     if not 0 <= seq <= 0xFFFF:
         raise FieldValueError(f"seq {seq} is outside u16")
     if not 0 <= device_time_us < 1 << 64:
         raise FieldValueError(f"device_time_us {device_time_us} is outside u64")
-    expected = [f.name for f in spec.fields]
+    expected = [f.name for f in own]
     expected += [spec.group.name] if spec.group else []
     expected += [spec.blob.name] if spec.blob else []
     missing = [n for n in expected if n not in fields]
@@ -182,9 +200,9 @@ def message(
     if missing or unknown:
         raise FieldValueError(f"{spec.name}: missing fields {missing}, unknown fields {unknown}")
     values: dict[str, Any] = {}
-    for f in spec.fields:
+    for f in own:
         values[f.name] = _check_field(f, fields[f.name], f"{spec.name}.{f.name}")
-    size = spec.fixed_size
+    size = spec.fixed_size - sum(f.size for f in spec.fields if f not in own)
     if spec.group:
         g = spec.group
         items = []
@@ -213,12 +231,27 @@ def message(
     return Message(spec.type, MappingProxyType(values), seq, device_time_us, version)
 
 
+def _version_of(spec: MessageSpec, fields: Mapping[str, Any]) -> tuple[int, int]:
+    """The newest version whose fixed fields are those of ``fields`` (this package's if none is)."""
+    given = {f.name for f in spec.fields if f.name in fields}
+    for minor in range(PROTOCOL_VERSION[1], -1, -1):
+        if given == {f.name for f in spec.fields_for(minor)}:
+            return (PROTOCOL_VERSION[0], minor)
+    return PROTOCOL_VERSION
+
+
+def _layout_of(msg: Message) -> _Layout:
+    layout = _layout(int(msg.type), msg.version[1])
+    assert layout is not None  # every MessageType has a spec
+    return layout
+
+
 # ---------------------------------------------------------------- encoding
 
 
 def encode_payload(msg: Message) -> bytes:
-    """The payload bytes of ``msg`` (FieldValueError if a value does not fit)."""
-    layout = _LAYOUTS[int(msg.type)]
+    """The payload bytes of ``msg`` in its version's layout (FieldValueError if a value does not fit)."""
+    layout = _layout_of(msg)
     spec = layout.spec
     f = msg.fields
     try:
@@ -243,7 +276,9 @@ def encode_payload(msg: Message) -> bytes:
         payload = layout.fixed.pack(*values) + tail
     except (struct.error, KeyError, TypeError, AttributeError, OverflowError) as err:
         # a hand-built Message: let message() name the offending field
-        message(msg.type, seq=msg.seq, device_time_us=msg.device_time_us, **dict(msg.fields))
+        message(
+            msg.type, seq=msg.seq, device_time_us=msg.device_time_us, version=msg.version, **dict(msg.fields)
+        )
         raise FieldValueError(f"{spec.name}: {err}") from err
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise FieldValueError(f"{spec.name}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
@@ -272,9 +307,10 @@ def encode(msg: Message) -> bytes:
 def decode_frame(data: bytes) -> Message:
     """Decode one COBS-encoded frame (the bytes between two delimiters, without the 0x00).
 
-    Checks, in this order (SPEC.md §7): COBS (``CobsError``), size
-    (``LengthError`` if shorter than header + CRC, ``OversizedError`` if
-    longer than MAX_FRAME_BYTES), CRC (``CrcError``), major version
+    Checks, in this order (SPEC.md §8): encoded size (``OversizedError`` if
+    longer than MAX_ENCODED_BYTES, whatever its COBS), COBS (``CobsError``),
+    decoded size (``LengthError`` if shorter than header + CRC,
+    ``OversizedError`` if longer than MAX_FRAME_BYTES), CRC (``CrcError``), major version
     (``VersionError``), type (``UnknownTypeError``), payload length
     (``LengthError``; extra bytes are allowed only from a newer minor
     version and are ignored) and counts (``FieldValueError``).
@@ -308,7 +344,7 @@ def parse_frame(raw: bytes) -> Message:
         raise VersionError(
             f"protocol major version {major}, this is {PROTOCOL_VERSION[0]}", seq=seq, type_id=type_id
         )
-    layout = _LAYOUTS.get(type_id)
+    layout = _layout(type_id, minor)
     if layout is None:
         raise UnknownTypeError(f"unknown message type 0x{type_id:02x}", seq=seq, type_id=type_id)
     spec = layout.spec
@@ -385,9 +421,8 @@ def check_values(msg: Message) -> list[str]:
     answer NAK BAD_VALUE.  Bit fields (``flags``, ``features``) are not checked:
     unknown bits are reserved and ignored.
     """
-    spec = SPECS[msg.type]
     problems = []
-    fields: Iterable[tuple[Field, Any]] = ((f, msg.fields[f.name]) for f in spec.fields)
+    fields: Iterable[tuple[Field, Any]] = ((f, msg.fields[f.name]) for f in _layout_of(msg).fields)
     for f, v in fields:
         if f.values is not None and f.unit == "enum" and v not in f.values:
             problems.append(f"{f.name}={v} is not one of {dict(f.values)}")

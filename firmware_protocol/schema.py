@@ -17,7 +17,11 @@ Payload layout of every message, in this order (SPEC.md §4):
 The count and the length are derived on encode and are not part of a
 ``Message``'s fields.  A later minor version may only append fields after all
 of these, so a receiver that knows less reads what it knows and ignores the
-rest (SPEC.md §8).
+rest (SPEC.md C5.2).  A field appended in minor version ``m`` is declared with
+``since=m``, after every older field; only messages without a group or a blob
+have such fields (so they directly follow the fixed fields).  A frame of an
+older minor version carries only the fields its version had
+(``MessageSpec.fields_for``).
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from types import MappingProxyType
 # ---------------------------------------------------------------- constants
 
 #: (major, minor) of the protocol this package speaks.
-PROTOCOL_VERSION: tuple[int, int] = (1, 0)
+PROTOCOL_VERSION: tuple[int, int] = (1, 1)
 
 #: version byte of the header: major in the high nibble, minor in the low one.
 VERSION_BYTE: int = PROTOCOL_VERSION[0] << 4 | PROTOCOL_VERSION[1]
@@ -178,6 +182,7 @@ class Field:
     unit: str = ""
     doc: str = ""
     values: Mapping[int, str] | None = None
+    since: int = 0  # the minor version that appended the field (0: in every 1.x)
 
     @property
     def size(self) -> int:
@@ -201,6 +206,9 @@ class Group:
     fields: tuple[Field, ...]
     max_count: int
     doc: str = ""
+    #: the fewest items a valid message has (a device refuses fewer BAD_VALUE, C6.4); the codec
+    #: itself decodes 0 .. max_count, as C4.2 says.
+    min_count: int = 0
 
     @property
     def item_size(self) -> int:
@@ -232,6 +240,10 @@ class MessageSpec:
     def name(self) -> str:
         return self.type.name
 
+    def fields_for(self, minor: int) -> tuple[Field, ...]:
+        """The fixed fields a frame of minor version ``minor`` carries (newer minors: all known)."""
+        return tuple(f for f in self.fields if f.since <= minor)
+
     @property
     def fixed_size(self) -> int:
         """Bytes before the group items and the blob (fields, count, length)."""
@@ -251,8 +263,15 @@ class MessageSpec:
         return self.fixed_size + group + self.max_blob_bytes
 
 
-def _f(name: str, code: str, unit: str = "", doc: str = "", values: Mapping[int, str] | None = None) -> Field:
-    return Field(name, code, unit, doc, MappingProxyType(dict(values)) if values else None)
+def _f(
+    name: str,
+    code: str,
+    unit: str = "",
+    doc: str = "",
+    values: Mapping[int, str] | None = None,
+    since: int = 0,
+) -> Field:
+    return Field(name, code, unit, doc, MappingProxyType(dict(values)) if values else None, since)
 
 
 _STATE_VALUES = {int(s): s.name for s in DeviceState}
@@ -282,6 +301,20 @@ _WINDOW_FEATURES = (
 
 _NAK_VALUES = {int(c): c.name for c in NakCode}
 
+#: STATUS's counters of intact frames refused, appended in 1.1: (field name without ``rx_``, NAK code).
+_REFUSAL_COUNTERS = (
+    ("unknown_type", "UNKNOWN_TYPE"),
+    ("bad_length", "BAD_LENGTH"),
+    ("bad_value", "BAD_VALUE"),
+    ("bad_state", "BAD_STATE"),
+    ("bad_version", "UNSUPPORTED_VERSION"),
+    ("busy", "BUSY"),
+)
+#: STATUS field counting the intact frames refused with each NAK code (1.1; C6.11).
+REFUSAL_COUNTER: Mapping[NakCode, str] = MappingProxyType(
+    {NakCode[code]: f"rx_{name}" for name, code in _REFUSAL_COUNTERS}
+)
+
 MESSAGES: tuple[MessageSpec, ...] = (
     MessageSpec(
         MessageType.HELLO,
@@ -290,8 +323,8 @@ MESSAGES: tuple[MessageSpec, ...] = (
         "it stops streaming and clears the configuration.",
         "CAPABILITIES, or NAK UNSUPPORTED_VERSION",
         (
-            _f("protocol_major", "B", "", "major version the host speaks (1)"),
-            _f("protocol_minor", "B", "", "minor version the host speaks (0)"),
+            _f("protocol_major", "B", "", "major version the host speaks: the header's major (1)"),
+            _f("protocol_minor", "B", "", "minor version the host speaks: the header's minor (1)"),
             _f("host_time_us", "Q", "us", "host clock at send (equal to the header's time field)"),
         ),
     ),
@@ -319,6 +352,7 @@ MESSAGES: tuple[MessageSpec, ...] = (
             MAX_WINDOWS,
             "the windows, 1 .. max_windows; their order is the order of FEATURE_FRAME's windows. "
             "With a self-window mode each is the initial (and re-acquisition) window.",
+            min_count=1,
         ),
     ),
     MessageSpec(
@@ -425,6 +459,7 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("firmware_patch", "B", "", "firmware version, patch"),
             _f("firmware_name", "16s", "text", "firmware name, UTF-8, NUL-padded"),
             _f("board_serial", "16s", "text", "board serial number, UTF-8, NUL-padded"),
+            _f("hello_seq", "H", "", "the header seq of the HELLO this answers (1.1)", since=1),
         ),
     ),
     MessageSpec(
@@ -444,6 +479,10 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("frames_dropped", "I", "frames", "captured frames whose FEATURE_FRAME was not sent"),
             _f("naks_sent", "I", "frames", "NAKs sent"),
             _f("overruns", "I", "events", "receive-buffer overflows (bytes from the host were lost)"),
+            *(
+                _f(f"rx_{name}", "I", "frames", f"intact received frames NAKed {code} (1.1)", since=1)
+                for name, code in _REFUSAL_COUNTERS
+            ),
         ),
     ),
     MessageSpec(
@@ -465,7 +504,14 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("frame_id", "I", "", "+1 per captured frame since START (gaps are lost frames); wraps"),
             _f("exposure_time_us", "Q", "us", "device clock at the middle of the exposure"),
         ),
-        Group("windows", "window_count", _WINDOW_FEATURES, MAX_WINDOWS, "one per configured window"),
+        Group(
+            "windows",
+            "window_count",
+            _WINDOW_FEATURES,
+            MAX_WINDOWS,
+            "one per configured window",
+            min_count=1,
+        ),
     ),
     MessageSpec(
         MessageType.RAW_CHUNK,
@@ -509,6 +555,12 @@ def _check_catalogue() -> None:
         if s.blob:
             names += [s.blob.name, s.blob.length_field]
         assert len(set(names)) == len(names), f"{s.name}: duplicate field name"
+        since = [f.since for f in s.fields]
+        assert since == sorted(since), f"{s.name}: an appended field before an older one"
+        assert not (since and since[-1] and (s.group or s.blob)), (
+            f"{s.name}: fields appended to a message with a group or blob"
+        )
+        assert all(f.since <= PROTOCOL_VERSION[1] for f in s.fields), f"{s.name}: field from the future"
         for f in (*s.fields, *(s.group.fields if s.group else ())):
             assert f.is_text or f.code in C_TYPES, f"{s.name}.{f.name}: unsupported code {f.code}"
     assert set(SPECS) == set(MessageType), "every MessageType needs a spec"

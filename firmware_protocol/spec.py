@@ -77,7 +77,13 @@ def constants() -> str:
 
 def header() -> str:
     rows = [
-        (0, 1, "version", "u8", "major << 4 | minor; 0x10 for v1.0"),
+        (
+            0,
+            1,
+            "version",
+            "u8",
+            f"major << 4 | minor; 0x{VERSION_BYTE:02X} for v{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
+        ),
         (1, 1, "type", "u8", "message type id (§4)"),
         (2, 2, "seq", "u16", "sender's sequence number, +1 per frame, wraps"),
         (
@@ -120,7 +126,9 @@ def message_table(spec: MessageSpec) -> str:
         offset += f.size
     g, b = spec.group, spec.blob
     if g:
-        rows.append((offset, 1, g.count_field, "u8", "", f"number of {g.name}, 0 .. {g.max_count}"))
+        rows.append(
+            (offset, 1, g.count_field, "u8", "", f"number of {g.name}, {g.min_count} .. {g.max_count}")
+        )
         offset += 1
     if b:
         rows.append(
@@ -141,13 +149,26 @@ def message_table(spec: MessageSpec) -> str:
             o += f.size
         out.append(f"Each of {g.name} ({g.item_size} bytes):\n")
         out.append(_table(head, item_rows))
-    size = (
-        f"{spec.min_payload} bytes"
-        if spec.min_payload == spec.max_payload
-        else f"{spec.min_payload} to {spec.max_payload} bytes"
-    )
-    out.append(f"Payload: {size}.\n")
+    out.append(f"Payload: {_payload_size(spec)}.\n")
     return "\n".join(out)
+
+
+def _bytes(n: int) -> str:
+    return f"{n} byte" if n == 1 else f"{n} bytes"
+
+
+def _payload_size(spec: MessageSpec) -> str:
+    """The payload's size in this version, and in each older minor version that had fewer fields."""
+    if spec.min_payload == spec.max_payload:
+        size = _bytes(spec.min_payload)
+    else:
+        size = f"{spec.min_payload} to {_bytes(spec.max_payload)}"
+    older = []
+    for minor in range(PROTOCOL_VERSION[1]):
+        appended = sum(f.size for f in spec.fields if f.since > minor)
+        if appended:
+            older.append(f"{_bytes(spec.min_payload - appended)} in {PROTOCOL_VERSION[0]}.{minor}")
+    return size + (f" ({', '.join(older)})" if older else "")
 
 
 def messages() -> str:

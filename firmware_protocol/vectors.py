@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from firmware_protocol import cobs
-from firmware_protocol.codec import Message, crc32, decode_frame, encode, encode_frame, message
+from firmware_protocol.codec import (
+    Message,
+    crc32,
+    decode_frame,
+    encode,
+    encode_frame,
+    encode_payload,
+    message,
+)
 from firmware_protocol.errors import ProtocolError
 from firmware_protocol.schema import NO_POINT, PROTOCOL_VERSION, SPECS
 
@@ -62,31 +70,38 @@ def vectors() -> list[tuple[str, Message]]:
     t0 = 1_700_000_000_000_000  # a host clock in us
     d0 = 12_345_678  # a device clock in us
     disc = _window(0, (316, 20224, 18960, 1300000, 1138000, 1142000))  # a disc near (64, 60)
+    capabilities = dict(
+        protocol_major=1,
+        sensor_width=128,
+        sensor_height=128,
+        pixel_format=0,
+        max_frame_rate_hz=1000,
+        max_windows=4,
+        moment_bytes=8,
+        features=7,
+        firmware_major=1,
+        firmware_minor=2,
+        firmware_patch=3,
+        firmware_name="cpv-fw",
+        board_serial="SN-000042",
+    )
+    status = dict(state=3, rx_crc_errors=1, rx_framing_errors=2, frames_dropped=3, naks_sent=4, overruns=0)
+    refusals = dict(
+        rx_unknown_type=5, rx_bad_length=6, rx_bad_value=7, rx_bad_state=8, rx_bad_version=9, rx_busy=10
+    )
     return [
         (
             "hello",
-            message("HELLO", seq=0, device_time_us=t0, protocol_major=1, protocol_minor=0, host_time_us=t0),
+            message("HELLO", seq=0, device_time_us=t0, protocol_major=1, protocol_minor=1, host_time_us=t0),
         ),
         (
             "capabilities",
+            message("CAPABILITIES", seq=0, device_time_us=d0, protocol_minor=1, hello_seq=0, **capabilities),
+        ),
+        (
+            "capabilities_v1_0",  # a 1.0 device's answer: no hello_seq (a 1.1 receiver reads it all the same)
             message(
-                "CAPABILITIES",
-                seq=0,
-                device_time_us=d0,
-                protocol_major=1,
-                protocol_minor=0,
-                sensor_width=128,
-                sensor_height=128,
-                pixel_format=0,
-                max_frame_rate_hz=1000,
-                max_windows=4,
-                moment_bytes=8,
-                features=7,
-                firmware_major=1,
-                firmware_minor=2,
-                firmware_patch=3,
-                firmware_name="cpv-fw",
-                board_serial="SN-000042",
+                "CAPABILITIES", seq=0, device_time_us=d0, version=(1, 0), protocol_minor=0, **capabilities
             ),
         ),
         (
@@ -146,17 +161,11 @@ def vectors() -> list[tuple[str, Message]]:
         ),
         (
             "status_streaming",
-            message(
-                "STATUS",
-                seq=3,
-                device_time_us=d0 + 100_000,
-                state=3,
-                rx_crc_errors=1,
-                rx_framing_errors=2,
-                frames_dropped=3,
-                naks_sent=4,
-                overruns=0,
-            ),
+            message("STATUS", seq=3, device_time_us=d0 + 100_000, **status, **refusals),
+        ),
+        (
+            "status_v1_0",  # a 1.0 device's STATUS: no refusal counters
+            message("STATUS", seq=3, device_time_us=d0 + 100_000, version=(1, 0), **status),
         ),
         (
             "time_pong",
@@ -196,8 +205,17 @@ def vectors() -> list[tuple[str, Message]]:
             ),
         ),
         (
-            "feature_frame_no_window",
-            message("FEATURE_FRAME", seq=6, device_time_us=d0, frame_id=0, exposure_time_us=0, windows=[]),
+            # 3D mode before the first MASK_UPDATE took effect: no epipole yet, so no frontier points
+            # although the windows see the target (C4.4)
+            "feature_frame_3d_before_first_mask",
+            message(
+                "FEATURE_FRAME",
+                seq=6,
+                device_time_us=d0 + 500,
+                frame_id=0,
+                exposure_time_us=d0,
+                windows=[disc, _window(8, (316, 20224, 18960, 1300000, 1138000, 1142000))],
+            ),
         ),
         (
             "raw_chunk_15_rows",
@@ -237,6 +255,9 @@ def invalid_vectors() -> list[tuple[str, bytes, str]]:
     """Frames a receiver must refuse or treat specially: (name, wire bytes, expected NAK code or 'accept')."""
     start = encode_frame(message("START", seq=9, device_time_us=1))
     ping_payload = struct.pack("<Q", 2)
+    status_v1_0 = encode_payload(dict(vectors())["status_v1_0"])
+    # non-zero bytes past the encoded limit whose last code also runs past the end: the size decides
+    oversized_bad_cobs = b"\x02\x01" * 150 + b"\x09"
     return [
         ("bad_crc", _frame(0x10, 0x03, 9, 1, b"", crc_xor=1), "BAD_CRC"),
         ("cobs_code_past_end", b"\x05\x10\x03\x00", "BAD_CRC"),
@@ -244,9 +265,12 @@ def invalid_vectors() -> list[tuple[str, bytes, str]]:
         ("unknown_type_0x3f", _frame(0x10, 0x3F, 11, 3, b"\x01\x02"), "UNKNOWN_TYPE"),
         ("major_version_2", _frame(0x20, 0x03, 12, 4, b""), "UNSUPPORTED_VERSION"),
         ("payload_too_short", _frame(0x10, 0x05, 13, 5, ping_payload[:7]), "BAD_LENGTH"),
-        ("payload_too_long_same_minor", _frame(0x10, 0x05, 14, 6, ping_payload + b"\x00"), "BAD_LENGTH"),
-        ("newer_minor_extra_bytes", _frame(0x11, 0x05, 10, 2, ping_payload + b"\xaa\xbb"), "accept"),
+        ("payload_too_long_same_minor", _frame(0x11, 0x05, 14, 6, ping_payload + b"\x00"), "BAD_LENGTH"),
+        ("payload_too_long_older_minor", _frame(0x10, 0x05, 16, 6, ping_payload + b"\x00"), "BAD_LENGTH"),
+        ("newer_minor_extra_bytes", _frame(0x12, 0x05, 10, 2, ping_payload + b"\xaa\xbb"), "accept"),
+        ("status_v1_1_without_its_counters", _frame(0x11, 0x43, 17, 8, status_v1_0), "BAD_LENGTH"),
         ("oversized", cobs.encode(bytes(range(1, 256)) * 2) + b"\x00", "OVERSIZED"),
+        ("oversized_and_bad_cobs", oversized_bad_cobs + b"\x00", "OVERSIZED"),
         (
             "window_count_5",
             _frame(0x10, 0x02, 15, 7, b"\x80\xe8\x03\x01\x02\x05" + b"\x00\x00\x01\x00" * 10),

@@ -23,7 +23,8 @@ RAW_CHUNKs, alternating when both wait.  Header time and seq are assigned when a
 leave (C3.3, C3.4), so seq has no gaps.  When the link is slower than the frame rate, whole
 FEATURE_FRAMEs are dropped, never queued without bound (C7.9): at most ``FEATURE_QUEUE`` wait, and a
 frame that could not start before ``exposure + period`` (C7.4) is dropped; both count in
-``frames_dropped``.  A frame already started is always finished.
+``frames_dropped``.  A frame already started is always finished.  A dropped frame's REACQUIRING flags
+go out on the next FEATURE_FRAME sent (C4.5), so a reset is never lost with the frame that showed it.
 
 Defined behaviour beyond SPEC.md (a firmware engineer's choices, documented):
 
@@ -38,9 +39,10 @@ Defined behaviour beyond SPEC.md (a firmware engineer's choices, documented):
   epipole of the mask in force is the one frontier points are measured from; REACQUIRE drops the
   mask but keeps the epipole (the host needs frontier points to build the next mask); STOP,
   CONFIGURE and HELLO drop both.
-* A RAW_REQUEST in CONFIGURED captures one frame at once (it carries the frame id the next streamed
-  frame would have and does not advance the self-windows); while streaming, the next captured frame
-  is sent.  The raw image is the binary frame ``S`` (threshold after noise) of the whole sensor.
+* A RAW_REQUEST in CONFIGURED captures one frame at once: not a streamed frame, it carries frame_id
+  0xFFFFFFFF (C6.8) and does not advance the self-windows.  While streaming, the next captured frame
+  is sent (if STOP comes first, one is captured at once with the frame id that frame would have had).
+  The raw image is the binary frame ``S`` (threshold after noise) of the whole sensor.
 * The accumulators are 32-bit (``moment_bytes = 4``): exact for a 128 x 128 binary sensor, so
   SATURATED is never set.
 * If the transport does not call for longer than ``CATCH_UP_HORIZON_S``, frames older than that are
@@ -69,6 +71,7 @@ from firmware_protocol import (
     MAX_ENCODED_BYTES,
     MAX_WINDOWS,
     PROTOCOL_VERSION,
+    REFUSAL_COUNTER,
     DeviceState,
     Features,
     Message,
@@ -76,6 +79,7 @@ from firmware_protocol import (
     NakCode,
     PixelFormat,
     SelfWindowMode,
+    WindowFlags,
     check_values,
     decode_frame,
     encode,
@@ -120,6 +124,9 @@ _EVENT_EPSILON_S = 1e-8
 _READY_EPSILON_S = 1e-9
 
 _HOST_TYPES = frozenset(t for t in MessageType if int(t) < 0x40)
+_REACQUIRING = int(WindowFlags.REACQUIRING)
+#: the frame_id of a raw capture in CONFIGURED: not a streamed frame (C6.8)
+RAW_CAPTURE_FRAME_ID = 0xFFFFFFFF
 
 
 @dataclass(frozen=True)
@@ -242,6 +249,8 @@ class SimCpvFirmware:
         self._answers: deque[_Out] = deque()
         self._features: deque[_Out] = deque()
         self._raw: deque[_Out] = deque()
+        # per window: REACQUIRING of dropped frames, carried to the next FEATURE_FRAME sent (C4.5)
+        self._carried_flags: list[int] = []
         self._last_was_feature = False
         self._wire = memoryview(b"\x00")  # C6.1: one 0x00 after reset ends a receiver's partial frame
         self._seq = 0
@@ -257,6 +266,7 @@ class SimCpvFirmware:
                 "frames_dropped",
                 "naks_sent",
                 "overruns",
+                *REFUSAL_COUNTER.values(),
                 "frames_captured",
                 "frames_sent",
                 "frames_skipped",
@@ -439,8 +449,7 @@ class SimCpvFirmware:
             )
         ready = exposure + self._latency()
         if len(self._features) >= FEATURE_QUEUE:
-            self._features.popleft()  # the link is behind: the oldest waiting frame is dropped (C7.9)
-            self.counters["frames_dropped"] += 1
+            self._drop(self._features.popleft())  # the link is behind: the oldest waiting frame (C7.9)
         fields = {
             "frame_id": frame_id & 0xFFFFFFFF,
             "exposure_time_us": self._us(exposure),
@@ -481,8 +490,19 @@ class SimCpvFirmware:
 
     def _drop_stale(self, queue: deque[_Out], d: float) -> None:
         while queue and self._stale(queue[0], d):
-            queue.popleft()
-            self.counters["frames_dropped"] += 1
+            self._drop(queue.popleft())
+
+    def _drop(self, item: _Out) -> None:
+        """A FEATURE_FRAME not sent (C7.9): counted, and its REACQUIRING flags carried (C4.5)."""
+        self.counters["frames_dropped"] += 1
+        for i, window in enumerate(item.fields["windows"][: len(self._carried_flags)]):
+            self._carried_flags[i] |= window["flags"] & _REACQUIRING
+
+    def _carry_flags(self, item: _Out) -> None:
+        """Put the REACQUIRING flags of frames dropped since the last one sent on ``item`` (C4.5)."""
+        for i, window in enumerate(item.fields["windows"][: len(self._carried_flags)]):
+            window["flags"] |= self._carried_flags[i]
+            self._carried_flags[i] = 0
 
     def _ready_now(self, d: float) -> bool:
         for queue in (self._answers, self._features, self._raw):
@@ -515,6 +535,7 @@ class SimCpvFirmware:
         msg = Message(item.kind, item.fields, self._seq, self._us(d))
         self._seq = (self._seq + 1) & 0xFFFF
         if item.kind == MessageType.FEATURE_FRAME:
+            self._carry_flags(item)
             self.counters["frames_sent"] += 1
         elif item.kind == MessageType.NAK:
             self.counters["naks_sent"] += 1
@@ -530,6 +551,7 @@ class SimCpvFirmware:
             "frames_dropped": c["frames_dropped"] & 0xFFFFFFFF,
             "naks_sent": c["naks_sent"] & 0xFFFFFFFF,
             "overruns": c["overruns"] & 0xFFFFFFFF,
+            **{name: c[name] & 0xFFFFFFFF for name in REFUSAL_COUNTER.values()},
         }
 
     def _nak(self, d: float, seq: int, type_id: int, code: NakCode) -> None:
@@ -574,23 +596,30 @@ class SimCpvFirmware:
                 and code != NakCode.UNSUPPORTED_VERSION
             ):
                 code = NakCode.UNKNOWN_TYPE  # a device-to-host or unknown type, whatever its length (C6.11)
-            self._nak(d, err.seq if err.seq is not None else 0xFFFF, err.type_id or 0, code)
+            self._refuse_intact(d, err.seq if err.seq is not None else 0xFFFF, err.type_id or 0, code)
             return
         if len(self._answers) >= ANSWER_QUEUE:
             self.counters["overruns"] += 1  # no room to answer: the frame is lost, as in a full rx buffer
             return
         self.counters["frames_received"] += 1
         if msg.type not in _HOST_TYPES:
-            self._nak(d, msg.seq, int(msg.type), NakCode.UNKNOWN_TYPE)
+            self._refuse(msg, d, NakCode.UNKNOWN_TYPE)
             return
         _HANDLERS[msg.type](self, msg, d)
 
+    def _refuse_intact(self, d: float, seq: int, type_id: int, code: NakCode) -> None:
+        """NAK an intact frame and count it in STATUS under its code (C6.11)."""
+        self.counters[REFUSAL_COUNTER[code]] += 1
+        self._nak(d, seq, type_id, code)
+
     def _refuse(self, msg: Message, d: float, code: NakCode) -> None:
-        self._nak(d, msg.seq, int(msg.type), code)
+        self._refuse_intact(d, msg.seq, int(msg.type), code)
 
     def _on_hello(self, msg: Message, d: float) -> None:
-        if msg["protocol_major"] != PROTOCOL_VERSION[0]:
-            self._refuse(msg, d, NakCode.UNSUPPORTED_VERSION)  # state unchanged, keeps streaming (§6)
+        # The header's version decided C5.1 (decode_frame); the payload's major must repeat it (C6.2).
+        # protocol_minor only informs: a host's library may be newer than the host code that fills it.
+        if msg["protocol_major"] != msg.version[0]:
+            self._refuse(msg, d, NakCode.BAD_VALUE)  # state unchanged, keeps streaming
             return
         self._stop_streaming(flush=False)
         self._clear_configuration()
@@ -616,6 +645,7 @@ class SimCpvFirmware:
                 "firmware_patch": FIRMWARE_VERSION[2],
                 "firmware_name": FIRMWARE_NAME,
                 "board_serial": self.serial,
+                "hello_seq": msg.seq,
             },
         )
         self._next_status = d + STATUS_PERIOD_IDLE_S
@@ -646,6 +676,7 @@ class SimCpvFirmware:
             for rect in windows
         ]
         self._masks = [_WindowMasks() for _ in windows]
+        self._carried_flags = [0] * len(windows)
         self.state = DeviceState.CONFIGURED
         self._ack(d, msg)
 
@@ -734,7 +765,7 @@ class SimCpvFirmware:
         if self.state == DeviceState.STREAMING:
             self._raw_next = True
         else:
-            self._queue_raw(self._sense(d), self._next_frame_id, d)
+            self._queue_raw(self._sense(d), RAW_CAPTURE_FRAME_ID, d)
 
     # ------------------------------------------------------------------ state helpers
 
@@ -756,6 +787,7 @@ class SimCpvFirmware:
         self._config = None
         self.trackers = []
         self._masks = []
+        self._carried_flags = []
 
 
 _HANDLERS: dict[MessageType, Callable[[SimCpvFirmware, Message, float], None]] = {

@@ -15,6 +15,7 @@ import pytest
 from drivers.cpv_chip import NO_FRONTIER, Wedge, WindowTracker, frontier_points, unpack_rows
 from drivers.cpv_emulator import CpvEmulator
 from firmware_protocol import (
+    REFUSAL_COUNTER,
     DeviceState,
     Message,
     MessageType,
@@ -166,8 +167,25 @@ def test_hello_gets_capabilities() -> None:
         4,
         7,
     )
-    assert (caps["protocol_major"], caps["protocol_minor"]) == (1, 0)
+    assert (caps["protocol_major"], caps["protocol_minor"]) == (1, 1)
+    assert caps.version == (1, 1) and caps["hello_seq"] == 0
     assert host.dev.state == DeviceState.IDLE
+
+
+def test_capabilities_name_the_hello_they_answer() -> None:
+    """C6.10 (1.1): a resent HELLO's answer is told from the first one's by hello_seq."""
+    host = Host(make_device())
+    host.seq = 0x7FFE
+    for _ in range(3):
+        host.send("HELLO", protocol_major=1, protocol_minor=0, host_time_us=0)
+    caps = [m for m in host.pump(0.005) if m.type == MessageType.CAPABILITIES]
+    assert [m["hello_seq"] for m in caps] == [0x7FFE, 0x7FFF, 0x8000]
+
+
+def test_a_v1_1_host_is_served_as_a_v1_0_one_is() -> None:
+    host = Host(make_device())
+    host.send("HELLO", version=(1, 1), protocol_major=1, protocol_minor=1, host_time_us=0)
+    assert [m.type for m in host.pump(0.005)] == [MessageType.CAPABILITIES]
 
 
 def test_full_session_timing_sequence_and_heartbeat() -> None:
@@ -348,9 +366,52 @@ def test_unknown_types_versions_and_lengths() -> None:
     body = struct.pack("<BBHQ", 0x10, 0x05, 9, 0) + b"\x01\x02"  # TIME_PING with a 2-byte payload
     host.send_bytes(cobs_encode(body + struct.pack("<I", crc32(body))) + b"\x00")
     assert naks(host.pump(0.005)) == [(9, 0x05, NakCode.BAD_LENGTH)]
-    host.send("HELLO", protocol_major=2, protocol_minor=0, host_time_us=0)
-    assert naks(host.pump(0.005))[0][2] == NakCode.UNSUPPORTED_VERSION
+    host.send_bytes(host.frame("HELLO", version=(2, 0), protocol_major=2, protocol_minor=0, host_time_us=0))
+    assert naks(host.pump(0.005))[0][2] == NakCode.UNSUPPORTED_VERSION  # the header decides (C5.1)
     assert host.dev.state == DeviceState.IDLE
+
+
+def test_a_hello_whose_payload_major_disagrees_with_its_header_is_bad_value() -> None:
+    """C6.2: the header's version is checked (C5.1); protocol_major must repeat it, else BAD_VALUE."""
+    host = streaming_host()
+    seq = host.send("HELLO", protocol_major=2, protocol_minor=0, host_time_us=0)  # the header says 1.0
+    assert naks(host.pump(0.005)) == [(seq, 0x01, NakCode.BAD_VALUE)]
+    assert host.dev.state == DeviceState.STREAMING  # refused: changes nothing
+    host.send("HELLO", protocol_major=1, protocol_minor=3, host_time_us=0)  # the minor only informs
+    assert [m.type for m in host.pump(0.005) if m.type != MessageType.FEATURE_FRAME] == [
+        MessageType.CAPABILITIES
+    ]
+
+
+def test_status_counts_every_intact_refusal_by_its_code() -> None:
+    """C6.11 (1.1): STATUS counts refused intact frames per NAK code, not only the NAKs sent."""
+    host = Host(make_device())
+    host.hello()
+    host.send("START")  # IDLE: BAD_STATE
+    host.pump(0.005)
+    host.configure(rate=0)  # BAD_VALUE
+    body = struct.pack("<BBHQ", 0x11, 0x2A, 77, 0)  # unknown type
+    host.send_bytes(cobs_encode(body + struct.pack("<I", crc32(body))) + b"\x00")
+    body = struct.pack("<BBHQ", 0x11, 0x05, 9, 0) + b"\x01"  # TIME_PING of 1 byte: BAD_LENGTH
+    host.send_bytes(cobs_encode(body + struct.pack("<I", crc32(body))) + b"\x00")
+    host.send_bytes(host.frame("START", version=(2, 0)))  # UNSUPPORTED_VERSION
+    assert len(naks(host.pump(0.005))) == 3
+    assert host.configure(mode=0).type == MessageType.ACK
+    host.send("RAW_REQUEST")
+    host.send("RAW_REQUEST")  # BUSY
+    assert len(naks(host.pump(0.005))) == 1
+    (status, *_) = [m for m in host.pump(0.6) if m.type == MessageType.STATUS]
+    assert status.version == (1, 1)
+    counted = {k: status[k] for k in REFUSAL_COUNTER.values()}
+    assert counted == {
+        "rx_unknown_type": 1,
+        "rx_bad_length": 1,
+        "rx_bad_value": 1,
+        "rx_bad_state": 1,
+        "rx_bad_version": 1,
+        "rx_busy": 1,
+    }
+    assert status["naks_sent"] == 6 and status["rx_crc_errors"] == status["rx_framing_errors"] == 0
 
 
 def test_newer_minor_version_is_read_as_far_as_known() -> None:
@@ -634,6 +695,7 @@ def test_raw_frames_reassemble_to_the_binary_frame() -> None:
     chunks = [m for m in host.pump(0.02) if m.type == MessageType.RAW_CHUNK]
     assert len(chunks) == 9
     assert np.array_equal(reassemble(chunks), host.dev.last_binary)
+    assert {c["frame_id"] for c in chunks} == {0xFFFFFFFF}  # not a streamed frame (C6.8)
     host.send("START")
     host.answer(0.0)
     host.pump(0.003)
@@ -651,6 +713,37 @@ def test_raw_frames_reassemble_to_the_binary_frame() -> None:
         len(kinds) - 1 - kinds[::-1].index(MessageType.RAW_CHUNK),
     )
     assert MessageType.FEATURE_FRAME in kinds[first:last]  # interleaved, not blocking the stream
+
+
+def test_a_raw_capture_in_configured_is_never_numbered_as_a_streamed_frame() -> None:
+    """C6.8: after frames were streamed and STOPped, a capture in CONFIGURED still carries 0xFFFFFFFF."""
+    host = streaming_host(mode=0)
+    assert frames(host.pump(0.01))
+    host.send("STOP")
+    host.pump(0.005)
+    host.send("RAW_REQUEST")
+    chunks = [m for m in host.pump(0.02) if m.type == MessageType.RAW_CHUNK]
+    assert len(chunks) == 9 and {c["frame_id"] for c in chunks} == {0xFFFFFFFF}
+    host.send("START")
+    assert host.answer(0.0).type == MessageType.ACK
+    assert frames(host.pump(0.003))[0]["frame_id"] == 0  # and the stream still counts from 0 (C6.5)
+
+
+def test_reacquiring_is_carried_to_the_next_frame_sent_when_its_frame_is_dropped() -> None:
+    """C4.5 (1.1): REACQUIRING reaches the host even when the frame that was reset is dropped (C7.9)."""
+    host = streaming_host(mode=1)
+    before = frames(host.pump(0.01))
+    assert before and not before[-1]["windows"][0]["flags"] & WindowFlags.REACQUIRING
+    host.send("REACQUIRE", window=0)
+    host.budget, host.step_s = 0, 100e-6  # the link stalls for 5 frames: the reset one is dropped
+    host.pump(0.005)
+    dropped = host.dev.counters["frames_dropped"]
+    assert dropped >= 3
+    host.budget, host.step_s = 1 << 16, None
+    after = frames(host.pump(0.005))
+    assert after[0]["frame_id"] > before[-1]["frame_id"] + 3  # the reset frame was never sent
+    flags = [m["windows"][0]["flags"] & WindowFlags.REACQUIRING for m in after]
+    assert flags[0] and not any(flags[1:])  # carried once, then cleared
 
 
 def test_several_windows_keep_their_order() -> None:

@@ -28,9 +28,12 @@ def _c_print(f: Field, expr: str, label: str) -> str:
 
 
 def _printer(spec: MessageSpec) -> str:
+    """A C function printing a message's fields: those the frame's minor version has."""
     name = spec.name.lower()
-    lines = [f"static void print_{name}(const gzp_{name}_t *m)", "{"]
-    lines += [_c_print(f, f"m->{f.name}", f.name) for f in spec.fields]
+    lines = [f"static void print_{name}(const gzp_{name}_t *m, unsigned minor)", "{", "    (void)minor;"]
+    for f in spec.fields:
+        line = _c_print(f, f"m->{f.name}", f.name)
+        lines.append(f"    if (minor >= {f.since})" + line[3:] if f.since else line)
     g, b = spec.group, spec.blob
     if g:
         lines.append(f'    printf(" {g.count_field}=%u", (unsigned)m->{g.count_field});')
@@ -60,7 +63,7 @@ def _py_line(f: Field, value: object, label: str) -> str:
 
 def _expected(msg: fp.Message) -> str:
     spec = fp.spec_for(msg.type)
-    out = "".join(_py_line(f, msg[f.name], f.name) for f in spec.fields)
+    out = "".join(_py_line(f, msg[f.name], f.name) for f in spec.fields_for(msg.version[1]))
     if spec.group:
         items = msg[spec.group.name]
         out += f" {spec.group.count_field}={len(items)}"
@@ -85,7 +88,8 @@ def _program(valid: list[dict], invalid: list[dict]) -> str:
     table += [f'    {{"{v["name"]}", invalid_{i}, sizeof invalid_{i}, 0}},' for i, v in enumerate(invalid)]
     naks = ", ".join(f'"{c.name}"' for c in fp.NakCode)
     cases_switch = "\n".join(
-        f"    case GZP_TYPE_{s.name}: print_{s.name.lower()}(&m->{s.name.lower()}); break;" for s in MESSAGES
+        f"    case GZP_TYPE_{s.name}: print_{s.name.lower()}(&m->{s.name.lower()}, minor); break;"
+        for s in MESSAGES
     )
     return f"""
 #include <stdio.h>
@@ -96,7 +100,7 @@ static const char *nak_name(int c) {{ static const char *n[] = {{"OK", {naks}}};
 
 {chr(10).join(_printer(s) for s in MESSAGES)}
 
-static void print_message(uint8_t type, const gzp_message_t *m)
+static void print_message(uint8_t type, const gzp_message_t *m, unsigned minor)
 {{
     switch (type) {{
 {cases_switch}
@@ -119,7 +123,7 @@ int main(void)
         size_t len = 0;
         int rc = gzp_frame_decode(cases[k].wire, cases[k].n - 1, frame, &h, &p, &len);
         if (rc == 0)
-            rc = gzp_unpack(h.type, &m, p, len, (h.version & 0x0F) > GZP_VERSION_MINOR);
+            rc = gzp_unpack(h.type, &m, p, len, h.version & 0x0F);
         if (!cases[k].valid) {{
             printf("%s %s\\n", cases[k].name, rc ? nak_name(rc) : "accept");
             continue;
@@ -129,7 +133,11 @@ int main(void)
             continue;
         }}
         printf("%s type=%u seq=%u time=%llu", cases[k].name, h.type, h.seq, (unsigned long long)h.time_us);
-        print_message(h.type, &m);
+        print_message(h.type, &m, h.version & 0x0F);
+        if ((h.version & 0x0F) < GZP_VERSION_MINOR) {{
+            printf(" reencode=older\\n"); /* a sender packs its own version's layout only */
+            continue;
+        }}
         int n = gzp_pack(h.type, &m, payload);
         size_t w = n < 0 ? 0 : gzp_frame_encode(&h, payload, (size_t)n, wire);
         int same = w == cases[k].n && memcmp(wire, cases[k].wire, w) == 0;
@@ -154,7 +162,8 @@ def test_c_header_round_trips_every_vector(tmp_path: Path) -> None:
     expected = []
     for name, msg in vectors.vectors():
         head = f"{name} type={int(msg.type)} seq={msg.seq} time={msg.device_time_us}"
-        expected.append(head + _expected(msg) + " reencode=ok")
+        reencode = "ok" if msg.version == fp.PROTOCOL_VERSION else "older"
+        expected.append(head + _expected(msg) + f" reencode={reencode}")
     expected += [f"{v['name']} {v['expect']}" for v in data["invalid"]]
     assert run.stdout.splitlines() == expected
 

@@ -248,3 +248,48 @@ def test_check_values_flags_enums_out_of_range_and_non_finite_floats() -> None:
     assert fp.check_values(ok) == []
     nan = fp.message("MASK_UPDATE", **(dict(ok.fields) | {"line1_c": float("nan")}))
     assert any("line1_c" in p for p in fp.check_values(nan))
+
+
+def test_a_frame_of_an_older_minor_version_carries_only_its_fields() -> None:
+    """C5.2/C5.3: a 1.0 STATUS (21 bytes) decodes to its 1.0 fields; a 1.1 one needs its counters."""
+    old = dict(vectors())["status_v1_0"]
+    assert old.version == (1, 0) and len(fp.encode_frame(old)) == 16 + 21
+    decoded = fp.decode_frame(fp.encode(old)[:-1])
+    assert decoded == old and "rx_bad_state" not in decoded.fields
+    new = dict(vectors())["status_streaming"]
+    assert len(fp.encode_frame(new)) == 16 + 21 + 24 and new["rx_bad_state"] == 8
+    body = b"\x11" + fp.encode_frame(old)[1:-4]  # the 1.0 payload in a 1.1 frame
+    with pytest.raises(fp.LengthError):
+        fp.decode_frame(cobs.encode(body + struct.pack("<I", zlib.crc32(body))))
+    with pytest.raises(fp.FieldValueError, match="unknown fields"):
+        fp.message("STATUS", version=(1, 0), **new.fields)
+
+
+def test_capabilities_names_the_hello_it_answers() -> None:
+    caps = dict(vectors())["capabilities"]
+    assert caps["hello_seq"] == 0 and caps.version == fp.PROTOCOL_VERSION == (1, 1)
+    assert "hello_seq" not in dict(vectors())["capabilities_v1_0"].fields
+
+
+def test_an_oversized_frame_is_oversized_whatever_its_cobs() -> None:
+    """SPEC.md §8: the encoded size is checked first, as a bounded receiver must (C1.5)."""
+    wire = b"\x02\x01" * 150 + b"\x09"  # its last code runs past the end
+    with pytest.raises(fp.CobsError):
+        cobs.decode(wire)
+    with pytest.raises(fp.OversizedError):
+        fp.decode_frame(wire)
+    decoder = fp.StreamDecoder()
+    decoder.feed(wire + b"\x00")
+    assert decoder.counters["oversized"] == 1 and decoder.counters["cobs_errors"] == 0
+
+
+def test_a_caller_written_for_1_0_still_builds_1_0_messages() -> None:
+    """message() infers the version from the fields given: code that predates 1.1 keeps working."""
+    old = dict(vectors())["capabilities_v1_0"]
+    built = fp.message("CAPABILITIES", seq=0, device_time_us=old.device_time_us, **old.fields)
+    assert built == old and fp.encode_frame(built)[0] == 0x10
+    assert fp.message("START").version == fp.PROTOCOL_VERSION  # no appended fields: the newest
+    with pytest.raises(fp.FieldValueError, match=r"missing fields \['rx_busy'\]"):
+        fields = dict(dict(vectors())["status_streaming"].fields)
+        del fields["rx_busy"]
+        fp.message("STATUS", **fields)

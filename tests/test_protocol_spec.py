@@ -56,7 +56,7 @@ def test_vectors_file_equals_the_generated_vectors() -> None:
 
 def test_every_vector_decodes_to_its_listed_fields() -> None:
     data = json.loads(vectors.VECTORS_PATH.read_text(encoding="utf-8"))
-    assert data["protocol_version"] == "1.0"
+    assert data["protocol_version"] == "1.1"
     for v in data["valid"]:
         wire = bytes.fromhex(v["wire"])
         msg = fp.decode_frame(wire[:-1])
@@ -93,3 +93,12 @@ def test_the_package_is_self_contained_and_vendorable(tmp_path: Path) -> None:
         "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-I", "-S", "-c", code], cwd=tmp_path, check=True, capture_output=True)
+
+
+def test_payload_sizes_read_as_english_and_name_the_older_layouts() -> None:
+    assert spec._payload_size(fp.spec_for("REACQUIRE")) == "1 byte"
+    assert spec._payload_size(fp.spec_for("STATUS")) == "45 bytes (21 bytes in 1.0)"
+    assert spec._payload_size(fp.spec_for("CAPABILITIES")) == "49 bytes (47 bytes in 1.0)"
+    text = spec.SPEC_PATH.read_text(encoding="utf-8")
+    assert "Payload: 1 bytes" not in text
+    assert "| window_count | u8 |  | number of windows, 1 .. 4 |" in text

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from firmware_protocol import (
     NO_POINT,
+    PROTOCOL_VERSION,
     Message,
     MessageType,
     NakCode,
@@ -98,7 +99,7 @@ class RecordChecks(SuiteBase):
             intact += 1
             if _cobs.encode(frame) != chunk:
                 noncanon += 1
-            if msg.version[1] == 0 and encode_frame(msg) != frame:
+            if msg.version[1] <= PROTOCOL_VERSION[1] and encode_frame(msg) != frame:
                 relayout += 1
         what = "intact device-to-host frames"
         if self.enough("canonical COBS", ("C1.2",), intact, 1, what):

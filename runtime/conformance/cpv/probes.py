@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
+    PROTOCOL_VERSION,
     DeviceState,
     Message,
     MessageType,
@@ -127,19 +128,20 @@ class RefusedFrameChecks(SuiteBase):
             f"TIME_PONG {'received' if _is_pong(ex) else 'missing'}, {len(naks)} NAK",
             "empty frames drew a NAK" if naks else "the TIME_PING after empty frames was not answered",
         )
-        # C5.2: a newer minor version with appended bytes is accepted.
+        # C5.2: a minor version newer than the device's, with appended bytes, is accepted.
+        newer = self._newer_minor()
         ex = self._ping_after(
-            "TIME_PING v1.1",
+            f"TIME_PING v1.{newer}",
             lambda m: raw_frame(
-                0x11, int(m.type), m.seq, m.device_time_us, _payload(m) + b"\x07\x07\x07\x07"
+                0x10 | newer, int(m.type), m.seq, m.device_time_us, _payload(m) + b"\x07\x07\x07\x07"
             ),
         )
         self.check(
             "newer minor version accepted",
             ("C5.2",),
             _is_pong(ex),
-            "v1.1 TIME_PING with 4 extra bytes: " + _answer_name(ex),
-            "a v1.1 TIME_PING with appended bytes was not answered by TIME_PONG",
+            f"v1.{newer} TIME_PING with 4 extra bytes: " + _answer_name(ex),
+            f"a v1.{newer} TIME_PING with appended bytes was not answered by TIME_PONG",
         )
         # Commands the state refuses or ignores while streaming.
         ex = s.command(MessageType.CONFIGURE, **self._configure_fields())
@@ -210,6 +212,12 @@ class RefusedFrameChecks(SuiteBase):
             f"{burst} damaged frames in one write: {len(nak_burst)} NAKs ({bursts} bursts); {counted}",
             f"{len(nak_burst)} NAKs ({len(bad)} not BAD_CRC) for {burst} damaged frames; {counted}",
         )
+
+    def _newer_minor(self) -> int:
+        """A minor version newer than the device's (CAPABILITIES) and this suite's, for C5.2's probe."""
+        caps = self.ctx.caps
+        device = caps["protocol_minor"] if caps is not None else 0
+        return min(15, max(device, PROTOCOL_VERSION[1]) + 1)
 
     def _ping_after(self, label: str, wire: Callable[[Message], bytes]) -> _Exchange:
         """A TIME_PING sent as ``wire`` frames it, resent (C8.2) until its TIME_PONG or a NAK naming it."""

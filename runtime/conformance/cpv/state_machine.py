@@ -9,6 +9,7 @@ from typing import Any
 
 from firmware_protocol import (
     MAX_WINDOWS,
+    PROTOCOL_VERSION,
     DeviceState,
     Features,
     Message,
@@ -20,6 +21,9 @@ from firmware_protocol.clauses import HELLO_REPLY_S, STATUS_PERIOD_IDLE_S
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _payload, raw_frame
 from runtime.conformance.cpv.session import SuiteAbort, _Exchange, _Rx, _Sent
+
+#: HELLO's version fields: the suite speaks this package's version (the header carries the same).
+_HELLO = {"protocol_major": PROTOCOL_VERSION[0], "protocol_minor": PROTOCOL_VERSION[1]}
 
 
 def _echo_note(wrong_way: Sequence[_Rx]) -> str:
@@ -43,7 +47,7 @@ class StateMachineChecks(SuiteBase):
         s.write(b"\x00")
         s.drain(0.03)
         s.clear_record()
-        ex = s.command(MessageType.HELLO, protocol_major=1, protocol_minor=0, host_time_us=s.host_us())
+        ex = s.command(MessageType.HELLO, **_HELLO, host_time_us=s.host_us())
         caps = ex.answer.msg if ex.answer is not None else None
         if caps is None or caps.type is not MessageType.CAPABILITIES:
             got = "no answer" if caps is None else f"{caps.name} {dict(caps.fields)}"
@@ -291,8 +295,7 @@ class StateMachineChecks(SuiteBase):
         hello = s.command(
             MessageType.HELLO,
             "HELLO while streaming",
-            protocol_major=1,
-            protocol_minor=0,
+            **_HELLO,
             host_time_us=s.host_us(),
         )
         if hello.answer is None or hello.answer.msg.type is not MessageType.CAPABILITIES:
