@@ -41,6 +41,12 @@ CLOCK_TOLERANCE_PPM = 100.0
 #: the host resends an unanswered command after this time, s, at most HOST_RETRIES times.
 HOST_RETRY_S = 0.100
 HOST_RETRIES = 3
+#: a MASK_UPDATE line passes through the epipole when its distance from it is at most
+#: LINE_EPIPOLE_TOLERANCE_PX + LINE_EPIPOLE_TOLERANCE_REL * (|e_u| + |e_v|), px (C4.6).
+LINE_EPIPOLE_TOLERANCE_PX = 0.5
+LINE_EPIPOLE_TOLERANCE_REL = 1e-4
+#: the frame_id of the RAW_CHUNKs of a capture in CONFIGURED: not a streamed frame (C6.8).
+RAW_CAPTURE_FRAME_ID = 0xFFFFFFFF
 
 
 class Clause(NamedTuple):
@@ -98,7 +104,8 @@ CLAUSES: tuple[Clause, ...] = (
         "Bounded frame buffer",
         f"A receiver never buffers more than {MAX_ENCODED_BYTES} encoded bytes of one frame. When a frame "
         "grows past that before its 0x00, the receiver discards it, ignores bytes up to the next 0x00 and "
-        "counts one oversized frame (a device also answers NAK OVERSIZED, C6.11).",
+        "counts one oversized frame (a device also answers NAK OVERSIZED, C6.11), whether or not the bytes "
+        "it held were valid COBS: the encoded size is the first check (§8).",
     ),
     # 2 -------------------------------------------------------------- frame and CRC
     Clause(
@@ -174,8 +181,9 @@ CLAUSES: tuple[Clause, ...] = (
         "C4.3",
         "Windows",
         f"A window is the half-open pixel rectangle x0 <= u < x1, y0 <= v < y1 with u the column and v the "
-        f"row, origin at the top-left pixel. CONFIGURE's windows are non-empty, inside the sensor, and at "
-        f"most max_windows (<= {MAX_WINDOWS}) of them.",
+        f"row, origin at the top-left pixel. CONFIGURE carries 1 to max_windows (<= {MAX_WINDOWS}) windows "
+        "(a window_count of 0 is refused BAD_VALUE), each non-empty (x0 < x1, y0 < y1) and inside the "
+        "sensor.",
     ),
     Clause(
         "C4.4",
@@ -183,20 +191,26 @@ CLAUSES: tuple[Clause, ...] = (
         "A FEATURE_FRAME carries one entry per configured window, in CONFIGURE's order: the raw moments "
         "m_ij = sum u^i v^j I(u, v) over the window's tracked pixels (I = 1 for a set pixel in binary "
         "format, the grey value in grey8), in full-image coordinates; the flags; and, in 3D mode, the "
-        "frontier points. Frontier coordinates are 0xFFFF when not in 3D mode or when LOST.",
+        "frontier points about the epipole of the newest MASK_UPDATE applied to the window since START "
+        "(REACQUIRE keeps that epipole). Frontier coordinates are 0xFFFF when not in 3D mode, when LOST, "
+        "when no MASK_UPDATE has been applied to the window since START (no epipole is known yet), and "
+        "when the epipole lies on or inside the convex hull of the window's pixels.",
     ),
     Clause(
         "C4.5",
         "Window flags",
         "SATURATED (1) is set when an accumulator overflowed (the moments are then unusable); LOST (2) when "
         "m00 = 0; MASKED (4) when a MASK_UPDATE's wedge was applied to the window in this frame; "
-        "REACQUIRING (8) when the window was reset to its configured rectangle for this frame. Bits 4-7 "
-        "are reserved.",
+        "REACQUIRING (8) when the window was reset to its configured rectangle for this frame or (1.1) for "
+        "a frame dropped since the previous FEATURE_FRAME sent (C7.9): a dropped frame's REACQUIRING is "
+        "carried to the next frame sent. Bits 4-7 are reserved.",
     ),
     Clause(
         "C4.6",
         "3D self-window mask",
-        "MASK_UPDATE's lines a*u + b*v + c = 0 both pass (to f32 precision) through the epipole. After "
+        "MASK_UPDATE's lines a*u + b*v + c = 0 both pass through the epipole (e_u, e_v): (a, b) != (0, 0) "
+        "and |a*e_u + b*e_v + c| / sqrt(a^2 + b^2) <= "
+        f"{LINE_EPIPOLE_TOLERANCE_PX:g} px + {LINE_EPIPOLE_TOLERANCE_REL:g} * (|e_u| + |e_v|). After "
         "moving each line dilation_px pixels away from the window's centroid, the device keeps only the "
         "pixels of the window in the wedge between the two lines that contains the centroid of the "
         "window's pixels before masking; the frontier points are computed on those pixels.",
@@ -225,7 +239,9 @@ CLAUSES: tuple[Clause, ...] = (
         "C5.3",
         "What a minor version may change",
         "A minor version may only add message types, append fields at the end of a payload (after any "
-        "group items and blob), and define reserved bits. Any other change needs a new major version.",
+        "group items and blob), define reserved bits, and define what the previous minor version left "
+        "open. A receiver relies on what a minor version added only from a sender of that minor version "
+        "or newer (a host: CAPABILITIES.protocol_minor). Any other change needs a new major version.",
     ),
     Clause(
         "C5.4",
@@ -246,7 +262,9 @@ CLAUSES: tuple[Clause, ...] = (
         "HELLO",
         "In every state, a HELLO of the device's major version stops streaming, clears the configuration, "
         "masks and any raw transfer, and is answered by CAPABILITIES; the state becomes IDLE (FAULT stays "
-        "FAULT while the fault persists).",
+        "FAULT while the fault persists). The major version is the header's (C5.1); HELLO's "
+        "protocol_major must repeat it, else the HELLO is NAKed BAD_VALUE and changes nothing; "
+        "protocol_minor only informs.",
     ),
     Clause(
         "C6.3",
@@ -278,16 +296,21 @@ CLAUSES: tuple[Clause, ...] = (
         "C6.7",
         "MASK_UPDATE and REACQUIRE",
         "In CONFIGURED or STREAMING, MASK_UPDATE (3D mode only) and REACQUIRE (any self-window mode) with a "
-        "valid window index and finite values take effect as C7.7 states and are not answered. Otherwise "
-        "they are NAKed: BAD_STATE for the wrong mode or state, BAD_VALUE for a bad index or value. A mask "
-        "stays in force until replaced, or cleared by REACQUIRE, STOP, CONFIGURE or HELLO.",
+        "valid window index and valid values take effect as C7.7 states and are not answered. Otherwise "
+        "they are NAKed: BAD_STATE for the wrong mode or state, BAD_VALUE for a bad index, a value that is "
+        "not finite, or a line C4.6 does not allow (a = b = 0, or too far from the epipole). A mask stays "
+        "in force until replaced, or cleared by REACQUIRE, STOP, CONFIGURE or HELLO.",
     ),
     Clause(
         "C6.8",
         "RAW_REQUEST",
-        "With the RAW_FRAMES feature, in CONFIGURED or STREAMING, RAW_REQUEST makes the device send the next "
-        "captured frame as RAW_CHUNKs (C4.7), interleaved with FEATURE_FRAMEs when streaming; while a raw "
-        "transfer is in progress it is NAKed BUSY. Without the feature it is NAKed UNKNOWN_TYPE.",
+        "With the RAW_FRAMES feature, in CONFIGURED or STREAMING, RAW_REQUEST makes the device send a "
+        "captured frame as RAW_CHUNKs (C4.7); while a raw transfer is in progress it is NAKed BUSY. "
+        "Streaming, it is the next captured frame, under its frame_id, interleaved with the FEATURE_FRAMEs "
+        "(if streaming stops first, a frame captured at once, under the frame_id that frame would have "
+        "had). In CONFIGURED the device captures one frame at once; not a streamed frame, it advances "
+        "neither frame ids nor self-windows and (1.1) its chunks carry frame_id "
+        f"0x{RAW_CAPTURE_FRAME_ID:08X}. Without the feature it is NAKed UNKNOWN_TYPE.",
     ),
     Clause(
         "C6.9",
@@ -299,7 +322,8 @@ CLAUSES: tuple[Clause, ...] = (
         "One answer",
         "A device answers every host frame at most once: CAPABILITIES, TIME_PONG or RAW_CHUNKs for the "
         "messages that ask for them, ACK for CONFIGURE, START and STOP, NAK for any refused frame, nothing "
-        "for an accepted MASK_UPDATE or REACQUIRE. ACK and NAK carry the answered frame's seq and type.",
+        "for an accepted MASK_UPDATE or REACQUIRE. ACK and NAK carry the answered frame's seq and type; "
+        "CAPABILITIES carries the HELLO's seq in hello_seq (1.1).",
     ),
     Clause(
         "C6.11",
@@ -307,8 +331,10 @@ CLAUSES: tuple[Clause, ...] = (
         "A refused frame changes no state. The device NAKs it: BAD_CRC for a CRC or COBS failure, "
         "BAD_LENGTH for a frame shorter than 16 bytes or a payload that does not fit, OVERSIZED (C1.5), "
         "UNSUPPORTED_VERSION (C5.1), UNKNOWN_TYPE for an unknown or device-to-host type, and counts it in "
-        "STATUS. For damaged frames the NAK carries the seq and type bytes found in the frame (0xFFFF and "
-        "0x00 if it had fewer than 4 bytes).",
+        "STATUS, whether or not the NAK is sent (C6.12): a damaged frame in rx_crc_errors (CRC) or "
+        "rx_framing_errors (COBS, too short, oversized), an intact one (1.1) in the rx_ counter of its "
+        "NAK code. For damaged frames the NAK carries the seq (bytes 2-3) and type (byte 1) of the frame "
+        "after COBS decoding, as far as decoding got (0xFFFF and 0x00 if fewer than 4 bytes decoded).",
     ),
     Clause(
         "C6.12",
@@ -367,10 +393,11 @@ CLAUSES: tuple[Clause, ...] = (
         "C7.7",
         "Mask and reacquire timing",
         "A MASK_UPDATE applies to no frame with frame_id < applies_from_frame. Let F be the larger of "
-        "applies_from_frame and the first frame whose exposure starts after the update was received: the "
-        f"mask applies from frame F + {MASK_LATENESS_FRAMES} at the latest, and to every frame after that "
-        f"until replaced. REACQUIRE takes effect within {MASK_LATENESS_FRAMES} frames after the first frame "
-        "exposed after its reception.",
+        "applies_from_frame and the first frame whose exposure_time_us is more than one frame period after "
+        "the device received the update's delimiter: the mask applies from frame F + "
+        f"{MASK_LATENESS_FRAMES} at the latest, and to every frame after that until replaced. REACQUIRE "
+        f"takes effect by frame G + {MASK_LATENESS_FRAMES} at the latest, G the first frame whose "
+        "exposure_time_us is more than one frame period after its reception.",
     ),
     Clause(
         "C7.8",
@@ -382,23 +409,29 @@ CLAUSES: tuple[Clause, ...] = (
     Clause(
         "C7.9",
         "Dropping, never blocking",
-        "When the link cannot carry every FEATURE_FRAME the device drops whole frames (never part of one), "
-        "counts them in frames_dropped and keeps capturing at the configured rate; frame_id still counts "
-        "every captured frame.",
+        "Whenever a FEATURE_FRAME cannot be sent in time (C7.4), whatever the cause (a slow link, a busy "
+        "CPU, full buffers), the device drops whole frames (never part of one), counts them in "
+        "frames_dropped and keeps capturing at the configured rate; frame_id still counts every captured "
+        "frame. A host tells these drops (frame_id gaps without a seq gap) from link losses (seq gaps), "
+        "not one cause of a drop from another.",
     ),
     # 8 -------------------------------------------------------------- host
     Clause(
         "C8.1",
         "Opening a session",
         "The host opens a session by sending one 0x00 and then HELLO, and checks CAPABILITIES against C5.4 "
-        "before it configures the device.",
+        "before it configures the device. It should send a 0x00 before every frame (C1.4): a partial "
+        "frame in the device's buffer then costs only itself, never the command that follows.",
     ),
     Clause(
         "C8.2",
         "Resending commands",
         f"The host resends a HELLO, CONFIGURE, START or STOP that was not answered within "
         f"{HOST_RETRY_S * 1e3:g} ms, with a new seq, at most {HOST_RETRIES} times, then reports the device "
-        "as not responding. (These commands are idempotent, so a resend after a lost ACK is harmless.)",
+        "as not responding. (These commands are idempotent, so a resend after a lost ACK is harmless.) An "
+        "answer to any of the attempts answers the command: ACK and NAK name it by seq, and so does a 1.1 "
+        "device's CAPABILITIES (hello_seq); a 1.0 device's names none, and the host takes the first one "
+        "received after its first HELLO.",
     ),
     Clause(
         "C8.3",

@@ -84,6 +84,7 @@ from firmware_protocol import (
     decode_frame,
     encode,
 )
+from firmware_protocol.clauses import RAW_CAPTURE_FRAME_ID
 from firmware_protocol.errors import (
     CobsError,
     CrcError,
@@ -125,8 +126,6 @@ _READY_EPSILON_S = 1e-9
 
 _HOST_TYPES = frozenset(t for t in MessageType if int(t) < 0x40)
 _REACQUIRING = int(WindowFlags.REACQUIRING)
-#: the frame_id of a raw capture in CONFIGURED: not a streamed frame (C6.8)
-RAW_CAPTURE_FRAME_ID = 0xFFFFFFFF
 
 
 @dataclass(frozen=True)

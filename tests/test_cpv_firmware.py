@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from drivers import cpv_chip
 from drivers.cpv_chip import NO_FRONTIER, Wedge, WindowTracker, frontier_points, unpack_rows
 from drivers.cpv_emulator import CpvEmulator
 from firmware_protocol import (
@@ -22,6 +23,7 @@ from firmware_protocol import (
     NakCode,
     StreamDecoder,
     WindowFlags,
+    clauses,
     crc32,
     encode,
     fit_clock,
@@ -617,6 +619,24 @@ def test_mask_update_refusals() -> None:
     assert [n[2] for n in naks(host.pump(0.005))] == [NakCode.BAD_VALUE] * 3
     host.send("MASK_UPDATE", **mask_fields(0, 0))  # accepted: no answer (C6.10)
     assert host.pump(0.005) == []
+
+
+def test_the_line_tolerance_is_the_one_c4_6_states() -> None:
+    """C4.6 gives the number: just inside it a line is accepted, just outside refused BAD_VALUE (C6.7)."""
+    assert (cpv_chip.LINE_EPIPOLE_TOLERANCE_PX, cpv_chip.LINE_EPIPOLE_TOLERANCE_REL) == (
+        clauses.LINE_EPIPOLE_TOLERANCE_PX,
+        clauses.LINE_EPIPOLE_TOLERANCE_REL,
+    )
+    host = Host(make_device())
+    host.hello()
+    host.configure(mode=2)
+    epipole = (-412.5, 63.25)
+    limit = clauses.LINE_EPIPOLE_TOLERANCE_PX + clauses.LINE_EPIPOLE_TOLERANCE_REL * (412.5 + 63.25)
+    through = (0.0, 1.0, -63.25)  # v = 63.25, through the epipole
+    for miss, refused in ((0.9 * limit, False), (1.1 * limit, True), (1.0, True)):
+        wedge = Wedge(epipole, (0.0, 1.0, -63.25 - miss), through, 0)
+        host.send("MASK_UPDATE", **mask_fields(0, 0, wedge))
+        assert bool(naks(host.pump(0.005))) == refused, miss
 
 
 def test_wedge_and_frontier_edge_cases() -> None:

@@ -102,3 +102,14 @@ def test_payload_sizes_read_as_english_and_name_the_older_layouts() -> None:
     text = spec.SPEC_PATH.read_text(encoding="utf-8")
     assert "Payload: 1 bytes" not in text
     assert "| window_count | u8 |  | number of windows, 1 .. 4 |" in text
+
+
+def test_the_changelog_lists_each_resolution_and_its_kind() -> None:
+    text = spec.SPEC_PATH.read_text(encoding="utf-8")
+    changes = text[text.index("## 10. Changes") :]
+    rows = re.findall(r"^\| (\d+) \| .* \| ([^|]+) \|$", changes, flags=re.M)
+    assert [int(n) for n, _ in rows] == list(range(1, 15))
+    assert {kind.split(" (")[0] for _, kind in rows} == {"clarification", "1.1 change"}
+    assert text.startswith(
+        f"# The CPV wire protocol, version {fp.PROTOCOL_VERSION[0]}.{fp.PROTOCOL_VERSION[1]}\n"
+    )
