@@ -157,3 +157,14 @@ def test_time_sync_without_samples_is_not_run(pings: int) -> None:
     for cid in ("C7.3", "C9.1", "C9.2"):
         assert report.verdict(cid).status is Status.NOT_RUN, format_table(report)
     assert all(not c.measured for c in report.checks if c.status is Status.NOT_RUN)
+
+
+def test_c7_7_counts_from_frames_exposed_more_than_a_period_after_the_reception() -> None:
+    """C7.7 (1.1 text): a frame whose exposure_time_us is more than one period after the reception was
+    exposed entirely after it, whatever the exposure's length; one only half a period after may not be."""
+    from runtime.conformance.cpv.masks import exposed_after
+
+    period = 1000.0
+    assert exposed_after(10_000 + 1001, 10_000, period)
+    assert not exposed_after(10_000 + 1000, 10_000, period)
+    assert not exposed_after(10_000 + 750, 10_000, period)  # the 1.0 suite counted this one

@@ -11,9 +11,11 @@ its clause.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from firmware_protocol import MessageType, NakCode
 from runtime.conformance import ConformanceReport, run_cpv_conformance
 from sim_backends.cpv_firmware import SimCpvFirmware, make_device
 from sim_backends.links.faults import FaultyDevice
@@ -48,6 +50,29 @@ def mask_ignoring_sim(*args: str) -> SimCpvFirmware:
     return dev
 
 
+class _UnfinishedV11Firmware(SimCpvFirmware):
+    """Declares protocol 1.1 but keeps 1.0 habits: a stale hello_seq, intact refusals left uncounted,
+    raw captures in CONFIGURED numbered as the next streamed frame."""
+
+    def _queue_answer(self, d: float, kind: Any, fields: dict[str, Any], *, force: bool = False) -> None:
+        if kind == MessageType.CAPABILITIES:
+            fields = {**fields, "hello_seq": (fields["hello_seq"] + 1) & 0xFFFF}
+        super()._queue_answer(d, kind, fields, force=force)
+
+    def _refuse_intact(self, d: float, seq: int, type_id: int, code: NakCode) -> None:
+        self._nak(d, seq, type_id, code)
+
+    def _queue_raw(self, binary: Any, frame_id: int, ready: float) -> None:
+        super()._queue_raw(binary, self._next_frame_id, ready)
+
+
+def unfinished_v11_sim(*args: str) -> SimCpvFirmware:
+    """The sim firmware without its 1.1 duties (same options as ``make_device``)."""
+    dev = make_device(*args)
+    dev.__class__ = _UnfinishedV11Firmware
+    return dev
+
+
 def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceReport:
     with spawn_pty_device(factory, *args, rate=rate, cwd=REPO) as dev:
         return run_cpv_conformance(f"serial://{dev.path}", duration_s=0.6)
@@ -76,8 +101,17 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         # beyond 100 ppm + 3 sigma, and 0.6 s of pings from a loaded host resolve the rate only to
         # ±1000 ppm at worst (3 of 30 runs beside two busy processes did not fail a 0.2 % clock).
         ("sim_backends.cpv_firmware:make_device", ("drift_ppm=20000",), None, {"C7.8"}),
+        # A 1.1 board with 1.0 habits: CAPABILITIES names the wrong HELLO (C6.10), refusals of intact
+        # frames are not counted by code (C6.11), a raw capture in CONFIGURED takes a stream frame id
+        # (C6.8).
+        (
+            "tests.test_conformance_faults:unfinished_v11_sim",
+            (),
+            None,
+            {"C6.8", "C6.10", "C6.11"},
+        ),
     ],
-    ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift"],
+    ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift", "unfinished-1.1"],
 )
 def test_injected_fault_fails_exactly_its_clauses(
     factory: str, args: tuple[str, ...], rate: float | None, expected: set[str]

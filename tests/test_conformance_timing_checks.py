@@ -191,16 +191,18 @@ def test_reacquire_in_time_passes_both_clauses() -> None:
     report = _reacquire(set(), 31).report
     assert report.verdict("C6.7").status is Status.PASS, format_table(report)
     assert report.verdict("C7.7").status is Status.PASS, format_table(report)
-    assert "latest allowed 36" in report.verdict("C7.7").measured
+    assert (
+        "latest allowed 37" in report.verdict("C7.7").measured
+    )  # G = 35: the first exposed more than a period after the reception
 
 
 def test_reacquire_late_fails_its_timing_not_its_effect() -> None:
     report = _reacquire(set(), 40, masked_until=39).report
     assert report.verdict("C6.7").status is Status.PASS, format_table(report)
     assert report.verdict("C7.7").status is Status.FAIL, format_table(report)
-    assert "MASKED after frame 36" in report.verdict("C7.7").message
+    assert "MASKED after frame 37" in report.verdict("C7.7").message
     timing = next(c for c in report.checks if c.name == "REACQUIRE timing")
-    assert timing.values == {"reacquire_lateness_frames": 6}  # frame 40, 6 after frame 34
+    assert timing.values == {"reacquire_lateness_frames": 5}  # frame 40, 5 after frame 35 (C7.7: G = 35)
 
 
 def test_reacquire_that_never_drops_the_mask_fails_both() -> None:

@@ -75,6 +75,12 @@ def reacquire_effect(
     return ReacquireEffect(after, None, False, ())
 
 
+def exposed_after(exposure_time_us: float, reception_us: float, period_us: float) -> bool:
+    """C7.7: whether a frame counts as exposed after a command's reception, both on the device clock: its
+    exposure_time_us (the middle of the exposure) more than one frame period after the reception."""
+    return exposure_time_us - period_us > reception_us
+
+
 class MaskChecks(SuiteBase):
     """The mask and reacquire phase of ``CpvConformance``."""
 
@@ -137,6 +143,10 @@ class MaskChecks(SuiteBase):
             self._expect_nak("MASK_UPDATE bad window index", ("C6.7",), ex, NakCode.BAD_VALUE)
             ex = s.command(MessageType.MASK_UPDATE, **self._mask_fields(0, 0, nan=True))
             self._expect_nak("MASK_UPDATE non-finite epipole", ("C6.7",), ex, NakCode.BAD_VALUE)
+            off = self._mask_fields(0, 0)
+            off["line1_c"] += 50.0 * math.hypot(off["line1_a"], off["line1_b"])  # 50 px off the epipole
+            ex = s.command(MessageType.MASK_UPDATE, **off)
+            self._expect_nak("MASK_UPDATE line off the epipole", ("C6.7",), ex, NakCode.BAD_VALUE)
             s.drain(0.005)
             last = [r for r in s.rx if r.msg.type is MessageType.FEATURE_FRAME][-1].msg["frame_id"]
             # Far enough ahead that the update surely arrives before that frame's exposure.
@@ -237,10 +247,11 @@ class MaskChecks(SuiteBase):
         f_first = applies
         bound = self._reception_bound_us(sent)
         if bound is not None:
+            period_us = 1e6 * self._period_s()
             later = [
                 r.msg["frame_id"]
                 for r in frames
-                if r.msg["exposure_time_us"] - 0.5e6 * self._period_s() > bound
+                if exposed_after(r.msg["exposure_time_us"], bound, period_us)
             ]
             if later:
                 f_first = max(applies, later[0])
@@ -267,16 +278,18 @@ class MaskChecks(SuiteBase):
 
     def _reacquire_deadline(self, sent: _Sent, since: int, first_after: int) -> int:
         """The last frame REACQUIRE may take effect on (C7.7): MASK_LATENESS_FRAMES after the first frame
-        exposed after its reception.  That frame is the one after the last frame received that was exposed
-        before the reception bound (``first_after``, the first received after it was sent, without a clock
-        fit): counting from received frames would skip one lost on the link."""
+        exposed after its reception (``exposed_after``).  That frame is the one after the last frame
+        received that was not exposed after the reception bound (``first_after``, the first received
+        after it was sent, without a clock fit): counting from received frames would skip one lost on
+        the link."""
         bound = self._reception_bound_us(sent)
         if bound is not None:
+            period_us = 1e6 * self._period_s()
             before = [
                 r.msg["frame_id"]
                 for r in self.s.rx[max(0, since - 400) :]
                 if r.msg.type is MessageType.FEATURE_FRAME
-                and r.msg["exposure_time_us"] <= bound + 0.5e6 * self._period_s()
+                and not exposed_after(r.msg["exposure_time_us"], bound, period_us)
             ]
             if before:
                 first_after = before[-1] + 1

@@ -3,11 +3,13 @@ C2.3, C3.2, C5.1, C5.2, C6.12): each is NAKed as SPEC.md says and changes nothin
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
     PROTOCOL_VERSION,
+    REFUSAL_COUNTER,
     DeviceState,
     Message,
     MessageType,
@@ -201,6 +203,9 @@ class RefusedFrameChecks(SuiteBase):
                 f"STATUS.state {st2.msg['state']} after the probes, expected STREAMING",
             )
             self.check("refused frames counted in STATUS", ("C6.11", "C2.3"), ok, counted, counted)
+            self._judge_refusal_counters(
+                st1, st2, s.rx[st1_i + 1 : st2_i], s.rx[st2_i + 1 : st2_i + 20], lost
+            )
         else:
             self.check(
                 "refused frames counted in STATUS", ("C6.11",), False, counted, "no STATUS while streaming"
@@ -212,6 +217,30 @@ class RefusedFrameChecks(SuiteBase):
             f"{burst} damaged frames in one write: {len(nak_burst)} NAKs ({bursts} bursts); {counted}",
             f"{len(nak_burst)} NAKs ({len(bad)} not BAD_CRC) for {burst} damaged frames; {counted}",
         )
+
+    def _judge_refusal_counters(
+        self, st1: _Rx, st2: _Rx, between: list[_Rx], after: list[_Rx], lost: bool
+    ) -> None:
+        """C6.11 (1.1): STATUS counts the intact frames refused under each code, as the NAKs between two
+        STATUS say (BAD_LENGTH is left out: the probes draw it from damaged frames too).  A frame counted
+        just before the second STATUS may have its NAK just after it (``after``)."""
+        if st1.msg.version[1] < 1 or st2.msg.version[1] < 1:
+            return  # a 1.0 device has no such counters
+        naks = Counter(r.msg["code"] for r in between if r.msg.type is MessageType.NAK)
+        late = Counter(r.msg["code"] for r in after if r.msg.type is MessageType.NAK)
+        wrong = []
+        for code, name in REFUSAL_COUNTER.items():
+            if code is NakCode.BAD_LENGTH:
+                continue
+            delta = (st2.msg[name] - st1.msg[name]) & 0xFFFFFFFF
+            if not naks[code] <= delta <= naks[code] + late[code] and not (lost and delta >= naks[code]):
+                wrong.append(f"{name} +{delta} for {naks[code]} NAK {code.name}")
+        counted = ", ".join(
+            f"{name} +{(st2.msg[name] - st1.msg[name]) & 0xFFFFFFFF}"
+            for code, name in REFUSAL_COUNTER.items()
+            if code is not NakCode.BAD_LENGTH
+        )
+        self.check("intact refusals counted by code", ("C6.11",), not wrong, counted, "; ".join(wrong))
 
     def _newer_minor(self) -> int:
         """A minor version newer than the device's (CAPABILITIES) and this suite's, for C5.2's probe."""

@@ -7,7 +7,7 @@ import itertools
 import time
 
 from firmware_protocol import Features, MessageType, NakCode
-from firmware_protocol.clauses import HOST_RETRIES
+from firmware_protocol.clauses import HOST_RETRIES, RAW_CAPTURE_FRAME_ID
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _seq_gap
 
@@ -61,6 +61,15 @@ class RawFrameChecks(SuiteBase):
         else:
             if len({c["frame_id"] for c in chunks}) != 1:
                 problems.append("chunks of several frame ids")
+            elif caps["protocol_minor"] >= 1:  # captured in CONFIGURED: not a streamed frame (1.1)
+                fid = chunks[0]["frame_id"]
+                self.check(
+                    "raw capture in CONFIGURED is not a streamed frame",
+                    ("C6.8",),
+                    fid == RAW_CAPTURE_FRAME_ID,
+                    f"frame_id {fid:#x}",
+                    f"frame_id {fid:#x} in CONFIGURED, expected {RAW_CAPTURE_FRAME_ID:#x}",
+                )
             covered: list[int] = []
             for c in chunks:
                 covered.extend(range(c["first_row"], c["first_row"] + c["rows"]))

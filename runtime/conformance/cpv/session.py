@@ -135,10 +135,11 @@ class _Session:
             self.pump(min(left, 0.01))
 
     def write(self, data: bytes, sent: _Sent | None = None) -> None:
+        """Write ``data`` after a 0x00 (C8.1: a partial frame in the device's buffer costs only itself)."""
         if sent is not None:
             sent.host_us = self.host_us()
             self.sent[sent.seq] = sent
-        self.link.write(data)
+        self.link.write(b"\x00" + data)
 
     def send(self, kind: MessageType | str, label: str = "", **fields: Any) -> _Sent:
         msg = self.sender.message(kind, **fields)
@@ -212,12 +213,21 @@ class _Session:
                 key = "acked_seq" if m.type is MessageType.ACK else "offending_seq"
                 return m[key] == s.seq
             if kind is MessageType.HELLO:
-                return m.type is MessageType.CAPABILITIES
+                return m.type is MessageType.CAPABILITIES and self._names_hello(m, s)
             if kind is MessageType.TIME_PING:
                 return m.type is MessageType.TIME_PONG and self.pings.get(m["host_time_us"]) is not None
             return False
 
         return self.exchange(label or kind.name, build, match)
+
+    def _names_hello(self, caps: Message, hello: _Sent) -> bool:
+        """Whether ``caps`` may answer ``hello``: it names it (hello_seq, C8.2), or names no HELLO this
+        session sent (a 1.0 device's names none; a wrong one is C6.10's to judge, not a lost answer)."""
+        named = caps.fields.get("hello_seq")
+        if named is None or named == hello.seq:
+            return True
+        other = self.sent.get(named)
+        return other is None or other.type_id != int(MessageType.HELLO)
 
     def probe(self, label: str, damage: Callable[[Message], bytes], *, hint_seq: bool = True) -> _Exchange:
         """Send a frame built by ``damage`` from a TIME_PING of the next seq; wait for the NAK naming it.

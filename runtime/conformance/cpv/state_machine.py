@@ -56,6 +56,7 @@ class StateMachineChecks(SuiteBase):
             self.check("HELLO answered by CAPABILITIES", ("C6.2", "C7.1"), False, got, f"HELLO drew {got}")
             raise SuiteAbort(f"the device does not answer HELLO with CAPABILITIES ({got})")
         self.ctx.caps = caps
+        self._judge_hello_seq(ex, caps)
         lat = ex.latency_us or 0.0
         self._latency_check("HELLO answer time", ("C7.1",), [ex], HELLO_REPLY_S)
         p = self.report.properties
@@ -98,6 +99,19 @@ class StateMachineChecks(SuiteBase):
             "x1": int(caps["sensor_width"]),
             "y1": int(caps["sensor_height"]),
         }
+
+    def _judge_hello_seq(self, ex: _Exchange, caps: Message) -> None:
+        """C6.10 (1.1): CAPABILITIES names the HELLO it answers (a 1.0 device's names none: not judged)."""
+        if caps["protocol_minor"] < 1:
+            return
+        got = caps.fields.get("hello_seq")
+        self.check(
+            "CAPABILITIES names its HELLO",
+            ("C6.10",),
+            got == ex.sent.seq,
+            f"hello_seq {got}, HELLO seq {ex.sent.seq} ({ex.attempts} attempts)",
+            f"hello_seq {got} names no HELLO sent (answered seq {ex.sent.seq})",
+        )
 
     def _latency_check(
         self, name: str, clauses: Sequence[str], exchanges: Sequence[_Exchange], limit_s: float
