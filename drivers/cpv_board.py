@@ -479,7 +479,8 @@ class CpvBoard(VisionBoard):
             values = dict(fields)
             if kind in ("TIME_PING", "HELLO"):
                 values["host_time_us"] = now  # equal to the header time (C9.1)
-            link.write(encode(message(kind, seq=seq, device_time_us=now, **values)))
+            # C8.1: a 0x00 first, so a partial frame left in the device's buffer costs only itself
+            link.write(b"\x00" + encode(message(kind, seq=seq, device_time_us=now, **values)))
             return seq
 
     def _enqueue(self, kind: str, fields: dict[str, Any]) -> None:
@@ -530,8 +531,6 @@ class CpvBoard(VisionBoard):
         caps = None
         tries = 1 + RESENDS
         for _ in range(tries):
-            with self._write_lock:
-                link.write(b"\x00")  # C8.1: end any partial frame in the device's buffer
             seq = self._send(
                 link, "HELLO", {"protocol_major": PROTOCOL_VERSION[0], "protocol_minor": PROTOCOL_VERSION[1]}
             )
