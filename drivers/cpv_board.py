@@ -530,12 +530,17 @@ class CpvBoard(VisionBoard):
         link = session.link
         caps = None
         tries = 1 + RESENDS
+        hellos: list[int] = []  # every attempt's seq: the answer to any of them will do (C8.2)
         for _ in range(tries):
-            seq = self._send(
-                link, "HELLO", {"protocol_major": PROTOCOL_VERSION[0], "protocol_minor": PROTOCOL_VERSION[1]}
+            hellos.append(
+                self._send(
+                    link,
+                    "HELLO",
+                    {"protocol_major": PROTOCOL_VERSION[0], "protocol_minor": PROTOCOL_VERSION[1]},
+                )
             )
             caps = self._await(
-                session, self.options.answer_timeout_s, lambda m, s=seq: self._hello_answer(m, s)
+                session, self.options.answer_timeout_s, lambda m: self._hello_answer(m, hellos)
             )
             if caps is not None:
                 break
@@ -546,9 +551,12 @@ class CpvBoard(VisionBoard):
         self._command_direct(session, "CONFIGURE", self._configure_fields or {})
         self._sync_burst(session)
 
-    def _hello_answer(self, msg: Message, seq: int) -> bool:
+    def _hello_answer(self, msg: Message, hellos: list[int]) -> bool:
+        """Whether ``msg`` answers one of the HELLOs sent (seqs ``hellos``).  A 1.1 board's CAPABILITIES
+        names its HELLO (hello_seq, C6.10): one naming another is a previous session's; a 1.0 board's
+        names none and is taken as it comes (C8.2)."""
         if msg.type == MessageType.CAPABILITIES:
-            return True
+            return msg.fields.get("hello_seq", hellos[-1]) in hellos
         if msg.type == MessageType.NAK and msg["offending_type"] == MessageType.HELLO:
             code = msg["code"]
             if code == NakCode.UNSUPPORTED_VERSION:

@@ -11,7 +11,8 @@ import time
 
 from drivers.cpv_board import CpvBoard
 from drivers.registry import parse_address
-from firmware_protocol import MessageType, StreamDecoder
+from firmware_protocol import MessageType, StreamDecoder, encode
+from firmware_protocol.vectors import vectors
 from sim_backends.cpv_firmware import SimCpvFirmware, make_device
 
 
@@ -67,3 +68,14 @@ def test_every_frame_the_host_sends_follows_a_0x00() -> None:
     assert all(w.startswith(b"\x00") for w in sent)
     kinds = [m.type for m in StreamDecoder().feed(b"".join(link.writes))]
     assert kinds[:2] == [MessageType.HELLO, MessageType.CONFIGURE] and MessageType.START in kinds
+
+
+def test_a_capabilities_naming_another_hello_is_not_taken() -> None:
+    """C8.2 (1.1): a CAPABILITIES left from another session (it names another HELLO) is not the answer."""
+    stale = vectors()[1][1]  # a 128 x 128 board's CAPABILITIES ...
+    fields = dict(stale.fields) | {"sensor_width": 64, "hello_seq": 4321}  # ... of another sensor
+    link = _SimLink(make_device(), first=encode(type(stale)(stale.type, fields, 9, 0)))
+    board = _board(link)
+    board.configure()  # would refuse a 64-pixel sensor had it taken the stale answer
+    board.close()
+    assert board.capabilities is not None and board.capabilities["sensor_width"] == 128
