@@ -60,10 +60,6 @@ _MASKED = int(WindowFlags.MASKED)
 _LOST = int(WindowFlags.LOST)
 
 
-#: The name the simulated firmware imports for the mask it applies; the type is ``EpipolarMask``.
-Wedge = EpipolarMask
-
-
 def _wedge_parameters(mask: EpipolarMask, out: NDArray[np.float64]) -> NDArray[np.float64]:
     """The mask as the chip kernels take it, written into ``out`` (9 floats) and returned:
     ``a1 b1 c1 1/|(a1, b1)| a2 b2 c2 1/|(a2, b2)| dilation``.  Only for a mask without a

@@ -13,6 +13,10 @@ import math
 from enum import IntFlag
 from typing import NamedTuple
 
+# A line may miss its epipole by this (px, plus a part relative to the epipole's coordinates) and
+# still "pass through the epipole" (SPEC.md C4.6); the wire protocol states the numbers.
+from firmware_protocol.clauses import LINE_EPIPOLE_TOLERANCE_PX, LINE_EPIPOLE_TOLERANCE_REL
+
 #: A rig's choice of self-windowing (``tracking.self_window``), which every board backend honours:
 #: the whole frame, the conventional 2D self-window, or 3D with epipolar masks
 #: (``docs/tracking-math.md`` sections 8 and 9).
@@ -68,13 +72,6 @@ class FeatureFrame(NamedTuple):
     frame_id: int
     exposure_time: float
     windows: tuple[WindowFeatures, ...]
-
-
-#: A line whose distance from its stated epipole exceeds this (px, plus a relative part for far
-#: epipoles) does not "pass through the epipole to f32 precision" (SPEC.md C4.6): refused BAD_VALUE.
-#: Generous on purpose: a host's f32 rounding is ~1e-7 relative, so only a genuinely wrong line trips it.
-LINE_EPIPOLE_TOLERANCE_PX = 0.5
-LINE_EPIPOLE_TOLERANCE_REL = 1e-4
 
 
 class EpipolarMask(NamedTuple):

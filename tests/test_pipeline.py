@@ -144,9 +144,7 @@ def _faulting_head(address: DeviceAddress, context: DeviceContext) -> SimHead:
 
 def test_a_head_fault_fails_the_run_cleanly(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     sim = registry.HEADS["sim"]
-    faulting = with_(
-        sim, module="tests.test_pipeline", factory="_faulting_head", check=f"{sim.module}:{sim.check}"
-    )
+    faulting = with_(sim, module="tests.test_pipeline", factory="_faulting_head")  # its check: sim's
     monkeypatch.setitem(registry.HEADS, "sim", faulting)
     status = main(["run", "--mock", "--duration", "1", "--json"])
     summary = json.loads(capsys.readouterr().out)

@@ -3,10 +3,13 @@ C2.3, C3.2, C5.1, C5.2, C6.12): each is NAKed as SPEC.md says and changes nothin
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
+    PROTOCOL_VERSION,
+    REFUSAL_COUNTER,
     DeviceState,
     Message,
     MessageType,
@@ -127,19 +130,20 @@ class RefusedFrameChecks(SuiteBase):
             f"TIME_PONG {'received' if _is_pong(ex) else 'missing'}, {len(naks)} NAK",
             "empty frames drew a NAK" if naks else "the TIME_PING after empty frames was not answered",
         )
-        # C5.2: a newer minor version with appended bytes is accepted.
+        # C5.2: a minor version newer than the device's, with appended bytes, is accepted.
+        newer = self._newer_minor()
         ex = self._ping_after(
-            "TIME_PING v1.1",
+            f"TIME_PING v1.{newer}",
             lambda m: raw_frame(
-                0x11, int(m.type), m.seq, m.device_time_us, _payload(m) + b"\x07\x07\x07\x07"
+                0x10 | newer, int(m.type), m.seq, m.device_time_us, _payload(m) + b"\x07\x07\x07\x07"
             ),
         )
         self.check(
             "newer minor version accepted",
             ("C5.2",),
             _is_pong(ex),
-            "v1.1 TIME_PING with 4 extra bytes: " + _answer_name(ex),
-            "a v1.1 TIME_PING with appended bytes was not answered by TIME_PONG",
+            f"v1.{newer} TIME_PING with 4 extra bytes: " + _answer_name(ex),
+            f"a v1.{newer} TIME_PING with appended bytes was not answered by TIME_PONG",
         )
         # Commands the state refuses or ignores while streaming.
         ex = s.command(MessageType.CONFIGURE, **self._configure_fields())
@@ -199,6 +203,9 @@ class RefusedFrameChecks(SuiteBase):
                 f"STATUS.state {st2.msg['state']} after the probes, expected STREAMING",
             )
             self.check("refused frames counted in STATUS", ("C6.11", "C2.3"), ok, counted, counted)
+            self._judge_refusal_counters(
+                st1, st2, s.rx[st1_i + 1 : st2_i], s.rx[st2_i + 1 : st2_i + 20], lost
+            )
         else:
             self.check(
                 "refused frames counted in STATUS", ("C6.11",), False, counted, "no STATUS while streaming"
@@ -210,6 +217,36 @@ class RefusedFrameChecks(SuiteBase):
             f"{burst} damaged frames in one write: {len(nak_burst)} NAKs ({bursts} bursts); {counted}",
             f"{len(nak_burst)} NAKs ({len(bad)} not BAD_CRC) for {burst} damaged frames; {counted}",
         )
+
+    def _judge_refusal_counters(
+        self, st1: _Rx, st2: _Rx, between: list[_Rx], after: list[_Rx], lost: bool
+    ) -> None:
+        """C6.11 (1.1): STATUS counts the intact frames refused under each code, as the NAKs between two
+        STATUS say (BAD_LENGTH is left out: the probes draw it from damaged frames too).  A frame counted
+        just before the second STATUS may have its NAK just after it (``after``)."""
+        if st1.msg.version[1] < 1 or st2.msg.version[1] < 1:
+            return  # a 1.0 device has no such counters
+        naks = Counter(r.msg["code"] for r in between if r.msg.type is MessageType.NAK)
+        late = Counter(r.msg["code"] for r in after if r.msg.type is MessageType.NAK)
+        wrong = []
+        for code, name in REFUSAL_COUNTER.items():
+            if code is NakCode.BAD_LENGTH:
+                continue
+            delta = (st2.msg[name] - st1.msg[name]) & 0xFFFFFFFF
+            if not naks[code] <= delta <= naks[code] + late[code] and not (lost and delta >= naks[code]):
+                wrong.append(f"{name} +{delta} for {naks[code]} NAK {code.name}")
+        counted = ", ".join(
+            f"{name} +{(st2.msg[name] - st1.msg[name]) & 0xFFFFFFFF}"
+            for code, name in REFUSAL_COUNTER.items()
+            if code is not NakCode.BAD_LENGTH
+        )
+        self.check("intact refusals counted by code", ("C6.11",), not wrong, counted, "; ".join(wrong))
+
+    def _newer_minor(self) -> int:
+        """A minor version newer than the device's (CAPABILITIES) and this suite's, for C5.2's probe."""
+        caps = self.ctx.caps
+        device = caps["protocol_minor"] if caps is not None else 0
+        return min(15, max(device, PROTOCOL_VERSION[1]) + 1)
 
     def _ping_after(self, label: str, wire: Callable[[Message], bytes]) -> _Exchange:
         """A TIME_PING sent as ``wire`` frames it, resent (C8.2) until its TIME_PONG or a NAK naming it."""

@@ -9,6 +9,7 @@ from typing import Any
 
 from firmware_protocol import (
     MAX_WINDOWS,
+    PROTOCOL_VERSION,
     DeviceState,
     Features,
     Message,
@@ -20,6 +21,9 @@ from firmware_protocol.clauses import HELLO_REPLY_S, STATUS_PERIOD_IDLE_S
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.frames import _payload, raw_frame
 from runtime.conformance.cpv.session import SuiteAbort, _Exchange, _Rx, _Sent
+
+#: HELLO's version fields: the suite speaks this package's version (the header carries the same).
+_HELLO = {"protocol_major": PROTOCOL_VERSION[0], "protocol_minor": PROTOCOL_VERSION[1]}
 
 
 def _echo_note(wrong_way: Sequence[_Rx]) -> str:
@@ -43,7 +47,7 @@ class StateMachineChecks(SuiteBase):
         s.write(b"\x00")
         s.drain(0.03)
         s.clear_record()
-        ex = s.command(MessageType.HELLO, protocol_major=1, protocol_minor=0, host_time_us=s.host_us())
+        ex = s.command(MessageType.HELLO, **_HELLO, host_time_us=s.host_us())
         caps = ex.answer.msg if ex.answer is not None else None
         if caps is None or caps.type is not MessageType.CAPABILITIES:
             got = "no answer" if caps is None else f"{caps.name} {dict(caps.fields)}"
@@ -52,6 +56,7 @@ class StateMachineChecks(SuiteBase):
             self.check("HELLO answered by CAPABILITIES", ("C6.2", "C7.1"), False, got, f"HELLO drew {got}")
             raise SuiteAbort(f"the device does not answer HELLO with CAPABILITIES ({got})")
         self.ctx.caps = caps
+        self._judge_hello_seq(ex, caps)
         lat = ex.latency_us or 0.0
         self._latency_check("HELLO answer time", ("C7.1",), [ex], HELLO_REPLY_S)
         p = self.report.properties
@@ -94,6 +99,19 @@ class StateMachineChecks(SuiteBase):
             "x1": int(caps["sensor_width"]),
             "y1": int(caps["sensor_height"]),
         }
+
+    def _judge_hello_seq(self, ex: _Exchange, caps: Message) -> None:
+        """C6.10 (1.1): CAPABILITIES names the HELLO it answers (a 1.0 device's names none: not judged)."""
+        if caps["protocol_minor"] < 1:
+            return
+        got = caps.fields.get("hello_seq")
+        self.check(
+            "CAPABILITIES names its HELLO",
+            ("C6.10",),
+            got == ex.sent.seq,
+            f"hello_seq {got}, HELLO seq {ex.sent.seq} ({ex.attempts} attempts)",
+            f"hello_seq {got} names no HELLO sent (answered seq {ex.sent.seq})",
+        )
 
     def _latency_check(
         self, name: str, clauses: Sequence[str], exchanges: Sequence[_Exchange], limit_s: float
@@ -291,8 +309,7 @@ class StateMachineChecks(SuiteBase):
         hello = s.command(
             MessageType.HELLO,
             "HELLO while streaming",
-            protocol_major=1,
-            protocol_minor=0,
+            **_HELLO,
             host_time_us=s.host_us(),
         )
         if hello.answer is None or hello.answer.msg.type is not MessageType.CAPABILITIES:
