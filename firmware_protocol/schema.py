@@ -380,8 +380,9 @@ MESSAGES: tuple[MessageSpec, ...] = (
         MessageType.MASK_UPDATE,
         Direction.HOST_TO_DEVICE,
         "The 3D self-window wedge for one window (`docs/tracking-math.md` section 9): the wedge at the"
-        " epipole between two epipolar lines, on the side that holds the window's centroid. Lines are a*u + b*v + c = 0 in this "
-        "board's pixel coordinates. Sent every cycle; it is not acknowledged unless refused.",
+        " epipole between two epipolar lines, on the side that holds the window's centroid. Lines are"
+        " a*u + b*v + c = 0 in this board's pixel coordinates. Sent every cycle; it is not acknowledged"
+        " unless refused.",
         "none; NAK BAD_VALUE / BAD_STATE if refused",
         (
             _f("window", "B", "index", "window index, 0 .. window_count - 1"),
