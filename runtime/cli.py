@@ -37,7 +37,7 @@ from typing import Any
 from drivers.errors import ConfigurationError, GazeloopError
 from drivers.types import SELF_WINDOW_MODES
 from runtime import stop
-from runtime.calibration.cli import add_calibrate_parser, run_calibrate
+from runtime.calibration.cli_arguments import add_calibrate_parser
 from runtime.cli_types import (
     OneLineParser,
     duration_s,
@@ -49,8 +49,7 @@ from runtime.cli_types import (
 )
 from runtime.config import RigConfig, address_scheme, dump_rig, load_rig, mock_rig, with_overrides
 from runtime.exit_status import EXIT_FAILED, EXIT_OK, one_line, report_errors
-from runtime.session import RunOptions, progress_stream, run_rig
-from runtime.tracking.next_view_cli import add_next_view_parser, run_next_view
+from runtime.tracking.next_view_arguments import add_next_view_parser
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -172,6 +171,9 @@ def _load(args: argparse.Namespace) -> RigConfig:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    # Here, not at the top: the session loads the pipeline's compiled kernels, which only `run` needs.
+    from runtime.session import RunOptions, progress_stream, run_rig
+
     try:
         rig = with_overrides(
             _load(args), scenario=args.scenario, clock=args.clock, self_window=args.self_window
@@ -196,6 +198,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from runtime.replay import replay
+    from runtime.session import progress_stream
 
     result = replay(Path(args.recording), None if args.rig is None else Path(args.rig), progress_stream())
     _emit(json.dumps(result.summary) if args.json else _replay_text(result.summary))
@@ -351,6 +354,7 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     if args.report == "run":
         from runtime.run_report import write_run_report
+        from runtime.session import progress_stream
 
         made = write_run_report(Path(args.recording), Path(args.output), progress_stream())
         _emit(
@@ -369,6 +373,20 @@ def _cmd_report(args: argparse.Namespace) -> int:
     report = accuracy_report(settings)
     print(json.dumps(report) if args.json else format_report(report))
     return EXIT_OK
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    # Here, not at the top: the calibration commands load OpenCV, which only `calibrate` needs.
+    from runtime.calibration.cli import run_calibrate
+
+    return run_calibrate(args)
+
+
+def _cmd_next_view(args: argparse.Namespace) -> int:
+    # Here, not at the top: the estimator's compiled kernels and the simulator only `next-view` needs.
+    from runtime.tracking.next_view_cli import run_next_view
+
+    return run_next_view(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -392,8 +410,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "devices": _cmd_devices,
         "protocol": _cmd_protocol,
         "report": _cmd_report,
-        "calibrate": run_calibrate,
-        "next-view": run_next_view,
+        "calibrate": _cmd_calibrate,
+        "next-view": _cmd_next_view,
     }
     with stop.handling_stop_signals():
         try:

@@ -17,19 +17,27 @@ import numpy as np
 
 from drivers.geometry import CameraIntrinsics
 from runtime.calibration.calibration_file import Calibration
+from runtime.calibration.cli_arguments import DEFAULT_DISTORTION, DISTORTION_MODEL_NAMES
 from runtime.calibration.outliers import fit_dropping_outliers
 from runtime.calibration.quality import FEWEST_VIEWS, QualityLimits, check_views, enforce, opencv_refusal
 from runtime.calibration.targets import Detection
 
 _FIX_ALL = cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
-DISTORTION_MODELS = {
-    "none": _FIX_ALL,
-    "k1": cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
-    "k1k2": cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
-    "k1k2p1p2": cv2.CALIB_FIX_K3,
-    "k1k2p1p2k3": 0,
-}
-DEFAULT_DISTORTION = "k1k2"
+# Each model's calibrateCamera flags, in the order of its names (kept beside the CLI's arguments,
+# which list them without loading OpenCV).
+DISTORTION_MODELS = dict(
+    zip(
+        DISTORTION_MODEL_NAMES,
+        (
+            _FIX_ALL,
+            cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+            cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+            cv2.CALIB_FIX_K3,
+            0,
+        ),
+        strict=True,
+    )
+)
 # Zhang's method itself needs 3 views; the refit never drops below that.
 _MIN_VIEWS_TO_FIT = FEWEST_VIEWS["intrinsics"]
 

@@ -15,19 +15,21 @@ a time while the other stays; both heads always take a frame.  Printed: the best
 candidates, the worst, their volume ratio, and where staying put ranks.
 
 Exit status: 0 a ranking was printed; 1 no candidate sees the target.
+
+The arguments are defined in ``next_view_arguments``, which loads none of the estimator.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 from drivers.errors import ConfigurationError
 from drivers.geometry import Pose, camera_pose, look_at_angles, relative_pose
-from runtime.cli_types import non_negative_float, positive_float, seed
 from runtime.config import RigConfig, mock_rig
 from runtime.tracking.next_view import TargetState, Viewpoint, grid_viewpoints, rank_next_views, target_state
+from runtime.tracking.next_view_arguments import add_next_view_parser
 from runtime.tracking.uncertainty import (
     EstimateCovariance,
     PixelNoise,
@@ -55,31 +57,6 @@ class MockEstimate(NamedTuple):
     covariance: EstimateCovariance
     viewpoints: tuple[Viewpoint, Viewpoint]  # where the heads are
     truth: tuple[float, float, float]  # the target's true centre, rig frame, m
-
-
-def add_next_view_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``next-view`` command to ``subparsers`` (``ArgumentParser.add_subparsers()``'s result)."""
-    parser = subparsers.add_parser(
-        "next-view", help="rank head poses by the predicted 3-sigma error-ellipsoid volume (mock rig)"
-    )
-    parser.add_argument(
-        "--mock", action="store_true", required=True, help="the embedded mock rig (the only source for now)"
-    )
-    parser.add_argument("--seed", type=seed, default=0, help="seed of the frames' pixel noise (0)")
-    parser.add_argument(
-        "--noise-free", action="store_true", help="estimate from noise-free frames (the noise model stays)"
-    )
-    parser.add_argument("--grid-deg", type=positive_float, default=2.0, metavar="STEP", help="grid step (2)")
-    parser.add_argument(
-        "--span-deg", type=non_negative_float, default=10.0, metavar="SPAN", help="grid half-width (10)"
-    )
-    parser.add_argument(
-        "--move",
-        choices=("both", "each"),
-        default="both",
-        help="both heads to every pair of grid poses, or each head alone (both)",
-    )
-    return parser
 
 
 def mock_estimate(rig: RigConfig, seed: int, *, noise_free: bool = False) -> MockEstimate:
