@@ -52,7 +52,8 @@ _S = TypeVar("_S")
 @dataclass(frozen=True)
 class LoopSettings(Settings):
     rate_hz: float = field(
-        default=1000.0, metadata=doc("base rate of the cycle, Hz (1000 = the seed's 1 ms)", 1.0, 20_000.0)
+        default=1000.0,
+        metadata=doc("base rate of the cycle, Hz (1000 = the reference paper's 1 ms)", 1.0, 20_000.0),
     )
     overrun: Literal["skip", "catch_up"] = field(
         default="skip", metadata=doc("late cycles: 'skip' missed slots, or 'catch_up' running them late")
@@ -731,7 +732,7 @@ def _with_calibration_paths(table: dict[str, Any], base_dir: Path | None) -> dic
 
 
 def mock_rig() -> RigConfig:
-    """The embedded mock rig: the seed's geometry, two converging heads 10 cm apart.
+    """The embedded mock rig: the reference paper's geometry, two converging heads 10 cm apart.
 
     Both heads stand 5 cm either side of the rig origin looking along +z;
     the target starts 0.8 m ahead.  The virtual clock is its default.
