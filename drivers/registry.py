@@ -49,6 +49,9 @@ from drivers.types import AxisLimits
 
 _Settings = TypeVar("_Settings")
 
+#: The class of the rig file's ``[sim]`` table that the built-in simulated backends read.
+BUILTIN_SIM_SETTINGS = "sim_backends.settings:SimSettings"
+
 
 @dataclass(frozen=True)
 class BackendSpec:
@@ -72,6 +75,9 @@ class BackendSpec:
     ``[sim]`` table, a CAN head's bus and drives (``CanHeadConfig``), or none."""
     simulated: bool = False
     """It simulates (reads the rig's ``[sim]`` table, knows the true target)."""
+    sim_settings_class: str = BUILTIN_SIM_SETTINGS
+    """For a backend that reads ``[sim]`` (``simulated`` or ``settings="sim"``): that table's
+    dataclass, ``module:Class``, imported only when a rig has such a device."""
     runs: Literal["in the loop", "thread", "process"] = "in the loop"
     """Where its work runs besides the loop's calls: its own thread(s) or a process of its own."""
     needs: tuple[str, ...] = ()

@@ -17,12 +17,17 @@ there is left to the run.  A rig built in code or by ``dataclasses.replace``
 (``with_overrides``: the command line's ``--clock``, ``--scenario``,
 ``--self-window``) is checked the same way, and its errors name the rig file's
 line too (``RigConfig.source``).
+
+The ``[sim]`` table belongs to the simulated backends: its dataclass is the one their
+``BackendSpec.sim_settings_class`` names, imported only for a rig with a simulated device (or
+a ``[sim]`` table, checked as the built-in simulator's).  A rig with neither has no ``sim``.
 """
 
 from __future__ import annotations
 
+import importlib
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -32,6 +37,7 @@ from drivers.errors import BackendUnavailableError, ConfigurationError
 from drivers.fields import FieldError, Settings, doc
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
 from drivers.registry import (
+    BUILTIN_SIM_SETTINGS,
     BackendSpec,
     DeviceContext,
     backend_spec,
@@ -44,7 +50,6 @@ from runtime.calibration.rig_geometry import resolve_path, tracking_geometry
 from runtime.config_schema import Source, dump, load
 from runtime.ros2.names import RosNameError, check_namespace, check_node_name
 from runtime.text_file import parse_toml, read_text_file
-from sim_backends.settings import SimSettings
 
 _S = TypeVar("_S")
 
@@ -453,9 +458,16 @@ class ViewSettings(Settings):
         return self.pan.limits(), self.tilt.limits()
 
 
+def _sim_table_class(built: Mapping[str, Any]) -> type:
+    """The dataclass of a rig file's ``[sim]`` table (``built``: the rig's fields before it):
+    the one its devices' backends read, else the built-in simulator's, checked all the same."""
+    return _sim_settings_class(built["view"]) or _imported_class(BUILTIN_SIM_SETTINGS)
+
+
 @dataclass(frozen=True)
 class RigConfig(Settings):
-    """A whole rig: the loop, tracking and control settings, two views, and the simulator.
+    """A whole rig: the loop, tracking and control settings, two views, and, when a device reads
+    it, the simulator's ``[sim]`` table (``sim``: None when none does and the file has none).
 
     ``source`` is the rig file it was read from (None for a rig built in code): errors found
     when a copy is made (``with_overrides``) name that file's lines.
@@ -471,8 +483,9 @@ class RigConfig(Settings):
     can: CanSettings = field(
         default_factory=CanSettings, metadata=doc("the CANopen bus of can:// heads: watchdogs, bus load")
     )
-    sim: SimSettings = field(
-        default_factory=SimSettings, metadata=doc("the simulated world behind sim:// devices")
+    sim: Any = field(
+        default=None,
+        metadata={**doc("the simulated world behind sim:// devices"), "table_class": _sim_table_class},
     )
     record: RecordSettings = field(
         default_factory=RecordSettings, metadata=doc("recording runs (docs/recording.md)")
@@ -490,9 +503,20 @@ class RigConfig(Settings):
     )
     source: Source | None = field(default=None, compare=False, repr=False, metadata={"file": False})
 
+    def __post_init__(self) -> None:
+        # A rig whose devices read [sim] and whose file has none gets the table's defaults.
+        if self.sim is None:
+            table = _sim_settings_class(self.view)
+            if table is not None:
+                object.__setattr__(self, "sim", table())
+        super().__post_init__()
+
     def check(self) -> None:
         if self.view[0].name == self.view[1].name:
             raise FieldError("view[1].name", "both views share the name", self.view[1].name)
+        table = _sim_settings_class(self.view)
+        if table is not None and not isinstance(self.sim, table):
+            raise FieldError("sim", f"must be a {table.__name__}: the table the rig's simulated devices read")
         _check_devices(self)
         _check_can_heads(self)
 
@@ -545,6 +569,31 @@ def _spec(kind: str, address: str) -> BackendSpec | None:
         return backend_spec(kind, address_scheme(address))
     except BackendUnavailableError:
         return None
+
+
+def _sim_settings_class(views: Sequence[ViewSettings]) -> type | None:
+    """The dataclass of ``[sim]`` that the backends of ``views`` read (``BackendSpec.simulated``
+    or ``settings="sim"``), imported; None when none reads it.  ``FieldError`` when they differ."""
+    names = {
+        spec.sim_settings_class
+        for v in views
+        for spec in (_spec("vision board", v.board), _spec("pan-tilt head", v.head))
+        if spec is not None and (spec.simulated or spec.settings == "sim")
+    }
+    if len(names) > 1:
+        raise FieldError(
+            "sim", f"the rig's simulated backends read it as different classes: {', '.join(sorted(names))}"
+        )
+    return _imported_class(names.pop()) if names else None
+
+
+def _imported_class(name: str) -> type:
+    """The class ``module:Class``, imported; ``BackendUnavailableError`` if it cannot be."""
+    module, _, attribute = name.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attribute)
+    except (ImportError, AttributeError) as err:
+        raise BackendUnavailableError(f"the [sim] table's class {name!r} cannot be loaded: {err}") from None
 
 
 def _is_can_head(view: ViewSettings) -> bool:
@@ -784,7 +833,13 @@ def with_overrides(
         tracking = rig.tracking
         if self_window is not None:
             tracking = _replaced(tracking, "tracking", self_window=self_window)
-        sim = rig.sim if scenario is None else _replaced(rig.sim, "sim", scenario=scenario)
+        sim = rig.sim
+        if scenario is not None:
+            if sim is None:
+                raise FieldError(
+                    "sim.scenario", "the rig has no simulated device to move a target for", scenario
+                )
+            sim = _replaced(sim, "sim", scenario=scenario)
         loop = rig.loop if clock is None else _replaced(rig.loop, "loop", clock=clock)
         return replace(rig, tracking=tracking, sim=sim, loop=loop)
     except FieldError as err:

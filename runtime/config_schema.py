@@ -12,7 +12,10 @@ Supported field types: ``bool``, ``int``, ``float`` (ints accepted), ``str``,
 ``Literal[...]`` of strings, fixed-length ``tuple[float, ...]``-style tuples,
 nested dataclasses, and ``tuple[Dataclass, ...]`` (a TOML array of tables).
 A field whose metadata says ``"file": False`` is not part of the file
-(neither read nor written).
+(neither read nor written).  A field whose metadata has a ``"table_class"``
+holds a table whose dataclass the fields before it decide: ``table_class(built)``
+(``built``: those fields' values) returns it when the file has the table.  A
+field whose value is None is not written.
 """
 
 from __future__ import annotations
@@ -122,12 +125,13 @@ def _build(cls: type[T], table: Any, path: str, src: Source, given: Mapping[str,
     values = dict(given)
     for name, f in fields.items():
         if name in table:
+            kind = f.metadata["table_class"](values) if "table_class" in f.metadata else hints[name]
             if "entries" in f.metadata and isinstance(table[name], list):
                 # An array of tables of the wrong length is refused before its entries are built.
                 error = field_error(f, table[name])
                 if error is not None:
                     raise error.under(path)
-            values[name] = _convert(hints[name], table[name], _join(path, name), src)
+            values[name] = _convert(kind, table[name], _join(path, name), src)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigurationError(f"{src.locate(path)}: missing key {_join(path, name)!r}")
     try:
@@ -210,6 +214,8 @@ def _dump_table(obj: Any, path: str, out: list[str], *, array: bool) -> None:
     nested: list[tuple[dataclasses.Field[Any], Any]] = []
     for f in file_fields(obj):
         value = getattr(obj, f.name)
+        if value is None:  # a table the object does not have
+            continue
         if dataclasses.is_dataclass(value) or _is_table_array(value):
             nested.append((f, value))
             continue

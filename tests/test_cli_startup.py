@@ -1,8 +1,9 @@
 """What a quick command loads: checking a rig file builds the whole command line (every
-subcommand's arguments) but imports none of the commands' heavy libraries."""
+subcommand's arguments) but imports none of the commands' heavy libraries, nor the simulator."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -13,18 +14,36 @@ from runtime.config import dump_rig, mock_rig
 
 # Loaded only by the commands that need them: numba by `run` and `next-view` (compiled kernels),
 # OpenCV by `calibrate`.
-HEAVY = ("numba", "cv2")
+HEAVY = {"numba", "cv2"}
+# What a rig of simulated devices loads of the simulator to be checked: the sim:// addresses'
+# parsers and the [sim] table's settings.
+SIMULATOR_TO_CHECK = {"sim_backends", "sim_backends.addresses", "sim_backends.settings"}
+# `gazeloop ARGS` (runtime.cli.main, as the console script runs it), then every module loaded
+# (sys.modules, which sees modules imported by name too) as one JSON line on stderr.
+PROBE = """
+import json, sys
+from runtime.cli import main
+try:
+    status = main(sys.argv[1:])
+except SystemExit as exit:  # --help
+    status = exit.code
+print(json.dumps(sorted(sys.modules)), file=sys.stderr)
+sys.exit(status)
+"""
 
 
-def imported_modules(args: list[str]) -> tuple[subprocess.CompletedProcess[str], set[str]]:
-    """Run ``python -X importtime -m runtime.cli ARGS``; its result and every module it imported."""
-    cmd = [sys.executable, "-X", "importtime", "-m", "runtime.cli", *args]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    # -X importtime writes "import time: SELF | CUMULATIVE | NAME" (indented by depth) on stderr.
-    modules = {
-        line.rsplit("|", 1)[1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")
-    }
-    return done, modules
+def run_probed(args: list[str]) -> tuple[subprocess.CompletedProcess[str], set[str]]:
+    """Run ``gazeloop ARGS`` in a fresh interpreter; its result and the modules it loaded."""
+    done = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, timeout=120)
+    lines = done.stderr.splitlines()
+    assert lines, done.stdout
+    return done, set(json.loads(lines[-1]))
+
+
+def heavy_loaded(modules: set[str]) -> set[str]:
+    """The modules of ``modules`` that a quick command must not load."""
+    simulator = {m for m in modules if m.split(".")[0] == "sim_backends"} - SIMULATOR_TO_CHECK
+    return {m for m in modules if m.split(".")[0] in HEAVY} | simulator
 
 
 @pytest.fixture
@@ -35,11 +54,11 @@ def mock_rig_file(tmp_path: Path) -> Path:
 
 
 def test_checking_a_rig_file_imports_no_heavy_library(mock_rig_file: Path) -> None:
-    done, modules = imported_modules(["config", str(mock_rig_file)])
+    done, modules = run_probed(["config", str(mock_rig_file)])
     assert done.returncode == 0, done.stderr
     assert done.stdout == f"{mock_rig_file}: ok (left, right)\n"
-    assert "runtime.config" in modules  # the probe sees the imports
-    assert not {m.split(".")[0] for m in modules} & set(HEAVY)
+    assert {"runtime.cli", "runtime.config", "sim_backends.settings"} <= modules  # the probe sees them
+    assert not heavy_loaded(modules)
 
 
 @pytest.mark.parametrize(
@@ -51,7 +70,7 @@ def test_checking_a_rig_file_imports_no_heavy_library(mock_rig_file: Path) -> No
     ],
 )
 def test_a_commands_help_imports_none_of_its_heavy_libraries(args: list[str], shown: str) -> None:
-    done, modules = imported_modules(args)
+    done, modules = run_probed(args)
     assert done.returncode == 0, done.stderr
     assert shown in " ".join(done.stdout.split())  # argparse wraps the help to the terminal's width
-    assert not {m.split(".")[0] for m in modules} & set(HEAVY)
+    assert not heavy_loaded(modules)

@@ -7,17 +7,22 @@ what it refuses ``run`` refuses with the same line, the command line's overrides
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import subprocess
+import sys
 import tomllib
 import typing
 from pathlib import Path
 
 import pytest
 
-from drivers.errors import ConfigurationError
+from drivers import registry
+from drivers.errors import BackendUnavailableError, ConfigurationError
 from runtime.cli import main
 from runtime.config import RigConfig, dump_rig, load_rig, mock_rig, parse_rig, with_overrides
 from runtime.config_schema import file_fields
+from sim_backends.settings import NoiseSettings, SimSettings
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "examples" / "lab-rig.toml"
 
@@ -150,7 +155,7 @@ def _is_number(hint: object) -> bool:
 
 
 def test_every_number_of_the_rig_file_has_a_range_its_comment_states() -> None:
-    classes = _settings_classes(RigConfig, set())
+    classes = _settings_classes(SimSettings, _settings_classes(RigConfig, set()))  # [sim]: the simulator's
     assert len(classes) >= 19
     numbers = 0
     for cls in classes:
@@ -532,3 +537,84 @@ def test_a_rig_built_in_code_is_checked_as_a_loaded_one() -> None:
 def test_every_example_rig_loads() -> None:
     rig = load_rig(LAB_RIG)
     assert rig.source is not None and rig == parse_rig(LAB)
+
+
+# ---- the [sim] table belongs to the simulated backends ----------------------------------------
+
+
+def test_a_rig_without_simulated_devices_loads_without_the_simulator() -> None:
+    probe = (
+        "import json, sys; from runtime.config import load_rig, dump_rig; rig = load_rig(sys.argv[1]);"
+        " print(json.dumps([rig.sim is None, '[sim]' in dump_rig(rig).splitlines(), sorted(sys.modules)]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe, str(LAB_RIG)], capture_output=True, text=True, check=True
+    )
+    no_sim, dumped, modules = json.loads(out.stdout)
+    assert no_sim and not dumped
+    assert "runtime.config" in modules
+    assert not [m for m in modules if m.split(".")[0] == "sim_backends"]
+
+
+def test_a_rig_without_simulated_devices_dumps_and_reads_back_equal() -> None:
+    rig = load_rig(LAB_RIG)
+    assert parse_rig(dump_rig(rig)) == rig
+
+
+def test_a_sim_table_beside_real_devices_is_checked_and_kept() -> None:
+    with_sim = LAB + '\n[sim]\nscenario = "circular"\n'
+    assert parse_rig(with_sim).sim == SimSettings(scenario="circular")
+    bad = LAB + '\n[sim]\nscenario = "teleport"\n'
+    with pytest.raises(
+        ConfigurationError, match=rf'^lab.toml:{_line(bad, "scenario = ")}: sim.scenario = "teleport"'
+    ):
+        parse_rig(bad, "lab.toml")
+
+
+def test_a_simulated_device_brings_the_sim_defaults() -> None:
+    lab = load_rig(LAB_RIG)
+    views = tuple(
+        dataclasses.replace(v, board=f"sim://board/{v.name}", head=f"sim://head/{v.name}") for v in lab.view
+    )
+    assert dataclasses.replace(lab, view=views).sim == SimSettings()
+
+
+def test_the_sim_table_must_be_the_class_its_devices_read() -> None:
+    with pytest.raises(
+        ConfigurationError, match=r"^sim: must be a SimSettings: the table the rig's simulated"
+    ):
+        dataclasses.replace(mock_rig(), sim=NoiseSettings())
+
+
+def test_a_scenario_needs_a_simulated_device() -> None:
+    with pytest.raises(
+        ConfigurationError, match=r"sim.scenario = \"static\": the rig has no simulated device"
+    ):
+        with_overrides(load_rig(LAB_RIG), scenario="static")
+
+
+def _sim_reading(monkeypatch: pytest.MonkeyPatch, backends: dict, sim_settings_class: str) -> None:
+    """The built-in sim:// backend of ``backends`` (``registry.BOARDS`` or ``HEADS``) reading [sim] as
+    ``sim_settings_class``, for the test."""
+    spec = dataclasses.replace(backends["sim"], sim_settings_class=sim_settings_class)
+    monkeypatch.setitem(backends, "sim", spec)
+
+
+def test_simulated_backends_that_read_sim_as_different_classes_are_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    _sim_reading(monkeypatch, registry.BOARDS, "sim_backends.settings:NoiseSettings")
+    with pytest.raises(
+        ConfigurationError,
+        match=rf"^lab.toml:{_line(MOCK, '[sim]')}: sim: the rig's simulated backends read it as different",
+    ):
+        parse_rig(MOCK, "lab.toml")
+
+
+def test_a_sim_class_that_cannot_be_loaded_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    for backends in (registry.BOARDS, registry.HEADS):
+        _sim_reading(monkeypatch, backends, "no_such_simulator.settings:Settings")
+    with pytest.raises(
+        BackendUnavailableError, match=r"'no_such_simulator.settings:Settings' cannot be loaded"
+    ):
+        mock_rig()

@@ -40,14 +40,6 @@ SIMULATOR_WIRING = {
     "runtime.calibration.mock_views": "renders the mock rig's calibration views",
 }
 
-#: A core module that imports the simulator today (temporary), and why.
-KNOWN_CORE_IMPORTS = {
-    "runtime.config": (
-        "temporary: runtime.config parses the rig file's [sim] table into"
-        " sim_backends.settings.SimSettings until the [sim] settings leave the core configuration"
-    ),
-}
-
 
 def module_name(path: Path) -> str:
     """``runtime/tracking/gaze.py`` -> ``runtime.tracking.gaze``; a package's ``__init__`` is the package."""
@@ -109,7 +101,6 @@ def test_the_runtime_core_does_not_import_the_simulator() -> None:
     core = sorted(
         {m for _, m, target, _ in EDGES if target == "sim_backends" and m.startswith("runtime.")}
         - set(SIMULATOR_WIRING)
-        - set(KNOWN_CORE_IMPORTS)
     )
     assert not core, {m: simulator_imports(m) for m in core}
 
@@ -121,10 +112,9 @@ def test_each_allowed_module_exists_and_still_needs_the_simulator(module: str) -
     assert simulator_imports(module), f"{module} no longer imports sim_backends: drop it from the list"
 
 
-@pytest.mark.xfail(strict=True, reason=KNOWN_CORE_IMPORTS["runtime.config"])
 def test_the_rig_configuration_does_not_import_the_simulator() -> None:
-    """Fails while ``runtime.config`` imports ``sim_backends.settings``; once it does not, this
-    passes, the strict xfail turns red, and the marker and ``KNOWN_CORE_IMPORTS`` go."""
+    """The ``[sim]`` table's class is the simulated backends' (``BackendSpec.sim_settings_class``),
+    loaded by name: ``runtime.config`` names no module of the simulator."""
     assert not simulator_imports("runtime.config")
 
 
