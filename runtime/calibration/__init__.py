@@ -12,7 +12,8 @@ One module, one job:
 * ``outliers``: the views a fit drops as outliers.
 * ``mock_views``: calibration images rendered through the mock rig's cameras, with their truth.
 * ``inputs``: the commands' input files (images, head-angle CSV, tool-pose JSON).
-* ``cli``: ``gazeloop calibrate ...`` (``add_calibrate_parser``, ``run_calibrate``).
+* ``cli``: ``gazeloop calibrate ...`` (``run_calibrate``); its arguments in ``cli_arguments``
+  (``add_calibrate_parser``, light, so the command line starts fast).
 """
 
 from runtime.calibration.calibration_file import (

@@ -11,12 +11,9 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from runtime.calibration.distortion import DEFAULT_DISTORTION, DISTORTION_MODEL_NAMES
 from runtime.calibration.quality import MAX_PIVOT_RESIDUAL_M, MAX_RMS_PX
 from runtime.cli_types import finite_float, output_file, positive_float, positive_int, seed
-
-#: The distortion terms a camera's intrinsics may fit, fewest first (``k1 k2 p1 p2 k3``).
-DISTORTION_MODEL_NAMES = ("none", "k1", "k1k2", "k1k2p1p2", "k1k2p1p2k3")
-DEFAULT_DISTORTION = "k1k2"
 
 
 def _common_options() -> argparse.ArgumentParser:

@@ -17,7 +17,7 @@ import numpy as np
 
 from drivers.geometry import CameraIntrinsics
 from runtime.calibration.calibration_file import Calibration
-from runtime.calibration.cli_arguments import DEFAULT_DISTORTION, DISTORTION_MODEL_NAMES
+from runtime.calibration.distortion import DEFAULT_DISTORTION, DISTORTION_MODEL_NAMES
 from runtime.calibration.outliers import fit_dropping_outliers
 from runtime.calibration.quality import FEWEST_VIEWS, QualityLimits, check_views, enforce, opencv_refusal
 from runtime.calibration.targets import Detection
