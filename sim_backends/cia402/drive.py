@@ -3,9 +3,9 @@
 From canopen it takes the object dictionary (``gazeloop_sim_drive.eds``), the SDO server, the NMT
 slave with its heartbeat producer (0x1017, on real time) and the EMCY producer.  On top it adds
 what a drive needs: NMT resets that boot again (canopen's slave would stay in INITIALISING), PDOs
-packed and unpacked from its own mapping objects (``pdo``), the power state machine
-(``state_machine``), CSP motion (``motion``, ``physics``), EMCY and error bookkeeping
-(``error_log``) and fault injection (``faults``), all switched through a ``NodePort``.
+packed and unpacked from its own mapping objects (``pdo``, ``pdo_engine``), the power state
+machine (``state_machine``), CSP motion (``csp``, ``motion``, ``physics``), EMCY and error
+bookkeeping (``error_log``) and fault injection (``faults``), all switched through a ``NodePort``.
 
 NMT.  After ``power_on`` (and after reset node / reset communication) the drive sends its boot-up
 message and is pre-operational.  SDO, SYNC and EMCY work in pre-operational and operational, PDOs
@@ -62,8 +62,6 @@ thread after each SYNC's step (keep it short: the bus waits).
 
 from __future__ import annotations
 
-import contextlib
-import math
 import struct
 import threading
 from collections import deque
@@ -78,24 +76,11 @@ from canopen.objectdictionary import INTEGER_TYPES, ObjectDictionary, ODVariable
 from canopen.sdo import SdoAbortedError
 
 from sim_backends.cia402 import objects as obj
+from sim_backends.cia402.csp import SETTING_OBJECTS, CspStepper, SyncSettings
 from sim_backends.cia402.error_log import ErrorLog
 from sim_backends.cia402.faults import FaultSettings, TpdoFaults
-from sim_backends.cia402.motion import DemandGenerator, DemandLimits, Segment
-from sim_backends.cia402.pdo import (
-    PDO_NOT_VALID,
-    MappedObject,
-    PdoChannel,
-    check_write,
-    is_pdo_object,
-    read_channel,
-)
-from sim_backends.cia402.physics import (
-    FOLLOWING_ERROR_FAULT,
-    NO_FAULT,
-    Axis,
-    FollowingErrorMonitor,
-    servo_period,
-)
+from sim_backends.cia402.pdo import PDO_NOT_VALID, MappedObject, PdoChannel, check_write, is_pdo_object
+from sim_backends.cia402.pdo_engine import PdoEngine
 from sim_backends.cia402.port import NodePort
 from sim_backends.cia402.state_machine import HALT_BIT, Command, PowerState, PowerStateMachine
 from sim_backends.noise import rng_stream
@@ -114,26 +99,6 @@ _NMT_RESET_NODE = 0x81
 _NMT_RESET_COMMUNICATION = 0x82
 _EMCY_NMT_STATES = ("PRE-OPERATIONAL", "OPERATIONAL")
 _PERIOD_RANGE_S = (1e-4, 1.0)  # interpolation periods the drive accepts
-_SETTING_OBJECTS = frozenset(
-    (
-        obj.INTERPOLATION_TIME_PERIOD,
-        obj.FOLLOWING_ERROR_WINDOW,
-        obj.FOLLOWING_ERROR_TIMEOUT,
-        obj.SOFTWARE_POSITION_LIMIT,
-        obj.MAX_PROFILE_VELOCITY,
-        obj.MAX_ACCELERATION,
-        obj.MAX_DECELERATION,
-    )
-)  # what SyncSettings is made of
-
-
-class SyncSettings(NamedTuple):
-    """What every SYNC's motion reads from the drive's objects, in its own units."""
-
-    period_s: float  # 0x60C2
-    following_error_window: int  # 0x6065, counts
-    following_error_timeout_s: float  # 0x6066
-    limits: DemandLimits  # 0x607D, 0x607F, 0x60C5, 0x60C6
 
 
 class SyncSample(NamedTuple):
@@ -212,16 +177,12 @@ class SimDrive:
         self._lock = threading.RLock()
         self._counts_per_rad = self.physics.counts_per_rad
         # the drive's own state (the node's read callbacks report it)
-        self._axis = Axis(self.physics)
-        self._demand = DemandGenerator(self.physics.initial_position_rad)
+        self._csp = CspStepper(self.physics, self._value)
         self._machine = PowerStateMachine()
         self._errors = ErrorLog()
-        self._monitor = FollowingErrorMonitor()
         self._halted = False
-        self._stopping = False  # a stop ramp has begun (and been placed at the axis)
         self._internal_limit = False
         self._following_error = False
-        self._inputs = np.array([self._axis.limit_switches], dtype=np.int64)  # the switch bits last seen
         self._sync_count = 0
         self._time_s = 0.0
         self._history: deque[SyncSample] = deque(maxlen=history_length)
@@ -232,18 +193,11 @@ class SimDrive:
         self._powered_on = False
         self._sync_cob_id: int | None = None
         self._emcy_enabled = True
-        self._rpdos: dict[int, PdoChannel] = {}  # by number, valid ones only
-        self._rpdo_cob_ids: set[int] = set()  # COB-IDs subscribed for them
-        self._tpdos: dict[int, PdoChannel] = {}
-        self._event_tpdo_numbers: list[int] = []  # of _tpdos, the event-driven ones (254/255)
-        self._pending_rpdos: dict[int, bytes] = {}  # synchronous RPDO data waiting for SYNC
-        self._tpdo_counts: dict[int, int] = {}  # SYNCs since the last transmission, types 1-240
-        self._tpdo_last: dict[int, bytes] = {}  # last data sent, for types 0, 254, 255
         self._stored_values: dict[tuple[int, int], Any] = {}  # see _value
-        self._sync_settings: SyncSettings | None = None  # read once, again after a store (_settings)
         self._variables: dict[tuple[int, int], ODVariable] = {}  # see _variable
         self.node = _DriveNode(node_id, obj.load_object_dictionary(node_id), self._on_write, self._on_stored)
         self.node.add_read_callback(self._on_read)
+        self._pdos = PdoEngine(self.node, self.node.store_mapped, self._tpdo_data, self._warn)
         self._malformed_frames = 0
         self._readers: dict[int, Callable[[int], int | None]] = {
             obj.ERROR_REGISTER: lambda _: self._errors.register,
@@ -253,10 +207,10 @@ class SimDrive:
             obj.STATUSWORD: lambda _: self._statusword(),
             obj.MODES_OF_OPERATION_DISPLAY: lambda _: self._value(obj.MODES_OF_OPERATION),
             obj.POSITION_DEMAND: lambda _: _int32(round(self._demand_counts())),
-            obj.POSITION_ACTUAL: lambda _: _int32(self._axis.position_counts),
+            obj.POSITION_ACTUAL: lambda _: _int32(self._csp.axis.position_counts),
             obj.VELOCITY_ACTUAL: lambda _: self._velocity_counts(),
             obj.FOLLOWING_ERROR_ACTUAL: lambda _: _int32(round(self._following_error_counts())),
-            obj.DIGITAL_INPUTS: lambda _: self._axis.limit_switches,
+            obj.DIGITAL_INPUTS: lambda _: self._csp.axis.limit_switches,
         }
 
     # ------------------------------------------------------------------ life cycle
@@ -328,13 +282,13 @@ class SimDrive:
     def position_rad(self) -> float:
         """True axis position."""
         with self._lock:
-            return self._axis.position_rad
+            return self._csp.axis.position_rad
 
     @property
     def velocity_rad_s(self) -> float:
         """True axis velocity."""
         with self._lock:
-            return self._axis.velocity_rad_s
+            return self._csp.axis.velocity_rad_s
 
     @property
     def drive_time_s(self) -> float:
@@ -386,7 +340,7 @@ class SimDrive:
                 self._port.bus_off = faults.bus_off
             if faults.bus_off and not old.bus_off:
                 self._tpdo_faults.clear()  # the transmit queue is lost with the bus
-                self._pending_rpdos.clear()
+                self._pdos.drop_pending()
             elif old.bus_off and not faults.bus_off:
                 self._warn(obj.EMCY_BUS_OFF_RECOVERED)
 
@@ -453,7 +407,7 @@ class SimDrive:
         """Reset (node: every object and the drive; communication: 0x1000-0x1FFF), boot, pre-operational."""
         self.node.nmt.stop_heartbeat()
         self._stored_values.clear()
-        self._sync_settings = None
+        self._csp.forget_settings()
         if reset == _NMT_RESET_NODE:
             self.node.data_store.clear()
             self._errors = ErrorLog()
@@ -472,9 +426,7 @@ class SimDrive:
         self.node.nmt.send_command(_NMT_PRE_OPERATIONAL)  # starts the heartbeat per 0x1017
 
     def _pdo_traffic_reset(self) -> None:
-        self._pending_rpdos.clear()
-        self._tpdo_counts.clear()
-        self._tpdo_last.clear()
+        self._pdos.reset_traffic()
         self._tpdo_faults.clear()
 
     # ------------------------------------------------------------------ object dictionary
@@ -565,8 +517,8 @@ class SimDrive:
 
     def _on_stored(self, index: int, subindex: int) -> None:
         with self._lock:
-            if index in _SETTING_OBJECTS:
-                self._sync_settings = None
+            if index in SETTING_OBJECTS:
+                self._csp.forget_settings()
             if index in (obj.COB_ID_SYNC, obj.COB_ID_EMCY) or is_pdo_object(index):
                 self._apply_communication()
             if index == obj.CONTROLWORD:
@@ -585,26 +537,7 @@ class SimDrive:
         emcy = self._value(obj.COB_ID_EMCY)
         self.node.emcy.cob_id = emcy & 0x7FF
         self._emcy_enabled = not emcy & PDO_NOT_VALID
-        rpdos = {n: read_channel(self.node, n, receive=True) for n in range(1, obj.PDO_CHANNELS + 1)}
-        tpdos = {n: read_channel(self.node, n, receive=False) for n in range(1, obj.PDO_CHANNELS + 1)}
-        old_rpdos, self._rpdos = self._rpdos, {n: ch for n, ch in rpdos.items() if ch.valid}
-        cob_ids = {ch.cob_id for ch in self._rpdos.values()}
-        for cob_id in self._rpdo_cob_ids - cob_ids:
-            self._port.unsubscribe(cob_id, self._on_rpdo)
-        for cob_id in cob_ids - self._rpdo_cob_ids:
-            self._port.subscribe(cob_id, self._on_rpdo)
-        self._rpdo_cob_ids = cob_ids
-        # data waiting for SYNC is only good for the mapping it was received with
-        self._pending_rpdos = {
-            n: data for n, data in self._pending_rpdos.items() if old_rpdos.get(n) == self._rpdos.get(n)
-        }
-        new_tpdos = {n: ch for n, ch in tpdos.items() if ch.valid}
-        for number in set(self._tpdos) | set(new_tpdos):
-            if self._tpdos.get(number) != new_tpdos.get(number):
-                self._tpdo_counts.pop(number, None)
-                self._tpdo_last.pop(number, None)
-        self._tpdos = new_tpdos
-        self._event_tpdo_numbers = [n for n, ch in new_tpdos.items() if ch.transmission_type >= 254]
+        self._pdos.remap(self._port, self._on_rpdo)
 
     # ------------------------------------------------------------------ PDOs
 
@@ -612,60 +545,13 @@ class SimDrive:
         with self._lock:
             if self._port is None or self.nmt_state != "OPERATIONAL":
                 return
-            for number, channel in self._rpdos.items():
-                if channel.cob_id != can_id:
-                    continue
-                if len(data) < channel.size:
-                    self._warn(obj.EMCY_PDO_LENGTH_ERROR)
-                    continue
-                if len(data) > channel.size:
-                    self._warn(obj.EMCY_PDO_LENGTH_EXCEEDED)
-                if channel.synchronous:
-                    self._pending_rpdos[number] = bytes(data)
-                else:
-                    self._write_rpdo(channel, bytes(data))
-                    self._event_tpdos()
-
-    def _write_rpdo(self, channel: PdoChannel, data: bytes) -> None:
-        for mapped, value in channel.unpack(data):
-            # a value the drive refuses (e.g. an unsupported mode) is ignored, as over SDO
-            with contextlib.suppress(SdoAbortedError):
-                self.node.store_mapped(mapped, value)
-
-    def _sync_tpdos(self) -> list[tuple[int, bytes]]:
-        """The TPDOs due at this SYNC: types 1-240 every n-th SYNC, 0 and 254/255 if their data changed."""
-        frames = []
-        for number, channel in self._tpdos.items():
-            tt = channel.transmission_type
-            if 1 <= tt <= 240:
-                count = self._tpdo_counts.get(number, 0) + 1
-                self._tpdo_counts[number] = count % tt
-                if count == tt:
-                    frames.append(self._tpdo_frame(number, channel))
-            else:
-                frames.extend(self._changed_tpdo(number, channel))
-        return frames
-
-    def _tpdo_frame(self, number: int, channel: PdoChannel) -> tuple[int, bytes]:
-        data = self._tpdo_data(channel)
-        self._tpdo_last[number] = data
-        return channel.cob_id, data
-
-    def _changed_tpdo(self, number: int, channel: PdoChannel) -> list[tuple[int, bytes]]:
-        data = self._tpdo_data(channel)
-        if self._tpdo_last.get(number) == data:
-            return []
-        self._tpdo_last[number] = data
-        return [(channel.cob_id, data)]
+            self._pdos.receive(can_id, data, self._event_tpdos)
 
     def _event_tpdos(self) -> None:
         """Send the event-driven TPDOs (254/255) whose data changed."""
-        if not self._event_tpdo_numbers or self.nmt_state != "OPERATIONAL" or self._port is None:
+        if not self._pdos.has_event_tpdos or self.nmt_state != "OPERATIONAL" or self._port is None:
             return
-        frames = []
-        for number in self._event_tpdo_numbers:
-            frames.extend(self._changed_tpdo(number, self._tpdos[number]))
-        self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
+        self._send_tpdos(self._tpdo_faults.submit(self._pdos.event_tpdos(), self._sync_count, self._faults))
 
     def _send_tpdos(self, frames: list[tuple[int, bytes]]) -> None:
         assert self._port is not None
@@ -696,7 +582,7 @@ class SimDrive:
         self._halted = bool(controlword & HALT_BIT)
         if command is Command.FAULT_RESET and before is not PowerState.FAULT_REACTION_ACTIVE:
             self._following_error = False
-            self._monitor.reset()
+            self._csp.monitor.reset()
             if self._errors.reset():
                 self._emcy(obj.EMCY_ERROR_RESET, 0)
         after = self._machine.state
@@ -707,18 +593,12 @@ class SimDrive:
 
     def _enable(self) -> None:
         """Power stage on: the demand starts where the encoder says the axis is."""
-        self._place_demand_at_axis(moving=False)
-        self._axis.reset_controller()
-        self._monitor.reset()
+        self._csp.place_demand_at_axis(moving=False)
+        self._csp.axis.reset_controller()
+        self._csp.monitor.reset()
 
     def _power_off(self) -> None:
-        self._place_demand_at_axis(moving=False)
-
-    def _place_demand_at_axis(self, *, moving: bool) -> None:
-        """The demand where the encoder says the axis is (and, ``moving``, as fast as it goes)."""
-        velocity = self._axis.velocity_counts_s / self._counts_per_rad if moving else 0.0
-        self._demand.place(self._axis.position_counts / self._counts_per_rad, velocity)
-        self._stopping = moving
+        self._csp.place_demand_at_axis(moving=False)
 
     def _after_change(self) -> None:
         """After a state change outside SYNC: finish stops that need no motion, send event TPDOs."""
@@ -728,7 +608,7 @@ class SimDrive:
     def _finish_stop(self) -> None:
         state = self._machine.state
         ramping = state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE)
-        if ramping and self._demand.at_rest and self._axis.at_standstill():
+        if ramping and self._csp.demand.at_rest and self._csp.axis.at_standstill():
             self._machine.stopped(self._value(obj.QUICK_STOP_OPTION))
             if not self._machine.state.torque_on:
                 self._power_off()
@@ -742,12 +622,14 @@ class SimDrive:
         if state in (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE):
             if following:
                 window = self._value(obj.POSITION_WINDOW)
-                reached = abs(self._value(obj.TARGET_POSITION) - _int32(self._axis.position_counts)) <= window
+                reached = (
+                    abs(self._value(obj.TARGET_POSITION) - _int32(self._csp.axis.position_counts)) <= window
+                )
             else:
-                reached = self._demand.at_rest and self._axis.at_standstill()
+                reached = self._csp.demand.at_rest and self._csp.axis.at_standstill()
             if reached:
                 word |= SW_TARGET_REACHED
-        if self._internal_limit or self._axis.limit_switches:
+        if self._internal_limit or self._csp.axis.limit_switches:
             word |= SW_INTERNAL_LIMIT
         if self._following_error:
             word |= SW_FOLLOWING_ERROR
@@ -767,127 +649,47 @@ class SimDrive:
             if self._port is None or self.nmt_state not in ("PRE-OPERATIONAL", "OPERATIONAL"):
                 return
             self._sync_count += 1
-            for number in sorted(self._pending_rpdos):
-                self._write_rpdo(self._rpdos[number], self._pending_rpdos[number])
-            self._pending_rpdos.clear()
-            settings = self._settings()
+            self._pdos.apply_pending()
+            settings = self._csp.settings()
             if self.nmt_state == "OPERATIONAL":
                 # The actual values as sampled at the SYNC, before this period's motion: a target
                 # received now shows in the TPDO of the next SYNC, as on a real drive.
-                frames = self._sync_tpdos()
+                frames = self._pdos.sync_tpdos()
                 self._send_tpdos(self._tpdo_faults.submit(frames, self._sync_count, self._faults))
             self._advance(settings)
             self._time_s += settings.period_s
-            sample = SyncSample(self._time_s, self._axis.position_rad, self._axis.velocity_rad_s)
+            sample = SyncSample(self._time_s, self._csp.axis.position_rad, self._csp.axis.velocity_rad_s)
             self._history.append(sample)
             callback = self.on_sync
         if callback is not None:
             callback(sample.drive_time_s, sample.position_rad)
 
     def _advance(self, settings: SyncSettings) -> None:
-        """One interpolation period of servo steps.
-
-        Each servo step samples the encoder and the demand at its start, checks the monitors there,
-        then applies the loops' torque over the step (the drive's one-sample control delay).
-        """
-        period = settings.period_s
-        steps = max(1, math.ceil(period * self.physics.control_rate_hz - 1e-9))
-        dt = period / steps
-        window, timeout_s = settings.following_error_window, settings.following_error_timeout_s
-        segment, limited = self._segment(period, settings.limits)
-        supervise = self._machine.state is not PowerState.FAULT_REACTION_ACTIVE
-        run = (self._axis, self._monitor, self._inputs)
-        first, event, saturated = servo_period(*run, segment, 0.0, 0, steps, dt, window, timeout_s, supervise)
-        limited = limited or saturated
-        if event != NO_FAULT:
-            if event == FOLLOWING_ERROR_FAULT:
-                self._following_error = True
-                self._fault(obj.EMCY_FOLLOWING_ERROR)
-            else:
-                self._fault(obj.EMCY_REFERENCE_LIMIT)
-            # The reaction ramps from where the axis is, from this step for the rest of the period,
-            # with the monitors quiet: the fault (the power stage on) made the state FAULT REACTION
-            # ACTIVE, in which a second fault changes nothing.
-            t = first * dt
-            self._place_demand_at_axis(moving=True)
-            segment = self._demand.stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period - t)
-            _, _, saturated = servo_period(*run, segment, t, first, steps, dt, window, timeout_s, False)
-            limited = limited or saturated
+        """One interpolation period of motion (``CspStepper.step_period``), then its consequences."""
+        segment, limited = self._csp.step_period(
+            settings, self._machine.state, self._follows_command(), self._halted, self._motion_fault
+        )
         if segment is None:
             self._power_off()
         self._internal_limit = limited
         self._finish_stop()
 
-    def _segment(self, period: float, limits: DemandLimits) -> tuple[Segment | None, bool]:
-        """This period's demand (None: power stage off) and whether a limit acted on it."""
-        state = self._machine.state
-        if not state.torque_on:
-            return None, False
-        if state is PowerState.OPERATION_ENABLED:
-            if self._follows_command():
-                self._stopping = False
-                target_rad = self._value(obj.TARGET_POSITION) / self._counts_per_rad
-                return self._demand.follow(target_rad, period, limits)
-            option = self._value(obj.HALT_OPTION) if self._halted else 1
-            return self._stop(self._stop_deceleration(option), period), False
-        if state is PowerState.QUICK_STOP_ACTIVE:
-            option = self._value(obj.QUICK_STOP_OPTION)
-            option = option if option <= 4 else option - 4  # 5-8 ramp as 1-4
-            return self._stop(self._stop_deceleration(option), period), False
-        return self._stop(self._deceleration(obj.QUICK_STOP_DECELERATION), period), False
-
-    def _stop(self, deceleration: float, period: float) -> Segment:
-        if not self._stopping:
-            self._place_demand_at_axis(moving=True)
-        return self._demand.stop(deceleration, period)
-
-    def _stop_deceleration(self, option: int) -> float:
-        """Deceleration of halt option ``option`` (quick stop options 1-4 mean the same)."""
-        if option == 1:
-            return self._deceleration(obj.PROFILE_DECELERATION)
-        if option == 2:
-            return self._deceleration(obj.QUICK_STOP_DECELERATION)
-        return self.physics.max_acceleration_rad_s2  # 3, 4: current (voltage) limit
-
-    def _deceleration(self, index: int) -> float:
-        counts = min(self._value(index), self._value(obj.MAX_DECELERATION))
-        return max(1, counts) / self._counts_per_rad  # a zero ramp would never end
-
-    def _settings(self) -> SyncSettings:
-        """The SYNC settings: read from the objects on the first SYNC after one of them changed."""
-        if self._sync_settings is None:
-            low = self._value(obj.SOFTWARE_POSITION_LIMIT, 1)
-            high = self._value(obj.SOFTWARE_POSITION_LIMIT, 2)
-            scale = self._counts_per_rad
-            limits = DemandLimits(
-                min_position_rad=low / scale if low <= high else -math.inf,
-                max_position_rad=high / scale if low <= high else math.inf,
-                max_velocity_rad_s=self._value(obj.MAX_PROFILE_VELOCITY) / scale,
-                max_acceleration_rad_s2=self._value(obj.MAX_ACCELERATION) / scale,
-                max_deceleration_rad_s2=self._value(obj.MAX_DECELERATION) / scale,
-            )
-            base, exponent = (
-                self._value(obj.INTERPOLATION_TIME_PERIOD, 1),
-                self._value(obj.INTERPOLATION_TIME_PERIOD, 2),
-            )
-            self._sync_settings = SyncSettings(
-                period_s=base * 10.0**exponent,
-                following_error_window=self._value(obj.FOLLOWING_ERROR_WINDOW),
-                following_error_timeout_s=self._value(obj.FOLLOWING_ERROR_TIMEOUT) / 1000.0,
-                limits=limits,
-            )
-        return self._sync_settings
+    def _motion_fault(self, code: int) -> None:
+        """A fault the servo steps found: following error (also statusword bit 13) or limit switch."""
+        if code == obj.EMCY_FOLLOWING_ERROR:
+            self._following_error = True
+        self._fault(code)
 
     def _velocity_counts(self) -> int:
-        return max(-(1 << 31), min((1 << 31) - 1, round(self._axis.velocity_counts_s)))
+        return max(-(1 << 31), min((1 << 31) - 1, round(self._csp.axis.velocity_counts_s)))
 
     def _demand_counts(self) -> float:
-        return self._demand.position_rad * self._counts_per_rad
+        return self._csp.demand.position_rad * self._counts_per_rad
 
     def _following_error_counts(self) -> float:
         if not self._machine.state.torque_on:
             return 0.0
-        return self._demand_counts() - self._axis.position_counts
+        return self._demand_counts() - self._csp.axis.position_counts
 
     def _drop_rng(self, seed: int) -> np.random.Generator:
         return rng_stream(seed, f"cia402 node {self.node_id}", "tpdo drop")
