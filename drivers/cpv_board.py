@@ -29,7 +29,7 @@ learnt from the ``read(time, ...)`` calls (``drivers.run_time``: the smallest
 ``monotonic() - time``, the only clock read on the loop's path), and every
 frame's ``exposure_time = host_exposure - run_offset``.  The fit is
 offset-only until the samples its round-trip filter keeps span
-``DRIFT_MIN_SPAN_S`` (a drift estimated from a 3 ms burst is its jitter:
+``cpv_board_clock.DRIFT_MIN_SPAN_S`` (a drift estimated from a 3 ms burst is its jitter:
 0.2-1.3 % was seen, frames placed 10-70 ms off); after that it fits offset
 and drift over the last 64 samples.  It is refreshed by pings at 10 Hz for the first seconds
 of a session and at 1 Hz after that.
@@ -61,12 +61,13 @@ import math
 import queue
 import threading
 import time as _time
-from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
-from drivers.cpv_link import BOARD_OPTIONS, ByteLink, open_link, parse_usb_target, split_serial_address
+from drivers.cpv_board_clock import ClockTracker
+from drivers.cpv_board_frames import FrameIdTracker, SessionFrameIds
+from drivers.cpv_board_options import BoardOptions
+from drivers.cpv_link import ByteLink, open_link, parse_usb_target, split_serial_address
 from drivers.errors import ConfigurationError, DeviceTimeoutError, GazeloopError, LinkBrokenError
 from drivers.interfaces import VisionBoard
 from drivers.registry import DeviceAddress, DeviceContext
@@ -76,7 +77,6 @@ from firmware_protocol import (
     COUNTERS,
     NO_POINT,
     PROTOCOL_VERSION,
-    SELF_WINDOW_MODE_NAMES,
     ClockFit,
     Features,
     Message,
@@ -86,26 +86,17 @@ from firmware_protocol import (
     SelfWindowMode,
     StreamDecoder,
     encode,
-    fit_clock,
     message,
-    sync_sample,
 )
-from firmware_protocol.timesync import SyncSample
 
 log = logging.getLogger(__name__)
 
-ANSWER_TIMEOUT_S = 0.1
-"""C8.2: a HELLO, CONFIGURE, START or STOP unanswered this long is resent."""
 RESENDS = 3
 """C8.2: resends before the device is reported as not responding."""
 PONG_TIMEOUT_S = 0.05
 """How long one handshake ping waits for its pong (the device has 5 ms, C7.3; the link adds its latency)."""
 SYNC_BURST = 10
 """Pings of the handshake's clock sync."""
-SYNC_WINDOW = 64
-"""Samples the running clock fit uses (SPEC.md §9)."""
-DRIFT_MIN_SPAN_S = 2.0
-"""The fit estimates drift only once its samples span this long; before, offset only."""
 FAST_SYNC_S = 3.0
 """Ping at 10 Hz for this long after a session starts, then at 1 Hz (SPEC.md §9)."""
 SILENCE_S = 0.5
@@ -118,99 +109,9 @@ BACKOFF_S = (0.05, 1.0)
 SEND_QUEUE = 64
 """Messages waiting for the writer thread; beyond that ``write`` drops (counted ``send_dropped``)."""
 
-_U32 = 0xFFFFFFFF
-
 
 def _host_us() -> int:
     return _time.monotonic_ns() // 1000
-
-
-@dataclass(frozen=True)
-class BoardOptions:
-    """What the driver asks of the board: from the address's ``?key=value`` options and the rig.
-
-    Address options: ``rate`` (Hz; default ``1 / period`` capped at the
-    board's maximum), ``threshold`` (grey level, default 128), ``dilation`` (px, default 2;
-    a simulated board's defaults are its simulator's, given by its backend), ``mode``
-    (``none``, ``2d``, ``3d``; default the rig's ``tracking.self_window`` when that is none or 3d,
-    else 2d if the board has it, else none; with a 3d rig only 3d is accepted),
-    ``windows`` (``x0,y0,x1,y1;...``; default the whole sensor), ``reply_timeout``
-    (s per HELLO/command attempt, default 0.1 per C8.2).  A ``serial://`` address also
-    takes ``baud`` (``drivers.cpv_link``) and, when its target is a pyserial URL
-    (``serial://socket://...``), that URL's own options; any other option is refused.
-    """
-
-    frame_rate_hz: int | None = None
-    threshold: int = 128
-    dilation_px: int = 2
-    mode: SelfWindowMode | None = None
-    windows: tuple[tuple[int, int, int, int], ...] | None = None
-    answer_timeout_s: float = ANSWER_TIMEOUT_S
-
-    @classmethod
-    def from_address(
-        cls,
-        address: DeviceAddress,
-        context: DeviceContext | None = None,
-        *,
-        threshold: int = 128,
-        dilation: int = 2,
-    ) -> BoardOptions:
-        """Parse the options (``threshold`` and ``dilation``: the defaults when the address sets
-        none); ``ConfigurationError`` naming the address if one is malformed."""
-        opts = address.options
-        _check_option_names(address)
-
-        # The rig's tracking.self_window; "2d" (the default) keeps "2d if the board has it, else none".
-        rig_mode = getattr(context, "self_window", "2d")
-        mode: SelfWindowMode | None = None if rig_mode == "2d" else SELF_WINDOW_MODE_NAMES[rig_mode]
-        if "mode" in opts:
-            try:
-                mode = SELF_WINDOW_MODE_NAMES[opts["mode"].lower()]
-            except KeyError:
-                raise ConfigurationError(f"{address.text!r}: mode must be none, 2d or 3d") from None
-            if rig_mode == "3d" and mode != SelfWindowMode.MODE_3D:
-                raise ConfigurationError(
-                    f"{address.text!r}: mode={opts['mode']} but the rig's tracking.self_window is 3d"
-                )
-        windows = None
-        if "windows" in opts:
-            try:
-                windows = tuple(
-                    tuple(int(v) for v in part.split(",")) for part in opts["windows"].split(";") if part
-                )
-                if not windows or any(len(w) != 4 for w in windows):
-                    raise ValueError
-            except ValueError:
-                raise ConfigurationError(f"{address.text!r}: windows must be x0,y0,x1,y1[;...]") from None
-        timeout = ANSWER_TIMEOUT_S
-        if "reply_timeout" in opts:
-            try:
-                timeout = float(opts["reply_timeout"])
-                if not 0 < timeout <= 10:
-                    raise ValueError
-            except ValueError:
-                raise ConfigurationError(f"{address.text!r}: reply_timeout must be in (0, 10] s") from None
-        return cls(
-            frame_rate_hz=address.integer_option("rate", None, 1, 0xFFFF),
-            threshold=address.integer_option("threshold", threshold, 0, 255) or 0,
-            dilation_px=address.integer_option("dilation", dilation, 0, 255) or 0,
-            mode=mode,
-            windows=windows,  # type: ignore[arg-type]
-            answer_timeout_s=timeout,
-        )
-
-
-def _check_option_names(address: DeviceAddress) -> None:
-    """Refuse an option that neither the driver, the link nor a pyserial URL handler takes."""
-    if address.scheme == "serial" and "://" in address.target:
-        return  # a pyserial URL: its handler parses the options the link does not take
-    known = BOARD_OPTIONS if address.scheme == "serial" else BOARD_OPTIONS - {"baud"}
-    unknown = sorted(set(address.options) - known)
-    if unknown:
-        raise ConfigurationError(
-            f"{address.text!r}: unknown option {', '.join(unknown)} (known: {', '.join(sorted(known))})"
-        )
 
 
 def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
@@ -221,11 +122,6 @@ def check_cpv_board(address: DeviceAddress, context: DeviceContext) -> None:
     else:
         split_serial_address(address)
     BoardOptions.from_address(address, context)
-
-
-def fit_samples(samples: list[SyncSample]) -> ClockFit:
-    """The driver's clock fit: offset only until the samples the fit keeps span ``DRIFT_MIN_SPAN_S``."""
-    return fit_clock(samples, min_span_us=DRIFT_MIN_SPAN_S * 1e6)
 
 
 def window_features(msg: Message) -> tuple[WindowFeatures, ...]:
@@ -251,12 +147,9 @@ class _Session:
     def __init__(self, link: ByteLink) -> None:
         self.link = link
         self.decoder = StreamDecoder()
-        self.samples: deque[SyncSample] = deque(maxlen=SYNC_WINDOW)
+        self.clock = ClockTracker()
         self.started_at = _time.monotonic()
-        self.first_frame = True
-        self.last_device_id = 0
-        self.unwrapped_id = 0
-        self.id_base = 0
+        self.frame_ids = SessionFrameIds()
 
 
 class CpvBoard(VisionBoard):
@@ -301,8 +194,6 @@ class CpvBoard(VisionBoard):
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._want_active = False  # for the reader thread: a reconnect starts streaming again
-        self._last_reported: int | None = None
-        self._last_host_s = 0.0
         self._decoder_totals = dict.fromkeys(COUNTERS, 0)
         self._counts = dict.fromkeys(
             (
@@ -321,6 +212,7 @@ class CpvBoard(VisionBoard):
             ),
             0,
         )
+        self._frame_ids = FrameIdTracker(self._counts)
         self._last_rx_seq: int | None = None
         self._last_rx = _time.monotonic()
         self._outage: tuple[float, str] | None = None  # (monotonic time, why) of the break not yet repaired
@@ -678,7 +570,7 @@ class CpvBoard(VisionBoard):
         for _ in range(SYNC_BURST):
             sent = self._send(session.link, "TIME_PING", {})
             self._await(session, PONG_TIMEOUT_S, lambda m, s=sent: self._pong(session, m, _host_us()))
-        if not session.samples:
+        if not session.clock.samples:
             raise DeviceTimeoutError(self._silence_message(session, "TIME_PING", SYNC_BURST))
 
     # -- receiving (reader thread) ------------------------------------------------------------------
@@ -686,12 +578,10 @@ class CpvBoard(VisionBoard):
     def _pong(self, session: _Session, msg: Message, t3: int) -> bool:
         if msg.type != MessageType.TIME_PONG:
             return False
-        sample = sync_sample(msg["host_time_us"], t3, msg["device_rx_time_us"], msg.device_time_us)
-        if sample.round_trip_us < 0 or sample.round_trip_us > 1e6:
-            return True  # a pong of another ping, or nonsense: not a sample
-        session.samples.append(sample)
-        self._counts["sync_samples"] += 1
-        self._fit = fit_samples(list(session.samples))
+        fit = session.clock.add(msg, t3)
+        if fit is not None:
+            self._counts["sync_samples"] += 1
+            self._fit = fit
         return True
 
     def _dispatch(self, session: _Session, msg: Message, now_us: int) -> None:
@@ -725,35 +615,10 @@ class CpvBoard(VisionBoard):
         fit = self._fit
         if fit is None:
             return
-        device_id = msg["frame_id"]
         host_s = fit.to_host(msg["exposure_time_us"]) * 1e-6
-        if session.first_frame:
-            session.first_frame = False
-            session.unwrapped_id = 0
-            if self._last_reported is None:
-                session.id_base = device_id
-                reported = device_id
-            else:
-                # Frame ids restart after a new START: estimate the outage's losses from the clock.
-                lost = (
-                    max(0, round((host_s - self._last_host_s) * self._frame_rate) - 1)
-                    if self._frame_rate
-                    else 0
-                )
-                self._counts["dropped"] += lost
-                reported = self._last_reported + 1 + lost
-                session.id_base = reported
-        else:
-            step = (device_id - session.last_device_id) & _U32
-            if step == 0 or step >= 0x80000000:
-                self._counts["stale_frames"] += 1  # a duplicate or an older frame: never go back
-                return
-            self._counts["dropped"] += step - 1
-            session.unwrapped_id += step
-            reported = session.id_base + session.unwrapped_id
-        session.last_device_id = device_id
-        self._last_reported = reported
-        self._last_host_s = host_s
+        reported = self._frame_ids.report(session.frame_ids, msg["frame_id"], host_s, self._frame_rate)
+        if reported is None:
+            return
         self._counts["feature_frames"] += 1
         item = (reported, host_s, window_features(msg))
         with self._frame_lock:

@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from drivers.cpv_board import fit_samples
+from drivers.cpv_board_clock import fit_samples
 from firmware_protocol.timesync import fit_clock, sync_sample
 
 
