@@ -224,6 +224,38 @@ def test_a_reacquiring_frame_lost_on_the_link_is_not_a_missing_reacquire() -> No
     assert not report.failed_clauses(), table
 
 
+def _reacquire_unmasked(fids: range | list[int], link_lost: set[int], reacquiring: set[int], minor: int):
+    """REACQUIRE sent between frames 30 and 31 with no mask in force, judged for a device of protocol
+    1.``minor``; the frames ``fids`` sent (the others dropped by the device), ``link_lost`` lost on
+    the link, REACQUIRING on ``reacquiring``."""
+    flags = flags_of(reacquiring=reacquiring)
+    suite = suite_received(stream(fids, link_lost=link_lost, flags=flags))
+    suite.ctx.caps = {"protocol_major": 1, "protocol_minor": minor}
+    add_pongs(suite, (0, 10_000, 5000, 5000), (100_000, 100_200, 100_100, 100_100))
+    since = next(i for i, r in enumerate(suite.s.rx) if r.host_us > 122_500)
+    sent = _Sent(1, int(MessageType.REACQUIRE), 122_500, True, "REACQUIRE")
+    frames = [r for r in suite.s.rx[since:] if r.msg.type is MessageType.FEATURE_FRAME]
+    suite._judge_reacquire(sent, since, 30, frames, masked=False)
+    return next(c for c in suite.report.checks if c.name == "REACQUIRE applied")
+
+
+_DROPPED_31 = [*range(20, 31), *range(32, 46)]  # the device dropped frame 31, the one REACQUIRE reset
+
+
+def test_a_1_1_device_carries_a_dropped_frames_reacquiring_to_the_next_it_sends() -> None:
+    assert _reacquire_unmasked(_DROPPED_31, set(), {32}, minor=1).status is Status.PASS
+    missing = _reacquire_unmasked(_DROPPED_31, set(), set(), minor=1)
+    assert missing.status is Status.FAIL and "dropped by the device" in missing.measured, missing
+    assert missing.message == "none of frames 32..45 carries REACQUIRING" and "C4.5" in missing.clause_ids
+
+
+def test_a_missing_reacquiring_is_not_judged_across_a_link_loss_or_from_a_1_0_device() -> None:
+    lost = _reacquire_unmasked(range(20, 46), {31}, set(), minor=1)  # 31 sent, lost on the link
+    assert lost.status is Status.NOT_RUN, lost
+    older = _reacquire_unmasked(_DROPPED_31, set(), set(), minor=0)  # 1.0: no carry
+    assert older.status is Status.NOT_RUN, older
+
+
 def test_reacquire_effect_without_a_mask_needs_an_unbroken_run_of_frames() -> None:
     # No mask in force: only REACQUIRING shows the effect; a missing frame may have carried it.
     assert reacquire_effect(30, [(31, 0), (32, REACQUIRING)], masked=False) == (31, 32, True, ())

@@ -12,6 +12,7 @@ that judgement NOT_RUN, never FAIL.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -20,6 +21,7 @@ from typing import Any, NamedTuple
 from firmware_protocol import Features, MessageType, NakCode, SelfWindowMode, WindowFlags
 from firmware_protocol.clauses import MASK_LATENESS_FRAMES
 from runtime.conformance.cpv.base import SuiteBase
+from runtime.conformance.cpv.frames import _seq_gap
 from runtime.conformance.cpv.session import _Rx, _Sent
 
 _MASKED = int(WindowFlags.MASKED)
@@ -306,13 +308,24 @@ class MaskChecks(SuiteBase):
             self.check("REACQUIRE applied", ("C6.7", "C7.7"), False, "no frames after REACQUIRE", "no frames")
             return
         effect = reacquire_effect(prior, watched, masked=masked)
-        self._judge_reacquire_effect(effect, watched, masked=masked)
+        self._judge_reacquire_effect(effect, watched, masked=masked, carried=self._flag_carried(since))
         self._judge_reacquire_timing(effect, watched, self._reacquire_deadline(sent, since, watched[0][0]))
 
+    def _flag_carried(self, since: int) -> bool:
+        """Whether REACQUIRING must show on a frame received after rx index ``since``: the device
+        speaks 1.1, which carries a dropped frame's REACQUIRING to the next frame it sends (C4.5), and
+        no message since was lost on the link (a seq gap), so every frame missing was dropped by it."""
+        caps = self.ctx.caps
+        if caps is None or caps["protocol_minor"] < 1:
+            return False
+        received = self.s.rx[max(0, since - 1) :]
+        return not any(_seq_gap(a.msg, b.msg) for a, b in itertools.pairwise(received))
+
     def _judge_reacquire_effect(
-        self, effect: ReacquireEffect, watched: Sequence[tuple[int, int]], *, masked: bool
+        self, effect: ReacquireEffect, watched: Sequence[tuple[int, int]], *, masked: bool, carried: bool
     ) -> None:
-        """C6.7: the frame REACQUIRE reset carries REACQUIRING, and the mask (if one was in force) is gone."""
+        """C6.7 (and C4.5): the frame REACQUIRE reset carries REACQUIRING, or with ``carried`` the first
+        frame the device sent after it did, and the mask (if one was in force) is gone."""
         name, clauses = "REACQUIRE applied", ("C6.7",)
         span = f"frames {watched[0][0]}..{watched[-1][0]}"
         # Every frame from the last one known before the effect up to the first that shows it (3D: the
@@ -336,11 +349,17 @@ class MaskChecks(SuiteBase):
         elif effect.flagged:
             dropped = ", the mask dropped from it on" if masked else ""
             self.check(name, clauses, True, f"REACQUIRING on frame {effect.by}{dropped} ({span} watched)")
-        elif unbroken:
-            where = f"frame {effect.by}, the first without the mask," if masked else f"no frame of {span}"
-            self.check(
-                name, clauses, False, f"{where} carries no REACQUIRING", f"{where} carries no REACQUIRING"
+        elif unbroken or carried:
+            missing = (
+                f"frame {effect.by}, the first without the mask, carries no REACQUIRING"
+                if masked
+                else f"none of {span} carries REACQUIRING"
             )
+            if unbroken:
+                self.check(name, clauses, False, missing, missing)
+            else:  # the frames missing were the device's drops: their flag comes on the next one sent
+                why = "; the frames missing were dropped by the device (no seq gap), which carries it on"
+                self.check(name, (*clauses, "C4.5"), False, missing + why, missing)
         else:
             start = "the frames" if effect.after is None else f"frames from {effect.after + 1}"
             self.not_run(
