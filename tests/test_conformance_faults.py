@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from firmware_protocol import MessageType, NakCode
+from firmware_protocol import Message, MessageType, NakCode
 from runtime.conformance import ConformanceReport, run_cpv_conformance
 from sim_backends.cpv_firmware import SimCpvFirmware, make_device
 from sim_backends.links.faults import FaultyDevice
@@ -52,7 +52,13 @@ def mask_ignoring_sim(*args: str) -> SimCpvFirmware:
 
 class _UnfinishedV11Firmware(SimCpvFirmware):
     """Declares protocol 1.1 but keeps 1.0 habits: a stale hello_seq, intact refusals left uncounted,
-    raw captures in CONFIGURED numbered as the next streamed frame."""
+    raw captures in CONFIGURED numbered as the next streamed frame, a HELLO whose protocol_major
+    disagrees with its header refused as another version."""
+
+    def _refuse(self, msg: Message, d: float, code: NakCode) -> None:
+        if msg.type is MessageType.HELLO and code is NakCode.BAD_VALUE:  # its protocol_major disagreed
+            code = NakCode.UNSUPPORTED_VERSION
+        super()._refuse(msg, d, code)
 
     def _queue_answer(self, d: float, kind: Any, fields: dict[str, Any], *, force: bool = False) -> None:
         if kind == MessageType.CAPABILITIES:
@@ -103,12 +109,12 @@ def _run(factory: str, *args: str, rate: float | None = None) -> ConformanceRepo
         ("sim_backends.cpv_firmware:make_device", ("drift_ppm=20000",), None, {"C7.8"}),
         # A 1.1 board with 1.0 habits: CAPABILITIES names the wrong HELLO (C6.10), refusals of intact
         # frames are not counted by code (C6.11), a raw capture in CONFIGURED takes a stream frame id
-        # (C6.8).
+        # (C6.8), a HELLO disagreeing with its header's version is refused as another version (C6.2).
         (
             "tests.test_conformance_faults:unfinished_v11_sim",
             (),
             None,
-            {"C6.8", "C6.10", "C6.11"},
+            {"C6.2", "C6.8", "C6.10", "C6.11"},
         ),
     ],
     ids=["corrupt", "drop", "mask-ignored", "slow-link", "clock-drift", "unfinished-1.1"],

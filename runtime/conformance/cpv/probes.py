@@ -109,6 +109,21 @@ class RefusedFrameChecks(SuiteBase):
             NakCode.UNSUPPORTED_VERSION,
             version=0x20,
         )
+        caps = self.ctx.caps
+        if caps is not None and caps["protocol_minor"] >= 1:
+            # C6.2 (1.1): the header's version is the one checked; a HELLO whose protocol_major
+            # disagrees with it is refused BAD_VALUE and changes nothing (a 1.0 board may instead
+            # take it as a HELLO and reset its session, so it is not asked)
+            hello = s.next_message(
+                MessageType.HELLO, protocol_major=2, protocol_minor=0, host_time_us=s.host_us()
+            )
+            self._raw_exchange(
+                "HELLO of header 1.x with protocol_major 2 -> NAK BAD_VALUE",
+                ("C6.2",),
+                hello,
+                _payload(hello),
+                NakCode.BAD_VALUE,
+            )
         # C1.3: garbage, then a delimiter, then a good frame: the good frame is served.
         ex = self._ping_after("TIME_PING after garbage", lambda m: b"\x13\x37\xc0\xff\xee\x00" + encode(m))
         damaged += ex.attempts  # each attempt's garbage is one damaged frame for the device
