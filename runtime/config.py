@@ -36,6 +36,7 @@ from drivers.cia402.settings import CanHeadConfig, CanSettings, Cia402AxisSettin
 from drivers.errors import BackendUnavailableError, ConfigurationError
 from drivers.fields import FieldError, Settings, doc
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
+from drivers.mock_geometry import MOCK_BASE_POSITIONS_M, MOCK_INTRINSICS
 from drivers.registry import (
     BUILTIN_SIM_SETTINGS,
     BackendSpec,
@@ -367,16 +368,19 @@ MAX_SENSOR_PX = 4096
 
 @dataclass(frozen=True)
 class CameraSettings(Settings):
-    fx: float = field(default=200.0, metadata=doc("focal length along u, px", 1.0, 1e6))
-    fy: float = field(default=200.0, metadata=doc("focal length along v, px", 1.0, 1e6))
+    # the defaults are the mock rig's cameras
+    fx: float = field(default=MOCK_INTRINSICS.fx, metadata=doc("focal length along u, px", 1.0, 1e6))
+    fy: float = field(default=MOCK_INTRINSICS.fy, metadata=doc("focal length along v, px", 1.0, 1e6))
     cx: float = field(
-        default=63.5,
+        default=MOCK_INTRINSICS.cx,
         metadata=doc("principal point u, px (pixel centres at integers)", -MAX_SENSOR_PX, 2 * MAX_SENSOR_PX),
     )
-    cy: float = field(default=63.5, metadata=doc("principal point v, px", -MAX_SENSOR_PX, 2 * MAX_SENSOR_PX))
-    skew: float = field(default=0.0, metadata=doc("skew, px", -10_000.0, 10_000.0))
-    width: int = field(default=128, metadata=doc("sensor width, px", 1, MAX_SENSOR_PX))
-    height: int = field(default=128, metadata=doc("sensor height, px", 1, MAX_SENSOR_PX))
+    cy: float = field(
+        default=MOCK_INTRINSICS.cy, metadata=doc("principal point v, px", -MAX_SENSOR_PX, 2 * MAX_SENSOR_PX)
+    )
+    skew: float = field(default=MOCK_INTRINSICS.skew, metadata=doc("skew, px", -10_000.0, 10_000.0))
+    width: int = field(default=MOCK_INTRINSICS.width, metadata=doc("sensor width, px", 1, MAX_SENSOR_PX))
+    height: int = field(default=MOCK_INTRINSICS.height, metadata=doc("sensor height, px", 1, MAX_SENSOR_PX))
     calibration: str = field(
         default="",
         metadata=doc(
@@ -783,21 +787,21 @@ def _with_calibration_paths(table: dict[str, Any], base_dir: Path | None) -> dic
 def mock_rig() -> RigConfig:
     """The embedded mock rig: the reference paper's geometry, two converging heads 10 cm apart.
 
-    Both heads stand 5 cm either side of the rig origin looking along +z;
-    the target starts 0.8 m ahead.  The virtual clock is its default.
+    Both heads stand 5 cm either side of the rig origin looking along +z (``drivers.mock_geometry``,
+    which the simulated firmware renders too); the target starts 0.8 m ahead.  The virtual clock is
+    its default.
     """
-    half_baseline = 0.05
     views = tuple(
         ViewSettings(
             name=name,
             board=f"sim://board/{name}",
             head=f"sim://head/{name}",
-            mount=MountSettings(base_position_m=(x, 0.0, 0.0)),
+            mount=MountSettings(base_position_m=MOCK_BASE_POSITIONS_M[name]),
             # node ids for when the heads are CAN drives on one bus (sim+can:// or can://)
             pan=AxisSettings(drive=Cia402AxisSettings(node_id=pan_node)),
             tilt=AxisSettings(drive=Cia402AxisSettings(node_id=pan_node + 1)),
         )
-        for name, x, pan_node in (("left", -half_baseline, 1), ("right", half_baseline, 3))
+        for name, pan_node in (("left", 1), ("right", 3))
     )
     return RigConfig(view=views, loop=LoopSettings(clock="virtual"))
 

@@ -35,10 +35,11 @@ import numpy as np
 from drivers.cpv_board import BoardOptions, CpvBoard
 from drivers.errors import ConfigurationError, DeviceNotFoundError, LifecycleError
 from drivers.interfaces import VisionBoard
+from drivers.mock_geometry import MOCK_INTRINSICS, MOCK_MOUNTS
 from drivers.registry import DeviceAddress, DeviceContext, parse_address
 from drivers.types import BoardRequest, FeatureFrame, TargetTruth
 from sim_backends.addresses import view_name
-from sim_backends.cpv_firmware import MOCK_INTRINSICS, MOCK_MOUNTS, settings_from_options
+from sim_backends.cpv_firmware import settings_from_options
 from sim_backends.devices import SimWorld, _world_of
 from sim_backends.head_angles import AnglePublisher
 from sim_backends.links.pty_server import DeviceProcess, spawn_device_process

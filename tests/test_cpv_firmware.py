@@ -14,6 +14,7 @@ import pytest
 
 from drivers.cpv_chip import NO_FRONTIER, WindowTracker, frontier_points, mask_keep, unpack_rows
 from drivers.cpv_emulator import CpvEmulator
+from drivers.mock_geometry import MOCK_INTRINSICS
 from drivers.types import EpipolarMask
 from firmware_protocol import (
     REFUSAL_COUNTER,
@@ -32,8 +33,6 @@ from firmware_protocol import (
 )
 from firmware_protocol.cobs import encode as cobs_encode
 from sim_backends.cpv_firmware import (
-    MOCK_INTRINSICS,
-    MOCK_MOUNTS,
     SimCpvFirmware,
     make_device,
     request_priority,
@@ -826,17 +825,6 @@ def test_output_is_deterministic_for_a_seed() -> None:
 
 
 # ---------------------------------------------------------------------- construction and CLI
-
-
-def test_mock_geometry_matches_the_runtime_mock_rig() -> None:
-    from runtime.config import mock_rig
-
-    for view in mock_rig().view:
-        assert view.camera.intrinsics() == MOCK_INTRINSICS
-        mount = view.mount.mount()
-        ours = MOCK_MOUNTS[view.name]
-        for a, b in ((mount.base, ours.base), (mount.hand_eye, ours.hand_eye)):
-            assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
 
 
 def test_make_device_options() -> None:

@@ -21,12 +21,9 @@ from sim_backends.cpv_firmware.cli import (
     settings_from_options,
 )
 from sim_backends.cpv_firmware.device import DEFAULT_MAX_FRAME_RATE_HZ, SimCpvFirmware
-from sim_backends.cpv_firmware.sensor import MOCK_INTRINSICS, MOCK_MOUNTS
 
 __all__ = [
     "DEFAULT_MAX_FRAME_RATE_HZ",
-    "MOCK_INTRINSICS",
-    "MOCK_MOUNTS",
     "OPTIONS",
     "SimCpvFirmware",
     "make_device",

@@ -24,8 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.geometry import HeadMount, Pose
+from drivers.mock_geometry import MOCK_INTRINSICS, MOCK_MOUNTS
 from sim_backends.cpv_firmware.device import DEFAULT_MAX_FRAME_RATE_HZ, SimCpvFirmware
-from sim_backends.cpv_firmware.sensor import MOCK_INTRINSICS, MOCK_MOUNTS
 from sim_backends.links._server import exit_status
 from sim_backends.settings import SCENARIO_NAMES, ObstacleSettings, SimSettings
 

@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 
 from drivers.cpv_chip import WindowTracker
 from drivers.geometry import CameraIntrinsics, HeadMount, Pose
+from drivers.mock_geometry import MOCK_INTRINSICS, MOCK_MOUNTS
 from drivers.types import EpipolarMask
 from firmware_protocol import (
     MAX_ENCODED_BYTES,
@@ -83,8 +84,6 @@ from firmware_protocol.errors import (
 )
 from sim_backends.cpv_firmware.output import Outgoing, OutputQueues, microseconds
 from sim_backends.cpv_firmware.sensor import (
-    MOCK_INTRINSICS,
-    MOCK_MOUNTS,
     Sensor,
     Viewpoint,
     WindowMasks,

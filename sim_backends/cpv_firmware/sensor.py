@@ -13,7 +13,7 @@ and the exposure on the transport's clock for a ``Viewpoint``) and queues what c
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,22 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.cpv_chip import WindowTracker
-from drivers.geometry import CameraIntrinsics, HeadMount, Pose, camera_pose, look_at_angles
+from drivers.geometry import CameraIntrinsics, HeadMount, camera_pose, look_at_angles
 from drivers.types import EpipolarMask
 from firmware_protocol import SelfWindowMode
 from sim_backends.noise import BoardNoise
 from sim_backends.render import FrameRenderer, ray_basis, sphere_shape
 from sim_backends.scene import Scene
 from sim_backends.settings import SimSettings
-
-#: the mock rig's camera (``runtime.config.CameraSettings`` defaults), repeated here because
-#: ``sim_backends`` may not import ``runtime`` (docs/architecture.md); a test checks they agree.
-MOCK_INTRINSICS = CameraIntrinsics(200.0, 200.0, 63.5, 63.5, 0.0, 128, 128)
-#: the mock rig's heads: bases 5 cm either side of the rig origin, camera at the head's origin.
-MOCK_MOUNTS: Mapping[str, HeadMount] = {
-    "left": HeadMount(Pose.from_euler((-0.05, 0.0, 0.0), (0.0, 0.0, 0.0)), Pose.identity()),
-    "right": HeadMount(Pose.from_euler((0.05, 0.0, 0.0), (0.0, 0.0, 0.0)), Pose.identity()),
-}
 
 Viewpoint = Callable[[float], tuple[float, NDArray[np.float64]]]
 """A frame's exposure time on the transport's clock (s) -> ``(scene time s, ray basis [R K^-1 | t])``."""
