@@ -284,21 +284,9 @@ class CpvBoard(VisionBoard):
             self._enqueue("REACQUIRE", {"window": 0xFF})
         mask = request.mask
         if mask is not None and self._mode == SelfWindowMode.MODE_3D:
-            (a1, b1, c1), (a2, b2, c2) = mask.line1, mask.line2
-            fields = {
-                "window": 0,
-                "applies_from_frame": 0,
-                "epipole_u": mask.epipole[0],
-                "epipole_v": mask.epipole[1],
-                "line1_a": a1,
-                "line1_b": b1,
-                "line1_c": c1,
-                "line2_a": a2,
-                "line2_b": b2,
-                "line2_c": c2,
-                "dilation_px": mask.dilation_px,
-            }
-            self._enqueue("MASK_UPDATE", fields)
+            from firmware_protocol.mask_update import mask_update_fields
+
+            self._enqueue("MASK_UPDATE", mask_update_fields(0, 0, *mask))
 
     def counters(self) -> dict[str, int]:
         """The decoder's counters (summed over sessions) and the driver's.

@@ -32,6 +32,7 @@ from firmware_protocol import (
     sync_sample,
 )
 from firmware_protocol.cobs import encode as cobs_encode
+from firmware_protocol.mask_update import mask_update_fields
 from sim_backends.cpv_firmware import (
     SimCpvFirmware,
     make_device,
@@ -513,20 +514,7 @@ def test_time_sync_recovers_offset_and_drift() -> None:
 
 def mask_fields(window: int, first: int, wedge: EpipolarMask | None = None) -> dict[str, Any]:
     wedge = wedge or EpipolarMask((0.0, -1000.0), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0)
-    (a1, b1, c1), (a2, b2, c2) = wedge.line1, wedge.line2
-    return {
-        "window": window,
-        "applies_from_frame": first,
-        "epipole_u": wedge.epipole[0],
-        "epipole_v": wedge.epipole[1],
-        "line1_a": a1,
-        "line1_b": b1,
-        "line1_c": c1,
-        "line2_a": a2,
-        "line2_b": b2,
-        "line2_c": c2,
-        "dilation_px": wedge.dilation_px,
-    }
+    return mask_update_fields(window, first, *wedge)
 
 
 def line_through(p: tuple[float, float], q: tuple[float, float]) -> tuple[float, float, float]:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 import firmware_protocol as fp
 from firmware_protocol import cobs
+from firmware_protocol.mask_update import mask_update_fields, mask_update_wedge
 from firmware_protocol.schema import MESSAGES, Field, MessageSpec
 from firmware_protocol.vectors import vectors
 
@@ -74,13 +75,21 @@ def test_largest_frames_fit_the_stated_maximum() -> None:
 
 def test_f32_fields_are_rounded_on_construction_so_decoded_equals_built() -> None:
     m = fp.message("TIME_PING", host_time_us=5)
-    mask = dict(window=0, applies_from_frame=3, epipole_v=0.0, line1_a=0, line1_b=1, line1_c=0.1)
-    mask |= dict(line2_a=1, line2_b=0, line2_c=-0.3, dilation_px=1)
-    u = fp.message("MASK_UPDATE", epipole_u=0.1, **mask)
+    mask = mask_update_fields(0, 3, (0.1, 0.0), (0, 1, 0.1), (1, 0, -0.3), 1)
+    u = fp.message("MASK_UPDATE", **mask)
     assert u["epipole_u"] == struct.unpack("<f", struct.pack("<f", 0.1))[0] != 0.1
     assert fp.decode_frame(fp.encode(u)[:-1]) == u and fp.decode_frame(fp.encode(m)[:-1]) == m
     with pytest.raises(fp.FieldValueError, match="binary32"):
-        fp.message("MASK_UPDATE", epipole_u=1e39, **mask)
+        fp.message("MASK_UPDATE", **{**mask, "epipole_u": 1e39})
+
+
+def test_mask_update_fields_are_the_schemas_and_decode_back_to_the_wedge() -> None:
+    wedge = ((-512.0, 64.0), (0.5, 0.25, 240.0), (-0.5, 0.75, -304.0), 3)
+    fields = mask_update_fields(2, 17, *wedge)
+    assert list(fields) == [f.name for f in fp.spec_for("MASK_UPDATE").fields]
+    decoded = fp.decode_frame(fp.encode(fp.message("MASK_UPDATE", **fields))[:-1])
+    assert (decoded["window"], decoded["applies_from_frame"]) == (2, 17)
+    assert mask_update_wedge(decoded) == wedge  # every value is exact in binary32
 
 
 @pytest.mark.parametrize(

@@ -82,6 +82,7 @@ from firmware_protocol.errors import (
     ProtocolError,
     TruncatedError,
 )
+from firmware_protocol.mask_update import mask_update_wedge
 from sim_backends.cpv_firmware.output import Outgoing, OutputQueues, microseconds
 from sim_backends.cpv_firmware.sensor import (
     Sensor,
@@ -582,12 +583,7 @@ class SimCpvFirmware:
     def _on_mask_update(self, msg: Message, d: float) -> None:
         if not self._window_command_ok(msg, d, mask=True):
             return
-        wedge = EpipolarMask(
-            (msg["epipole_u"], msg["epipole_v"]),
-            (msg["line1_a"], msg["line1_b"], msg["line1_c"]),
-            (msg["line2_a"], msg["line2_b"], msg["line2_c"]),
-            msg["dilation_px"],
-        )
+        wedge = EpipolarMask(*mask_update_wedge(msg))
         if wedge.problem() is not None:
             self._refuse(msg, d, NakCode.BAD_VALUE)
             return

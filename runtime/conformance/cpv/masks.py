@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 
 from firmware_protocol import Features, MessageType, NakCode, SelfWindowMode, WindowFlags
 from firmware_protocol.clauses import MASK_LATENESS_FRAMES
+from firmware_protocol.mask_update import mask_update_fields
 from runtime.conformance.cpv.base import SuiteBase
 from runtime.conformance.cpv.session import _Rx, _Sent
 
@@ -97,19 +98,7 @@ class MaskChecks(SuiteBase):
             a, b = ev - pv, pu - eu
             c = -(a * eu + b * ev)
             lines.append((a, b, c))
-        return {
-            "window": window,
-            "applies_from_frame": applies_from,
-            "epipole_u": math.nan if nan else eu,
-            "epipole_v": ev,
-            "line1_a": lines[0][0],
-            "line1_b": lines[0][1],
-            "line1_c": lines[0][2],
-            "line2_a": lines[1][0],
-            "line2_b": lines[1][1],
-            "line2_c": lines[1][2],
-            "dilation_px": 1,
-        }
+        return mask_update_fields(window, applies_from, (math.nan if nan else eu, ev), lines[0], lines[1], 1)
 
     def _mask(self) -> None:
         s, ctx, caps = self.s, self.ctx, self.ctx.caps
