@@ -51,9 +51,9 @@ from drivers.types import (
 from firmware_protocol import SELF_WINDOW_MODE_NAMES, SelfWindowMode
 from sim_backends.addresses import view_name
 from sim_backends.head_model import SimAxis
-from sim_backends.noise import BoardNoise
-from sim_backends.render import FrameRenderer, Matrix, sphere_shape
+from sim_backends.render import Matrix
 from sim_backends.scene import Scene
+from sim_backends.sensor import Sensor, ray_mount
 from sim_backends.settings import SimSettings
 
 WORLD_KEY = "sim.world"
@@ -97,12 +97,7 @@ class SimView:
             )
             for lim, angle in zip(limits, initial_angles, strict=True)
         )
-        # camera_pose with the hand-eye rotation R_he replaced by R_he K^-1 yields R K^-1 directly:
-        # one product fewer per frame, and the head kinematics stay drivers.geometry's alone.
-        hand_eye = mount.hand_eye
-        self._ray_mount = HeadMount(
-            mount.base, Pose(hand_eye.rotation @ intrinsics.inverse_matrix(), hand_eye.translation)
-        )
+        self._ray_mount = ray_mount(mount, intrinsics)
         self.external: AngleSource | None = None
 
     def camera_pose_at(self, time: float) -> Pose:
@@ -137,7 +132,6 @@ class SimWorld:
         self.scene = Scene(settings, seed)
         self.views: dict[str, SimView] = {}
         self._time = -math.inf
-        self._sphere_shapes: dict[float, Matrix] = {}  # radius -> Q, for objects_at
         # view -> callable(time, pan, tilt), told after every advance (boards in other processes)
         self.angle_sinks: dict[str, Callable[[float, float, float], None]] = {}
 
@@ -174,20 +168,6 @@ class SimWorld:
                 view.tilt.advance_to(time)
         for name, sink in self.angle_sinks.items():
             sink(time, *self.views[name].angles_at(time))
-
-    def objects_at(self, time: float) -> list[tuple[Matrix, Matrix]]:
-        """``(centre, Q)`` of every object in the scene at ``time`` (target first); ``Q`` may be a
-        shared read-only array."""
-        objects = [self.scene.target_shape(time)]
-        obstacle = self.scene.obstacle_at(time)
-        if obstacle is not None:
-            centre, radius = obstacle
-            shape = self._sphere_shapes.get(radius)
-            if shape is None:  # the obstacle keeps its radius: its Q is built once
-                shape = self._sphere_shapes[radius] = sphere_shape(radius)
-                shape.flags.writeable = False
-            objects.append((centre, shape))
-        return objects
 
 
 class _SimDevice:
@@ -233,15 +213,12 @@ class SimBoard(_SimDevice, VisionBoard):
         self._latency = board.latency_s
         # Older frames cannot be rendered (the head history is finite); they are skipped.
         self._skip_horizon = 0.5 * world.settings.heads.history_s
-        self.renderer = FrameRenderer(view.intrinsics, board.target_level, board.background_level)
+        self.sensor = Sensor(world.scene, view.intrinsics, view.name)
         self.emulator = CpvEmulator(
             view.intrinsics.width, view.intrinsics.height, board.threshold, board.dilation_px, mode
         )
-        pixels = view.intrinsics.width * view.intrinsics.height
-        self.noise = BoardNoise(world.settings.noise, board, world.seed, view.name, pixels=pixels)
-        # The grey frame the chip saw last, for tests; every frame is rendered into _image.
+        # The grey frame the chip saw last, for tests (the sensor's buffer, redrawn every frame).
         self.last_image: NDArray[np.uint8] | None = None
-        self._image = np.empty((view.intrinsics.height, view.intrinsics.width), dtype=np.uint8)
         self._next_index = 0
         self._next_exposure: float | None = None
         self._in_flight: deque[tuple[float, FeatureFrame, bool]] = deque()
@@ -302,7 +279,9 @@ class SimBoard(_SimDevice, VisionBoard):
         """Run the chip on every frame exposed at or before ``time``."""
         while True:
             if self._next_exposure is None:
-                self._next_exposure = self._next_index * self._frame_period + self.noise.exposure_offset()
+                self._next_exposure = (
+                    self._next_index * self._frame_period + self.sensor.noise.exposure_offset()
+                )
             exposure = self._next_exposure
             if exposure > time:
                 break
@@ -316,15 +295,12 @@ class SimBoard(_SimDevice, VisionBoard):
                 self.emulator.reacquire()
                 continue
             self.world.advance_to(exposure)
-            image = self.renderer.render_rays(
-                self.view.ray_basis_at(exposure), self.world.objects_at(exposure), self._image
-            )
-            self.noise.flip_pixels(image)
+            image = self.sensor.frame(exposure, self.view.ray_basis_at(exposure))
             features = self.emulator.process(image)
             self.last_image = image
             if features.moments.m00 == 0:
                 self._counts["lost"] += 1
-            dropped = self.noise.dropped()
+            dropped = self.sensor.noise.dropped()
             frame = FeatureFrame(frame_id, exposure, (features,))
             self._in_flight.append((exposure + self._latency, frame, dropped))
         self.world.advance_to(time)

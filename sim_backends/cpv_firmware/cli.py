@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.geometry import HeadMount, Pose
 from drivers.mock_geometry import MOCK_INTRINSICS, MOCK_MOUNTS
 from sim_backends.cpv_firmware.device import DEFAULT_MAX_FRAME_RATE_HZ, SimCpvFirmware
 from sim_backends.links._server import exit_status
+from sim_backends.sensor import ray_mount
 from sim_backends.settings import SCENARIO_NAMES, ObstacleSettings, SimSettings
 
 # ---------------------------------------------------------------------- construction from strings
@@ -151,14 +151,11 @@ def _head_viewpoint(path: str, view: str) -> Callable[[float], tuple[float, NDAr
         reader = AngleReader(path)
     except OSError as err:
         raise ValueError(f"head={path}: {err.strerror}") from None
-    mount = MOCK_MOUNTS[view]
-    k_inv = MOCK_INTRINSICS.inverse_matrix()
-    # camera_matrix with the hand-eye rotation times K^-1 gives [R K^-1 | t] directly
-    ray_mount = HeadMount(mount.base, Pose(mount.hand_eye.rotation @ k_inv, mount.hand_eye.translation))
+    mount = ray_mount(MOCK_MOUNTS[view], MOCK_INTRINSICS)  # its camera_matrix is the ray basis
 
     def look(exposure_s: float) -> tuple[float, NDArray[np.float64]]:
         time, pan, tilt = reader.angles_at(exposure_s) or (0.0, 0.0, 0.0)
-        return time, camera_matrix(ray_mount, pan, tilt)[:3]
+        return time, camera_matrix(mount, pan, tilt)[:3]
 
     return look
 

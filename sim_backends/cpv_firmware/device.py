@@ -4,10 +4,11 @@
 ``SimUsbDevice`` (a simulated board on real transports), or driven in process.  It is the
 device side of SPEC.md: the state machine of §6 (AWAIT_HELLO -> IDLE -> CONFIGURED -> STREAMING,
 FAULT), the answers and NAKs of §6/§8, the timing of §7 and the mask and frontier semantics of
-C4.6 / `docs/tracking-math.md` section 9.  What it sees is ``sensor.Sensor``'s frame (the mock rig's
-scene, rendered, noised and thresholded) processed by the chip's per-window self-windowing
-(``sensor.window_fields``: the semantics of ``CpvEmulator``, extended to configured rectangles,
-several windows and the 3D wedge mask).  What it sends goes through ``output.OutputQueues``.
+C4.6 / `docs/tracking-math.md` section 9.  What it sees is ``sim_backends.sensor.Sensor``'s frame
+(the mock rig's scene, rendered and noised) through a fixed camera or a ``Viewpoint``, thresholded,
+and processed by the chip's per-window self-windowing (``chip.window_fields``: the semantics of
+``CpvEmulator``, extended to configured rectangles, several windows and the 3D wedge mask).  What it
+sends goes through ``output.OutputQueues``.
 
 Time.  The device never reads a clock.  Every call gets ``now`` (the transport's monotonic clock, s);
 the device clock is ``(now + clock_offset_s) * (1 + drift_ppm * 1e-6)`` seconds, sent as whole
@@ -56,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.cpv_chip import WindowTracker
-from drivers.geometry import CameraIntrinsics, HeadMount, Pose
+from drivers.geometry import CameraIntrinsics, HeadMount, camera_pose, look_at_angles
 from drivers.mock_geometry import MOCK_INTRINSICS, MOCK_MOUNTS
 from drivers.types import EpipolarMask
 from firmware_protocol import (
@@ -83,15 +84,15 @@ from firmware_protocol.errors import (
     TruncatedError,
 )
 from firmware_protocol.mask_update import mask_update_wedge
+from sim_backends.cpv_firmware.chip import WindowMasks, window_fields
 from sim_backends.cpv_firmware.output import Outgoing, OutputQueues, microseconds
-from sim_backends.cpv_firmware.sensor import (
-    Sensor,
-    Viewpoint,
-    WindowMasks,
-    window_fields,
-)
+from sim_backends.render import ray_basis
 from sim_backends.scene import Scene
+from sim_backends.sensor import Sensor
 from sim_backends.settings import MAX_DILATION_PX, SimSettings
+
+Viewpoint = Callable[[float], tuple[float, NDArray[np.float64]]]
+"""A frame's exposure time on the transport's clock (s) -> ``(scene time s, ray basis [R K^-1 | t])``."""
 
 FIRMWARE_NAME = "gazeloop-sim"
 FIRMWARE_VERSION = (0, 1, 0)
@@ -171,7 +172,12 @@ class SimCpvFirmware:
         self.serial = serial if serial is not None else f"SIM-{view[:5].upper()}-{seed}"[:16]
         if len(self.serial.encode("utf-8")) > 16 or "\x00" in self.serial:
             raise ValueError(f"serial {self.serial!r} is longer than 16 UTF-8 bytes")
-        self.sensor = Sensor(self.settings, seed, view, intrinsics, mount, viewpoint)
+        self.sensor = Sensor(Scene(self.settings, seed), intrinsics, view)
+        pan, tilt = look_at_angles(mount, self.sensor.scene.target_centre(0.0))
+        self.camera = camera_pose(mount, pan, tilt)
+        """The fixed camera's pose (aimed at the target's position at scene time 0)."""
+        self._rays = ray_basis(intrinsics.inverse_matrix(), self.camera)
+        self._viewpoint = viewpoint
         self.last_binary: NDArray[np.uint8] | None = None
         """The binary frame (0/1) of the last capture, for tests."""
         self.trackers: list[WindowTracker] = []
@@ -217,11 +223,6 @@ class SimCpvFirmware:
     def scene(self) -> Scene:
         """The scene the sensor sees."""
         return self.sensor.scene
-
-    @property
-    def camera(self) -> Pose:
-        """The sensor's fixed camera pose (aimed at the target's position at scene time 0)."""
-        return self.sensor.camera
 
     @property
     def _image(self) -> NDArray[np.uint8]:
@@ -356,7 +357,11 @@ class SimCpvFirmware:
     def _sense(self, exposure: float) -> NDArray[np.uint8]:
         """The binary frame the sensor sees at device time ``exposure``: render, noise, threshold."""
         assert self._config is not None and self._epoch is not None
-        binary = self.sensor.sense(exposure - self._epoch, self._to_host(exposure), self._config.threshold)
+        if self._viewpoint is None:
+            scene_time, rays = exposure - self._epoch, self._rays
+        else:
+            scene_time, rays = self._viewpoint(self._to_host(exposure))
+        binary = np.greater_equal(self.sensor.frame(scene_time, rays), self._config.threshold).view(np.uint8)
         self.last_binary = binary
         return binary
 
