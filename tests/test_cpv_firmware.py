@@ -14,6 +14,7 @@ import pytest
 
 from drivers.cpv_chip import NO_FRONTIER, WindowTracker, frontier_points, mask_keep, unpack_rows
 from drivers.cpv_emulator import CpvEmulator
+from drivers.mock_geometry import MOCK_INTRINSICS
 from drivers.types import EpipolarMask
 from firmware_protocol import (
     REFUSAL_COUNTER,
@@ -31,9 +32,8 @@ from firmware_protocol import (
     sync_sample,
 )
 from firmware_protocol.cobs import encode as cobs_encode
+from firmware_protocol.mask_update import mask_update_fields
 from sim_backends.cpv_firmware import (
-    MOCK_INTRINSICS,
-    MOCK_MOUNTS,
     SimCpvFirmware,
     make_device,
     request_priority,
@@ -514,20 +514,7 @@ def test_time_sync_recovers_offset_and_drift() -> None:
 
 def mask_fields(window: int, first: int, wedge: EpipolarMask | None = None) -> dict[str, Any]:
     wedge = wedge or EpipolarMask((0.0, -1000.0), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0)
-    (a1, b1, c1), (a2, b2, c2) = wedge.line1, wedge.line2
-    return {
-        "window": window,
-        "applies_from_frame": first,
-        "epipole_u": wedge.epipole[0],
-        "epipole_v": wedge.epipole[1],
-        "line1_a": a1,
-        "line1_b": b1,
-        "line1_c": c1,
-        "line2_a": a2,
-        "line2_b": b2,
-        "line2_c": c2,
-        "dilation_px": wedge.dilation_px,
-    }
+    return mask_update_fields(window, first, *wedge)
 
 
 def line_through(p: tuple[float, float], q: tuple[float, float]) -> tuple[float, float, float]:
@@ -826,17 +813,6 @@ def test_output_is_deterministic_for_a_seed() -> None:
 
 
 # ---------------------------------------------------------------------- construction and CLI
-
-
-def test_mock_geometry_matches_the_runtime_mock_rig() -> None:
-    from runtime.config import mock_rig
-
-    for view in mock_rig().view:
-        assert view.camera.intrinsics() == MOCK_INTRINSICS
-        mount = view.mount.mount()
-        ours = MOCK_MOUNTS[view.name]
-        for a, b in ((mount.base, ours.base), (mount.hand_eye, ours.hand_eye)):
-            assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
 
 
 def test_make_device_options() -> None:
