@@ -10,6 +10,7 @@
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
     gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
     gazeloop devices [--no-probe] | --backends
+    gazeloop study STUDY.toml [-o TABLE.csv] [--workers N] [--scheduler tcp://HOST:8786]
     gazeloop protocol c-header [-o FILE]
     gazeloop report accuracy [--seeds N] [--duration S] [--json]
     gazeloop report run FILE.mcap -o REPORT.html
@@ -141,6 +142,16 @@ def _parser() -> argparse.ArgumentParser:
 
     add_calibrate_parser(sub)
     add_next_view_parser(sub)
+
+    study = sub.add_parser(
+        "study", help="a sweep of rig parameters x scenarios x seeds, in parallel (runtime/study.py)"
+    )
+    study.add_argument("study", help="a study file (TOML)")
+    study.add_argument(
+        "-o", "--output", type=output_file, metavar="TABLE.csv", help="the table (default: stdout)"
+    )
+    study.add_argument("--workers", type=integer_at_least(1), default=1, help="local worker processes (1)")
+    study.add_argument("--scheduler", metavar="tcp://HOST:8786", help="run on this Dask cluster instead")
 
     report = sub.add_parser("report", help="measured reports: accuracy on the mock rig, a recorded run")
     kind = report.add_subparsers(dest="report", required=True, metavar="REPORT")
@@ -336,6 +347,30 @@ def _cmd_devices(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from runtime.session import progress_stream
+    from runtime.study import load_study, run_study, summary_line, table_csv
+
+    study = load_study(args.study)
+    stream = progress_stream()
+
+    def progress(done: int, total: int) -> None:
+        if stream is not None:
+            stream.write(f"\rstudy: {done}/{total} runs")
+            stream.flush()
+
+    rows = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    if stream is not None:
+        stream.write("\n")
+    table = table_csv(rows)
+    if args.output:
+        Path(args.output).write_text(table, encoding="utf-8")
+    else:
+        sys.stdout.write(table)
+    print(f"gazeloop study: {summary_line(rows)}", file=sys.stderr)
+    return EXIT_OK
+
+
 def _cmd_protocol(args: argparse.Namespace) -> int:
     from firmware_protocol.c_header import generate
 
@@ -412,6 +447,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "report": _cmd_report,
         "calibrate": _cmd_calibrate,
         "next-view": _cmd_next_view,
+        "study": _cmd_study,
     }
     with stop.handling_stop_signals():
         try:
