@@ -10,7 +10,7 @@
     gazeloop sim pantilt --slcan-pty [--nodes 1,2,3,4] [fault options]
     gazeloop conformance DEVICE [--junit FILE] [--duration S]   (a CPV board, or can://... a drive)
     gazeloop devices [--no-probe] | --backends
-    gazeloop study STUDY.toml [-o TABLE.csv] [--workers N] [--scheduler tcp://HOST:8786]
+    gazeloop study STUDY.toml [-o TABLE.csv|.parquet] [--workers N] [--scheduler tcp://HOST:8786]
     gazeloop protocol c-header [-o FILE]
     gazeloop report accuracy [--seeds N] [--duration S] [--json]
     gazeloop report run FILE.mcap -o REPORT.html
@@ -148,7 +148,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     study.add_argument("study", help="a study file (TOML)")
     study.add_argument(
-        "-o", "--output", type=output_file, metavar="TABLE.csv", help="the table (default: stdout)"
+        "-o",
+        "--output",
+        type=output_file,
+        metavar="TABLE",
+        help="the table: .csv, or .parquet (default: CSV on stdout)",
     )
     study.add_argument("--workers", type=integer_at_least(1), default=1, help="local worker processes (1)")
     study.add_argument("--scheduler", metavar="tcp://HOST:8786", help="run on this Dask cluster instead")
@@ -349,7 +353,7 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from runtime.session import progress_stream
-    from runtime.study import load_study, run_study, summary_line, table_csv
+    from runtime.study import load_study, run_study, summary_line, table_csv, write_parquet
 
     study = load_study(args.study)
     stream = progress_stream()
@@ -362,11 +366,12 @@ def _cmd_study(args: argparse.Namespace) -> int:
     rows = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=progress)
     if stream is not None:
         stream.write("\n")
-    table = table_csv(rows)
-    if args.output:
-        Path(args.output).write_text(table, encoding="utf-8")
+    if args.output and Path(args.output).suffix == ".parquet":
+        write_parquet(rows, Path(args.output))
+    elif args.output:
+        Path(args.output).write_text(table_csv(rows), encoding="utf-8")
     else:
-        sys.stdout.write(table)
+        sys.stdout.write(table_csv(rows))
     print(f"gazeloop study: {summary_line(rows)}", file=sys.stderr)
     return EXIT_OK
 

@@ -12,7 +12,8 @@ A study file (TOML)::
     "view[1].mount.base_position_m" = [[0.05, 0.0, 0.0], [0.1, 0.0, 0.0]]
 
 Each run is a virtual-clock ``run_rig``, so its figures depend on its parameters and seed only:
-``run_study`` gives the same table, bit for bit, on one process, several, or a Dask cluster
+``run_study`` gives the same table (``table_csv``, ``write_parquet``), bit for bit, on one
+process, several, or a Dask cluster
 (``scheduler``: ``tcp://HOST:8786``, through ``dask.distributed``).  A run that fails (a bad
 parameter, a device error) is a row with its error; it does not end the study.  The table keeps
 what a run determines: its parameters, verdict, digest, errors against the truth, covariance
@@ -209,18 +210,46 @@ def _executor(workers: int, scheduler: str | None) -> Iterator[Executor]:
         yield client.get_executor()
 
 
-def table_csv(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows as CSV: one column per key any row has, in first-seen order; nested values as JSON;
-    floats as Python writes them (shortest round-trip), so the same runs give the same bytes."""
+def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One column per key any row has, in first-seen order."""
     columns: list[str] = []
     for row in rows:
         columns += [k for k in row if k not in columns]
+    return columns
+
+
+def table_csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The rows as CSV: nested values as JSON; floats as Python writes them (shortest round-trip),
+    so the same runs give the same bytes."""
+    columns = _columns(rows)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_cell(row.get(c)) for c in columns])
     return out.getvalue()
+
+
+def write_parquet(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """The rows as a Parquet file (``pyarrow``, the optional ``parquet`` extra): each column typed
+    from its values, a missing value null, nested values as JSON text."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ConfigurationError(
+            f"{path}: writing Parquet needs pyarrow (pip install 'gazeloop[parquet]'); or write .csv"
+        ) from None
+    columns = _columns(rows)
+    data = {c: [_parquet_value(r.get(c)) for r in rows] for c in columns}
+    try:
+        pq.write_table(pa.table(data), path)
+    except (pa.ArrowException, OSError) as err:
+        raise ConfigurationError(f"{path}: cannot write the table: {err}") from None
+
+
+def _parquet_value(value: Any) -> Any:
+    return json.dumps(value, sort_keys=True) if isinstance(value, dict | list | tuple) else value
 
 
 def _cell(value: Any) -> str:

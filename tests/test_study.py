@@ -78,3 +78,19 @@ def test_a_bad_study_file_is_one_line(tmp_path: Path) -> None:
 def test_the_shipped_study_file_loads() -> None:
     study = load_study(Path(__file__).resolve().parents[1] / "examples" / "study-self-window.toml")
     assert len(study.runs()) == 3 * 4 * 10
+
+
+def test_a_parquet_table_holds_the_same_rows_and_is_the_same_bytes_for_any_workers(study, tmp_path) -> None:
+    import pyarrow.parquet as pq
+
+    from runtime.study import write_parquet
+
+    one, two = tmp_path / "one.parquet", tmp_path / "two.parquet"
+    rows = run_study(study, workers=1)
+    write_parquet(rows, one)
+    write_parquet(run_study(study, workers=2), two)
+    assert one.read_bytes() == two.read_bytes()
+    table = pq.read_table(one).to_pylist()
+    assert [r["run"] for r in table] == list(range(16))
+    assert [r["digest"] for r in table] == [r.get("digest") for r in rows]
+    assert [r["position_nees"] for r in table] == [r.get("position_nees") for r in rows]
