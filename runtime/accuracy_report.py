@@ -303,6 +303,8 @@ class PositionRow(NamedTuple):
     sigma3_semi_axes_mm: list[float]  # the 3-sigma ellipsoid, median over estimates and runs
     nees: float  # mean e^T Sigma^-1 e: 3 for a correct covariance
     within_3sigma_pct: float  # 97.1 for a correct covariance
+    worst_error_mm: float  # the worst estimate of the whole runs, the first SETTLE_S included
+    worst_at_s: float  # its time in its run: before SETTLE_S it is acquisition's
 
 
 def table2_runs(settings: ReportSettings) -> dict[str, tuple[list[Table2Row], PositionRow]]:
@@ -320,9 +322,18 @@ def table2_runs(settings: ReportSettings) -> dict[str, tuple[list[Table2Row], Po
             [float(x) for x in np.median([s["position_3sigma_mm"] for s in summaries], axis=0)],
             float(np.mean([s["position_nees"] for s in summaries])),
             float(np.mean([s["within_3sigma_pct"] for s in summaries])),
+            *_worst(summaries),
         )
         out[scenario] = (table2(recorders, judged=scenario == settings.rig.sim.scenario), position)
     return out
+
+
+def _worst(summaries: Sequence[dict[str, Any]]) -> tuple[float, float]:
+    """The worst position error (mm) of the runs, over every estimate (acquisition's too), and when."""
+    worst = max(summaries, key=lambda s: s["position_max_error_m"] or 0.0)
+    if worst["position_max_error_m"] is None:
+        return math.nan, math.nan
+    return 1000.0 * worst["position_max_error_m"], worst["position_max_error_at_s"]
 
 
 def occlusion_runs(settings: ReportSettings) -> list[OcclusionRow]:
@@ -416,6 +427,13 @@ def format_report(report: dict[str, Any]) -> str:
             f"  position: RMS error {position['rms_error_mm']:.2f} mm; 3-sigma ellipsoid {axes} mm;"
             f" NEES {position['nees']:.2f} (3 if the covariance is right);"
             f" within 3 sigma {position['within_3sigma_pct']:.1f} % (97.1)"
+        )
+        when = (
+            "acquisition, left out above" if position["worst_at_s"] < s["settle_s"] else "after acquisition"
+        )
+        lines.append(
+            f"  worst estimate of the whole run: {position['worst_error_mm']:.1f} mm at"
+            f" {position['worst_at_s']:.3f} s ({when})"
         )
     lines += [
         "",

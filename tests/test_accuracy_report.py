@@ -74,6 +74,9 @@ def test_a_short_report_measures_the_mock_rig() -> None:
     assert rows["b_s"]["error_pct"] < 2.0
     assert rows["distance to camera 1"]["sigma"] > 0.0  # a covariance was propagated
     assert report["table2"]["static"]["position"]["nees"] > 0.0
+    position = report["table2"]["static"]["position"]
+    assert 0.0 <= position["worst_at_s"] < 0.8 and position["worst_error_mm"] > 0.0  # the whole run's
+    assert "worst estimate of the whole run" in format_report(report)
     occlusion = {r["self_window"]: r for r in report["occlusion"]}
     # the 2D window's merged blob gives implausible estimates, which the gate rejects (so the ones
     # kept are as accurate as 3D's): 3D keeps nearly every cycle (99.9 % against 52.8 % measured)
