@@ -59,21 +59,15 @@ def check_board(
     now = _RunTime()
     write = lambda d, t: d.write(t, period, BoardRequest())  # noqa: E731
     _check_lifecycle(make, period, write, now)
-    board = make()
-    try:
-        board.configure()
-        board.activate()
+
+    def run(board: VisionBoard) -> None:
         last_id: int | None = None
         for t, frame in _cycles(board, period, write, now):
-            if frame is None:
-                continue
-            last_id = _check_frame(board, frame, t, last_id)
+            if frame is not None:
+                last_id = _check_frame(board, frame, t, last_id)
         board.write(now(), period, BoardRequest(reacquire=True))  # a request is taken, not refused
-        if break_link is not None:
-            _check_broken_link(board, period, break_link, write, now)
-    finally:
-        board.close()
-    _check_closed(board, period, write)
+
+    _check_running(make(), period, write, now, run, break_link)
 
 
 def check_head(
@@ -92,22 +86,38 @@ def check_head(
 
     now = _RunTime()
     _check_lifecycle(make, period, lambda d, t: d.write(t, period, HeadSetpoint(0.0, 0.0)), now)
-    head = make()
-    try:
-        head.configure()
-        head.activate()
+
+    def run(head: PanTiltHead) -> None:
         first = head.read(now(), period)
         hold[id(head)] = HeadSetpoint(first.pan.position, first.tilt.position)
         for _, state in _cycles(head, period, write, now):
             _check_head_state(head, state)
-        if break_link is not None:
-            _check_broken_link(head, period, break_link, write, now)
-    finally:
-        head.close()
-    _check_closed(head, period, write)
+
+    _check_running(make(), period, write, now, run, break_link)
 
 
 # ---- the parts
+
+
+def _check_running(
+    device: _D,
+    period: float,
+    write: Callable[[_D, float], None],
+    now: _RunTime,
+    run: Callable[[_D], None],
+    break_link: Callable[[_D], None] | None,
+) -> None:
+    """``device`` configured and activated, ``run`` on it, its link broken (when the caller can),
+    then closed and checked closed, however a check failed."""
+    try:
+        device.configure()
+        device.activate()
+        run(device)
+        if break_link is not None:
+            _check_broken_link(device, period, break_link, write, now)
+    finally:
+        device.close()
+    _check_closed(device, period, write)
 
 
 def _check_lifecycle(

@@ -291,13 +291,18 @@ class DeviceContext:
         )
 
 
+def _spec_of(kind: str, address: DeviceAddress) -> BackendSpec:
+    """``backend_spec`` of ``address``'s scheme, its error naming the address."""
+    try:
+        return backend_spec(kind, address.scheme)
+    except BackendUnavailableError as err:
+        raise BackendUnavailableError(f"no {kind} backend for {address.text!r}: {err}") from None
+
+
 def _find(kind: str, address: DeviceAddress) -> None:
     """``BackendUnavailableError`` unless ``address``'s backend module and what it needs are
     installed; imports none of them (a rig's check must not compile a simulator's kernels)."""
-    try:
-        spec = backend_spec(kind, address.scheme)
-    except BackendUnavailableError as err:
-        raise BackendUnavailableError(f"no {kind} backend for {address.text!r}: {err}") from None
+    spec = _spec_of(kind, address)
     for name in (*spec.needs, spec.module):
         try:
             found = importlib.util.find_spec(name)
@@ -313,10 +318,7 @@ def _find(kind: str, address: DeviceAddress) -> None:
 def _load(kind: str, address: DeviceAddress, function: str | None = None) -> Any:
     """The factory of ``address``'s backend (or ``function``: ``name`` of its module, or
     ``module:name``), imported."""
-    try:
-        spec = backend_spec(kind, address.scheme)
-    except BackendUnavailableError as err:
-        raise BackendUnavailableError(f"no {kind} backend for {address.text!r}: {err}") from None
+    spec = _spec_of(kind, address)
     module_name, _, name = (function or spec.factory).rpartition(":")
     module_name = module_name or spec.module
     try:
@@ -332,7 +334,7 @@ def _load(kind: str, address: DeviceAddress, function: str | None = None) -> Any
 def _check(kind: str, address: str | DeviceAddress, context: DeviceContext) -> DeviceAddress:
     parsed = parse_address(address) if isinstance(address, str) else address
     _find(kind, parsed)  # an unknown scheme or a missing library, as opening would find
-    check = backend_spec(kind, parsed.scheme).check
+    check = _spec_of(kind, parsed).check
     if check is not None:
         _load(kind, parsed, check)(parsed, context)
     return parsed

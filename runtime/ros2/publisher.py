@@ -232,10 +232,8 @@ class ZenohSink:
             oldest = self._queue.get_nowait()
         except queue.Empty:  # the sender took one meanwhile: there is room again
             return
-        if oldest is None:
-            self._queue.put_nowait(None)  # never lose the stop
-            return
-        oldest[0].dropped += 1
+        if oldest is not None:  # (the stop is queued only by close, after the last message)
+            oldest[0].dropped += 1
 
     def _send(self) -> None:
         take = self._queue.get
